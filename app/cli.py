@@ -1,0 +1,27 @@
+"""`icivla <group> <verb>`: the user's entry point for every job. Verbs that report figures take --json and print one
+JSON object last."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from app.commands import serve as serve_cmd
+from app.commands import sim as sim_cmd
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="icivla", description=__doc__)
+    groups = parser.add_subparsers(dest="group", required=True)
+    sim_cmd.register(groups)
+    serve_cmd.register(groups)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""One module per `icivla` command group; each has `register(subparsers)`."""

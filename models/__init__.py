@@ -1,0 +1,1 @@
+"""Retriever (RD-Encoder), text-action policy and planner — built in later issues."""

@@ -1,0 +1,22 @@
+"""Expert registry: task name → function building one skill per subtask from the episode drawn at reset."""
+
+from __future__ import annotations
+
+from sim.errors import UnknownTaskError
+from sim.experts import single_arm_grasp
+from sim.experts.base import ArmGoal, ExpertConfig, Phase, ScriptedExpert, Skill
+
+SKILLS = {
+    "SingleArmGrasp": single_arm_grasp.skills,
+}
+
+
+def make_expert(env, config: ExpertConfig | None = None) -> ScriptedExpert:
+    """An expert for the episode ``env`` was last reset to."""
+    name = env.task.name
+    if name not in SKILLS:
+        raise UnknownTaskError(name, list(SKILLS))
+    return ScriptedExpert(env, SKILLS[name](env.episode), config)
+
+
+__all__ = ["ArmGoal", "ExpertConfig", "Phase", "SKILLS", "ScriptedExpert", "Skill", "make_expert"]

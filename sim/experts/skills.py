@@ -1,0 +1,106 @@
+"""Reusable phase lists for the scripted experts: pick, place, carry, release. Goals are recomputed from the live
+state each control step (closed loop)."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from sim.experts.base import ArmGoal, Phase
+from sim.state import SceneState
+
+BASES = {"left": np.array([-0.469, -0.019]), "right": np.array([0.469, -0.019])}
+HOVER = 0.10  # approach height above a grasp point [m]
+
+
+def wrap(a: float) -> float:
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
+
+
+def natural_yaw(arm: str, xy) -> float:
+    """Yaw of a top-down gripper whose approach axis points radially away from its arm base."""
+    d = np.asarray(xy[:2]) - BASES[arm]
+    return float(np.arctan2(d[1], d[0]))
+
+
+def grasp_yaw(arm: str, xy, object_yaw: float, period: float) -> float:
+    """Closest yaw to the arm's natural one among ``object_yaw + k * period`` (object symmetry)."""
+    nat = natural_yaw(arm, xy)
+    k = np.round(wrap(nat - object_yaw) / period)
+    return wrap(object_yaw + k * period)
+
+
+def pick_phases(
+    arm: str,
+    body: str,
+    grasp_point: Callable[[SceneState], np.ndarray] | None = None,
+    period: float = np.pi / 2,
+    yaw_offset: float = 0.0,
+    grasp_dz: float = 0.0,
+) -> list[Phase]:
+    """approach above → descend → close until grasped. ``grasp_point`` defaults to the body origin."""
+    point = grasp_point or (lambda s: s.body_pos(body))
+
+    def yaw(s):
+        return grasp_yaw(arm, point(s), s.body_yaw(body) + yaw_offset, period)
+
+    def above(s):
+        return {arm: ArmGoal(point(s) + [0, 0, HOVER], yaw(s), 1.0, tol=0.015)}
+
+    def at(s, grip):
+        # Go down only once centred over the grasp point, so the fingers never push the object aside.
+        goal = point(s) + [0, 0, grasp_dz]
+        herr = np.linalg.norm(s.gripper_pos(arm)[:2] - goal[:2])
+        if herr > 0.008:
+            goal[2] = max(goal[2], s.gripper_pos(arm)[2])
+        return {arm: ArmGoal(goal, yaw(s), grip, tol=0.006, speed=0.2)}
+
+    def aligned(s):
+        return np.linalg.norm(s.gripper_pos(arm)[:2] - point(s)[:2]) < 0.02
+
+    grasped = lambda s: s.grasped(arm, body)  # noqa: E731
+    return [
+        Phase("approach", above, done_if=grasped),
+        Phase("descend", lambda s: at(s, 1.0), requires=aligned, fallback=0, done_if=grasped),
+        Phase("close", lambda s: at(s, 0.0), min_steps=12, until=grasped, max_steps=40),
+    ]
+
+
+def carry_phase(arm: str, body: str, goal_point: Callable[[SceneState], np.ndarray], name="carry",
+                yaw: Callable[[SceneState], float] | None = None, tol=0.01, speed=0.3) -> Phase:
+    """Move while holding ``body`` closed; falls back to phase 0 (re-grasp) if the object slips."""
+
+    def goals(s):
+        y = yaw(s) if yaw else _current_yaw(s, arm)
+        return {arm: ArmGoal(goal_point(s), y, 0.0, tol=tol, speed=speed)}
+
+    return Phase(name, goals, requires=lambda s: s.grasped(arm, body), fallback=0)
+
+
+def release_phases(arm: str, up: float = 0.08) -> list[Phase]:
+    """Open the gripper where it is, then retreat upwards."""
+    hold = {}
+
+    def open_goal(s):
+        hold.setdefault("p", s.gripper_pos(arm))
+        hold.setdefault("y", _current_yaw(s, arm))
+        return {arm: ArmGoal(hold["p"], hold["y"], 1.0, tol=0.02)}
+
+    def up_goal(s):
+        p = hold.get("p", s.gripper_pos(arm))
+        return {arm: ArmGoal(p + [0, 0, up], hold.get("y", _current_yaw(s, arm)), 1.0, tol=0.015)}
+
+    def reset_hold(s):
+        hold.clear()
+        return False
+
+    return [
+        Phase("release", open_goal, min_steps=12, done_if=reset_hold),
+        Phase("retreat", up_goal),
+    ]
+
+
+def _current_yaw(s: SceneState, arm: str) -> float:
+    z = s.gripper_mat(arm)[:, 2]  # approach-orthogonal axis; top-down R(yaw) has z = (cos yaw, sin yaw, 0)
+    return float(np.arctan2(z[1], z[0]))

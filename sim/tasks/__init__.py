@@ -1,0 +1,27 @@
+"""Task registry: name → task class. One file per task family."""
+
+from __future__ import annotations
+
+from sim.errors import UnknownTaskError
+from sim.tasks.base import Episode, Progress, Subtask, Task
+from sim.tasks.single_arm_grasp import SingleArmGrasp
+
+REGISTRY: dict[str, type[Task]] = {
+    cls.name: cls
+    for cls in (
+        SingleArmGrasp,
+    )
+}
+
+
+def list_tasks() -> list[str]:
+    return list(REGISTRY)
+
+
+def make_task(name: str, config: dict | None = None) -> Task:
+    if name not in REGISTRY:
+        raise UnknownTaskError(name, list(REGISTRY))
+    return REGISTRY[name](config)
+
+
+__all__ = ["Episode", "Progress", "REGISTRY", "Subtask", "Task", "list_tasks", "make_task"]
