@@ -27,6 +27,10 @@ from sim.scene import SceneConfig, compile_scene
 from sim.state import SceneState
 from sim.tasks.base import Episode, Progress, Task
 
+_DIVERGENCE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC,
+)
+
 NEUTRAL_ARM = np.array([0.0, -0.96, 1.16, 0.0, -0.3, 0.0])
 NEUTRAL_GRIPPER = 1.0  # open
 
@@ -134,11 +138,18 @@ class AlohaEnv:
         a = validate_action(action)  # raises before touching the state
         self.last_action = a
         self.data.ctrl[:] = np.clip(action_to_ctrl(a), self._ctrl_lo, self._ctrl_hi)
+        warned = [int(self.data.warning[w].number) for w in _DIVERGENCE_WARNINGS]
         for _ in range(N_SUBSTEPS):
             mujoco.mj_step(self.model, self.data)
-        if not (np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))):
+        # MuJoCo resets the data itself when qpos/qvel/qacc turn NaN, inf or huge (> 1e10), leaving a finite state
+        # behind, so its warning counters are what tells a blow-up.
+        bad = [w.name for w, n in zip(_DIVERGENCE_WARNINGS, warned) if self.data.warning[w].number > n]
+        if bad or not (np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))):
             self.diverged = True
-            raise PhysicsDivergedError(f"physics state became NaN/inf at control step {self.step_count}")
+            what = ", ".join(bad) if bad else "NaN/inf state"
+            raise PhysicsDivergedError(
+                f"physics diverged at control step {self.step_count} ({what}); MuJoCo reset the state; call reset()"
+            )
         self.step_count += 1
         self.progress.update(self.state, self.step_count)
         return self.observe(), self.info()
