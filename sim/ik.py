@@ -37,7 +37,7 @@ class IKConfig:
 
     position_cost: float = 1.0
     orientation_cost: float = 0.3
-    posture_cost: float = 1e-2
+    posture_cost: float = 1e-3
     damping: float = 1e-3
     iterations: int = 3
     dt: float = 0.1

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 from sim.errors import UnknownTaskError
-from sim.experts import single_arm_grasp
+from sim.experts import dual_arm_lift, handover, single_arm_grasp, sort_cubes
 from sim.experts.base import ArmGoal, ExpertConfig, Phase, ScriptedExpert, Skill
 
 SKILLS = {
     "SingleArmGrasp": single_arm_grasp.skills,
+    "SortCubes": sort_cubes.skills,
+    "DualArmLift": dual_arm_lift.skills,
+    "Handover": handover.skills,
 }
 
 

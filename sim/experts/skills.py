@@ -24,9 +24,9 @@ def natural_yaw(arm: str, xy) -> float:
     return float(np.arctan2(d[1], d[0]))
 
 
-def grasp_yaw(arm: str, xy, object_yaw: float, period: float) -> float:
-    """Closest yaw to the arm's natural one among ``object_yaw + k * period`` (object symmetry)."""
-    nat = natural_yaw(arm, xy)
+def grasp_yaw(arm: str, xy, object_yaw: float, period: float, flip: bool = False) -> float:
+    """Closest yaw to the arm's natural one (or its reverse, ``flip``) among ``object_yaw + k * period``."""
+    nat = natural_yaw(arm, xy) + (np.pi if flip else 0.0)
     k = np.round(wrap(nat - object_yaw) / period)
     return wrap(object_yaw + k * period)
 
@@ -38,21 +38,24 @@ def pick_phases(
     period: float = np.pi / 2,
     yaw_offset: float = 0.0,
     grasp_dz: float = 0.0,
+    hover: float = HOVER,
+    flip: bool = False,
 ) -> list[Phase]:
-    """approach above → descend → close until grasped. ``grasp_point`` defaults to the body origin."""
+    """approach above → descend → close until grasped. ``grasp_point`` defaults to the body origin; ``flip`` turns
+    the wrist so the gripper housing (camera side) faces the arm's own base."""
     point = grasp_point or (lambda s: s.body_pos(body))
 
     def yaw(s):
-        return grasp_yaw(arm, point(s), s.body_yaw(body) + yaw_offset, period)
+        return grasp_yaw(arm, point(s), s.body_yaw(body) + yaw_offset, period, flip)
 
     def above(s):
-        return {arm: ArmGoal(point(s) + [0, 0, HOVER], yaw(s), 1.0, tol=0.015)}
+        return {arm: ArmGoal(point(s) + [0, 0, hover], yaw(s), 1.0, tol=0.015)}
 
     def at(s, grip):
         # Go down only once centred over the grasp point, so the fingers never push the object aside.
         goal = point(s) + [0, 0, grasp_dz]
         herr = np.linalg.norm(s.gripper_pos(arm)[:2] - goal[:2])
-        if herr > 0.008:
+        if herr > 0.012:
             goal[2] = max(goal[2], s.gripper_pos(arm)[2])
         return {arm: ArmGoal(goal, yaw(s), grip, tol=0.006, speed=0.2)}
 
@@ -72,7 +75,7 @@ def carry_phase(arm: str, body: str, goal_point: Callable[[SceneState], np.ndarr
     """Move while holding ``body`` closed; falls back to phase 0 (re-grasp) if the object slips."""
 
     def goals(s):
-        y = yaw(s) if yaw else _current_yaw(s, arm)
+        y = yaw(s) if yaw else current_yaw(s, arm)
         return {arm: ArmGoal(goal_point(s), y, 0.0, tol=tol, speed=speed)}
 
     return Phase(name, goals, requires=lambda s: s.grasped(arm, body), fallback=0)
@@ -84,12 +87,12 @@ def release_phases(arm: str, up: float = 0.08) -> list[Phase]:
 
     def open_goal(s):
         hold.setdefault("p", s.gripper_pos(arm))
-        hold.setdefault("y", _current_yaw(s, arm))
+        hold.setdefault("y", current_yaw(s, arm))
         return {arm: ArmGoal(hold["p"], hold["y"], 1.0, tol=0.02)}
 
     def up_goal(s):
         p = hold.get("p", s.gripper_pos(arm))
-        return {arm: ArmGoal(p + [0, 0, up], hold.get("y", _current_yaw(s, arm)), 1.0, tol=0.015)}
+        return {arm: ArmGoal(p + [0, 0, up], hold.get("y", current_yaw(s, arm)), 1.0, tol=0.015)}
 
     def reset_hold(s):
         hold.clear()
@@ -101,6 +104,39 @@ def release_phases(arm: str, up: float = 0.08) -> list[Phase]:
     ]
 
 
-def _current_yaw(s: SceneState, arm: str) -> float:
+def current_yaw(s: SceneState, arm: str) -> float:
     z = s.gripper_mat(arm)[:, 2]  # approach-orthogonal axis; top-down R(yaw) has z = (cos yaw, sin yaw, 0)
     return float(np.arctan2(z[1], z[0]))
+
+
+def place_phases(
+    arm: str,
+    body: str,
+    target: Callable[[SceneState], np.ndarray],
+    carry_height: float = 0.14,
+    release_height: float = 0.05,
+    period: float = np.pi / 2,
+) -> list[Phase]:
+    """pick ``body`` → carry above ``target`` (x, y, z of the surface) → lower → release → retreat."""
+
+    def target_yaw(s):
+        return natural_yaw(arm, target(s))
+
+    def above(s):
+        t = target(s)
+        return np.array([t[0], t[1], t[2] + carry_height])
+
+    def low(s):
+        t = target(s)
+        return np.array([t[0], t[1], t[2] + release_height])
+
+    up = carry_phase(arm, body, lambda s: np.append(s.gripper_pos(arm)[:2], carry_height), name="lift", tol=0.02)
+    up.done_if = lambda s: s.gripper_pos(arm)[2] > carry_height - 0.03
+    return [
+        *pick_phases(arm, body, period=period),
+        up,
+        carry_phase(arm, body, above, name="carry", yaw=target_yaw, tol=0.012),
+        carry_phase(arm, body, low, name="lower", yaw=target_yaw, tol=0.008, speed=0.15),
+        *release_phases(arm),
+    ]
+

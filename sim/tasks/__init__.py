@@ -4,12 +4,18 @@ from __future__ import annotations
 
 from sim.errors import UnknownTaskError
 from sim.tasks.base import Episode, Progress, Subtask, Task
+from sim.tasks.dual_arm_lift import DualArmLift
+from sim.tasks.handover import Handover
 from sim.tasks.single_arm_grasp import SingleArmGrasp
+from sim.tasks.sort_cubes import SortCubes
 
 REGISTRY: dict[str, type[Task]] = {
     cls.name: cls
     for cls in (
         SingleArmGrasp,
+        SortCubes,
+        DualArmLift,
+        Handover,
     )
 }
 

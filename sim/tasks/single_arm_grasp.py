@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from sim.objects import COLORS, add_free_box
 from sim.tasks.base import Episode, Subtask, Task
+from sim.tasks.predicates import above
 
 CUBE_HALF = 0.02
 LIFT_Z = 0.10  # cube centre height that counts as lifted [m]
@@ -45,7 +44,7 @@ class SingleArmGrasp(Task):
         cube = "cube"
         subtasks = [
             Subtask("reach_cube", f"move the {arm} gripper above the {color} cube",
-                    lambda s: _above(s, arm, cube)),
+                    lambda s: above(s, arm, cube)),
             Subtask("grasp_cube", f"grasp the {color} cube with the {arm} gripper",
                     lambda s: s.grasped(arm, cube)),
             Subtask("lift_cube", f"lift the {color} cube", lambda s: s.grasped(arm, cube) and s.body_pos(cube)[2] > LIFT_Z),
@@ -53,7 +52,3 @@ class SingleArmGrasp(Task):
         instr = self.pick(rng, INSTRUCTIONS).format(color=color)
         return Episode(instr, subtasks, {"arm": arm, "cube": cube, "color": color})
 
-
-def _above(s, arm, body, lo=0.04, hi=0.16, radius=0.025) -> bool:
-    g, b = s.gripper_pos(arm), s.body_pos(body)
-    return bool(np.linalg.norm(g[:2] - b[:2]) < radius and lo < g[2] - b[2] < hi and s.gripper_opening(arm) > 0.5)

@@ -1,0 +1,45 @@
+"""Expert for Handover: source picks the block at its near end, carries it to the middle, the destination grasps the
+far end, the source lets go and backs off."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sim.experts.base import ArmGoal, Phase, Skill
+from sim.experts.skills import carry_phase, pick_phases
+from sim.tasks.handover import END_OFFSET, HANDOVER_POINT, block_end
+
+
+def handover_skills(src: str, dst: str) -> list[Skill]:
+    # The source grasps the half nearer to itself and brings the block centre to HANDOVER_POINT; the destination
+    # then grasps the other half. Both hold fixed points (not "where I am now", which would drift under load).
+    sign = {arm: (-1.0 if arm == "left" else 1.0) for arm in (src, dst)}
+    point = {arm: HANDOVER_POINT + [sign[arm] * END_OFFSET, 0.0, 0.0] for arm in (src, dst)}
+    # Housings (camera side) face each arm's own base, so the two wrists do not meet over the block.
+    yaw = {arm: (np.pi if arm == "left" else 0.0) for arm in (src, dst)}
+    pick_src = pick_phases(src, "block", grasp_point=lambda s: block_end(s, src), period=np.pi, flip=True)
+    bring = carry_phase(src, "block", lambda s: point[src], name="bring", yaw=lambda s: yaw[src], tol=0.012)
+
+    def hold(arm, grip):
+        return lambda s: {arm: ArmGoal(point[arm], yaw[arm], grip, tol=1.0)}
+
+    pick_dst = [
+        Phase(p.name + "_dst", _merge(hold(src, 0.0), p.goals), p.min_steps, p.until, p.requires, p.fallback,
+              p.done_if, p.max_steps)
+        for p in pick_phases(dst, "block", grasp_point=lambda s: block_end(s, dst), period=np.pi, hover=0.05, flip=True)
+    ]
+
+    def back_off(s):
+        away = point[src] + [sign[src] * 0.12, 0.0, 0.05]
+        return {src: ArmGoal(away, yaw[src], 1.0, tol=0.02), **hold(dst, 0.0)(s)}
+
+    release = [Phase("release", _merge(hold(src, 1.0), hold(dst, 0.0)), min_steps=15), Phase("back_off", back_off)]
+    return [Skill(pick_src), Skill(pick_src + [bring]), Skill(pick_dst), Skill(release)]
+
+
+def _merge(a, b):
+    return lambda s: {**a(s), **b(s)}
+
+
+def skills(episode) -> list[Skill]:
+    return handover_skills(episode.params["src"], episode.params["dst"])
