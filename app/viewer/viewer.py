@@ -1,0 +1,89 @@
+"""Viewer: a viser server showing one ExpertSession — 3D scene, controls, camera images — refreshed by a thread."""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import viser
+
+from app.viewer.panel import ControlPanel
+from app.viewer.scene import MjSceneView
+from backend.expert_session import ExpertSession
+
+log = logging.getLogger(__name__)
+
+
+class Viewer:
+    """Args:
+    session: the runtime to show and drive (the viewer never steps MuJoCo itself).
+    tasks / task / seed: the task choices and the initial selection.
+    host / port: where viser serves (port 0: a free port).
+    pose_hz / panel_hz: how often body poses and the panel (status text, camera images) are refreshed.
+    """
+
+    def __init__(self, session: ExpertSession, tasks: list[str], task: str, seed: int = 0,
+                 host: str = "127.0.0.1", port: int = 0, pose_hz: float = 20.0, panel_hz: float = 5.0):
+        self.session = session
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
+        # The default HDRI environment map stalls software-WebGL browsers; light the scene with plain lights.
+        self.server.scene.configure_environment_map(hdri=None)
+        self.server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        self.server.scene.add_light_hemisphere("/lights/sky", sky_color=(255, 255, 255), ground_color=(90, 90, 100),
+                                               intensity=1.2)
+        self.server.scene.set_up_direction("+z")
+        cam = self.server.initial_camera
+        cam.position, cam.look_at, cam.up = (0.0, -1.05, 0.75), (0.0, 0.0, 0.1), (0.0, 0.0, 1.0)
+        self.panel = ControlPanel(self.server, session, tasks, task, seed)
+        self.scene: MjSceneView | None = None
+        self._model_id = self._episode_id = self._frame = -1
+        self._pose_period = 1.0 / pose_hz
+        self._panel_every = max(1, round(pose_hz / panel_hz))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="viewer-refresh", daemon=True)
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.server.get_host()}:{self.port}/"
+
+    def start(self) -> "Viewer":
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(5.0)
+        self.server.stop()
+
+    def _loop(self) -> None:
+        tick = 0
+        while not self._stop.wait(self._pose_period):
+            try:
+                self.refresh(panel=tick % self._panel_every == 0)
+            except Exception:  # keep the UI alive; the next tick retries
+                log.exception("viewer refresh failed")
+            tick += 1
+
+    def refresh(self, panel: bool = True) -> None:
+        """Bring the scene (and, with ``panel``, the GUI) up to the session's latest snapshot."""
+        s = self.session.snapshot()
+        if s.model is not None and s.model_id != self._model_id:
+            if self.scene is not None:
+                self.scene.remove()
+            self.scene = MjSceneView(self.server, s.model)
+            self._model_id, self._episode_id, self._frame = s.model_id, -1, -1
+        if self.scene is not None and s.model_id == self._model_id:
+            if s.episode_id != self._episode_id and s.geom_rgba is not None:
+                self.scene.set_colors(s.geom_rgba)
+                self._episode_id = s.episode_id
+            if s.frame != self._frame and s.body_pos is not None:
+                self.scene.set_poses(s.body_pos, s.body_quat)
+                self._frame = s.frame
+        if panel:
+            self.panel.refresh(s)
