@@ -6,6 +6,7 @@ One QP for both arms: a FrameTask per gripper site, a light posture task towards
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import mink
@@ -32,6 +33,7 @@ class IKConfig:
     posture_cost: pull towards the neutral pose, resolves the redundant wrist roll.
     damping: Levenberg-Marquardt damping of the QP; keeps unreachable targets from exploding.
     iterations: QP solves per call (each integrates ``dt``).
+    forearm_roll_limit: |forearm_roll| bound [rad] used by IK only.
     dt: integration step [s] of one iteration.
     """
 
@@ -42,6 +44,8 @@ class IKConfig:
     iterations: int = 3
     dt: float = 0.1
     solver: str = "daqp"
+    # Narrower than the hardware range: keeps IK out of the flipped-wrist branch (forearm rolled by ~pi).
+    forearm_roll_limit: float = 1.3
 
 
 @dataclass
@@ -53,6 +57,10 @@ class IKResult:
 class BimanualIK:
     def __init__(self, model: mujoco.MjModel, config: IKConfig | None = None, neutral: np.ndarray | None = None):
         self.config = config or IKConfig()
+        model = copy.copy(model)  # our own copy: joint ranges narrowed below, the simulation's untouched
+        for arm in ARMS:
+            j = model.joint(joint_name(arm, "forearm_roll")).id
+            model.jnt_range[j] = (-self.config.forearm_roll_limit, self.config.forearm_roll_limit)
         self.model = model
         self.configuration = mink.Configuration(model)
         self.tasks = {

@@ -21,6 +21,8 @@ def register(groups) -> None:
     ex.add_argument("--json", action="store_true")
     ex.set_defaults(func=cmd_expert)
 
+    register_eval(verbs)
+
 
 def cmd_list(args) -> int:
     from app.commands.output import emit
@@ -63,3 +65,53 @@ def cmd_expert(args) -> int:
         lines.append(f"  failure: {rec.failure}")
     emit(summary, args.json, "\n".join(lines))
     return 0 if rec.success else 1
+
+
+def register_eval(verbs) -> None:
+    ev = verbs.add_parser("eval-experts", help="expert success rate over many seeds per task")
+    ev.add_argument("--tasks", nargs="*", help="default: all")
+    ev.add_argument("--seeds", type=int, default=50)
+    ev.add_argument("--noise", type=float, nargs="*", default=[0.0, 0.02],
+                    help="joint noise std levels [rad] on executed actions (DART-style)")
+    ev.add_argument("--workers", type=int, default=2)
+    ev.add_argument("--out", default="results/experts.json")
+    ev.add_argument("--json", action="store_true")
+    ev.set_defaults(func=cmd_eval_experts)
+
+
+def cmd_eval_experts(args) -> int:
+    import collections
+    import time
+
+    from tqdm import tqdm
+
+    from app.commands.output import emit
+    from app.commands.provenance import write_result
+    from sim.experts.evaluate import evaluate_experts
+    from sim.tasks import list_tasks
+
+    tasks = args.tasks or list_tasks()
+    seeds = range(args.seeds)
+    total = len(tasks) * len(seeds) * len(args.noise)
+    t0 = time.time()
+    rows = []
+    for r in tqdm(evaluate_experts(tasks, seeds, args.noise, args.workers), total=total, disable=args.json,
+                  desc="expert episodes"):
+        rows.append(r)
+    table = collections.defaultdict(dict)
+    for noise in args.noise:
+        for t in tasks:
+            rs = [r for r in rows if r["task"] == t and r["joint_std"] == noise]
+            fails = sorted((r["seed"], r["failure"] or f"timeout after subtask {r['reached']}") for r in rs
+                           if not r["success"])
+            table[t][f"noise_{noise:g}"] = {
+                "success_rate": sum(r["success"] for r in rs) / len(rs), "episodes": len(rs),
+                "mean_steps": sum(r["steps"] for r in rs) / len(rs), "failures": fails[:10],
+            }
+    result = {"tasks": table, "seeds": args.seeds, "noise_levels": args.noise, "wall_s": round(time.time() - t0, 1)}
+    write_result(args.out, result)
+    lines = [f"{'task':<18}" + "".join(f"  noise {n:<6g}" for n in args.noise)]
+    for t in tasks:
+        lines.append(f"{t:<18}" + "".join(f"  {table[t][f'noise_{n:g}']['success_rate']:>11.0%}" for n in args.noise))
+    emit(result, args.json, "\n".join(lines) + f"\nwrote {args.out}")
+    return 0

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from sim.errors import UnknownTaskError
-from sim.experts import dual_arm_lift, handover, single_arm_grasp, sort_cubes
+from sim.experts import drawer, dual_arm_lift, handover, long_horizon, single_arm_grasp, sort_cubes
 from sim.experts.base import ArmGoal, ExpertConfig, Phase, ScriptedExpert, Skill
 
 SKILLS = {
@@ -11,6 +11,9 @@ SKILLS = {
     "SortCubes": sort_cubes.skills,
     "DualArmLift": dual_arm_lift.skills,
     "Handover": handover.skills,
+    "DrawerPlace": drawer.skills,
+    "DrawerThenSort": long_horizon.drawer_then_sort,
+    "SortThenLift": long_horizon.sort_then_lift,
 }
 
 

@@ -11,7 +11,7 @@ from sim.tasks.dual_arm_lift import bar_end
 LIFT_TO = 0.16
 
 
-def skills(episode) -> list[Skill]:
+def lift_skills() -> list[Skill]:
     picks = {arm: pick_phases(arm, "bar", grasp_point=lambda s, a=arm: bar_end(s, a), period=np.pi) for arm in ("left", "right")}
 
     def both_up(s):
@@ -25,3 +25,7 @@ def skills(episode) -> list[Skill]:
     # A lift that lost a grip restarts from the first pick phase of the arm that lost it (done phases are skipped).
     return [Skill(picks["left"]), Skill(picks["right"]), Skill(picks["left"] + picks["right"] + [lift])]
 
+
+
+def skills(episode) -> list[Skill]:
+    return lift_skills()

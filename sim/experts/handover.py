@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from sim.experts.base import ArmGoal, Phase, Skill
-from sim.experts.skills import carry_phase, pick_phases
+from sim.experts.skills import carry_phase, pick_phases, with_goals
 from sim.tasks.handover import END_OFFSET, HANDOVER_POINT, block_end
 
 
@@ -23,22 +23,18 @@ def handover_skills(src: str, dst: str) -> list[Skill]:
     def hold(arm, grip):
         return lambda s: {arm: ArmGoal(point[arm], yaw[arm], grip, tol=1.0)}
 
-    pick_dst = [
-        Phase(p.name + "_dst", _merge(hold(src, 0.0), p.goals), p.min_steps, p.until, p.requires, p.fallback,
-              p.done_if, p.max_steps)
-        for p in pick_phases(dst, "block", grasp_point=lambda s: block_end(s, dst), period=np.pi, hover=0.05, flip=True)
-    ]
+    pick_dst = with_goals(
+        pick_phases(dst, "block", grasp_point=lambda s: block_end(s, dst), period=np.pi, hover=0.05, flip=True),
+        hold(src, 0.0),
+    )
 
     def back_off(s):
         away = point[src] + [sign[src] * 0.12, 0.0, 0.05]
         return {src: ArmGoal(away, yaw[src], 1.0, tol=0.02), **hold(dst, 0.0)(s)}
 
-    release = [Phase("release", _merge(hold(src, 1.0), hold(dst, 0.0)), min_steps=15), Phase("back_off", back_off)]
+    release = [Phase("release", lambda s: {**hold(src, 1.0)(s), **hold(dst, 0.0)(s)}, min_steps=15),
+               Phase("back_off", back_off)]
     return [Skill(pick_src), Skill(pick_src + [bring]), Skill(pick_dst), Skill(release)]
-
-
-def _merge(a, b):
-    return lambda s: {**a(s), **b(s)}
 
 
 def skills(episode) -> list[Skill]:

@@ -3,6 +3,7 @@ state each control step (closed loop)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
@@ -49,7 +50,11 @@ def pick_phases(
         return grasp_yaw(arm, point(s), s.body_yaw(body) + yaw_offset, period, flip)
 
     def above(s):
-        return {arm: ArmGoal(point(s) + [0, 0, hover], yaw(s), 1.0, tol=0.015)}
+        goal = point(s) + [0, 0, hover]
+        g = s.gripper_pos(arm)
+        if np.linalg.norm(g[:2] - goal[:2]) > 0.04 and g[2] < goal[2] - 0.02:
+            goal = np.array([g[0], g[1], goal[2]])  # rise first, then traverse: never drag across objects
+        return {arm: ArmGoal(goal, yaw(s), 1.0, tol=0.015)}
 
     def at(s, grip):
         # Go down only once centred over the grasp point, so the fingers never push the object aside.
@@ -140,3 +145,19 @@ def place_phases(
         *release_phases(arm),
     ]
 
+
+
+def park_goal(arm: str) -> Callable[[SceneState], dict[str, ArmGoal]]:
+    """Send ``arm`` to a pose near its own base, out of the other arm's way."""
+    sign = -1.0 if arm == "left" else 1.0
+    point = np.array([sign * 0.28, -0.02, 0.22])
+    return lambda s: {arm: ArmGoal(point, natural_yaw(arm, point), 1.0, tol=0.03)}
+
+
+def with_goals(phases: list[Phase], extra: Callable[[SceneState], dict[str, ArmGoal]]) -> list[Phase]:
+    """Copies of ``phases`` whose goals also command ``extra`` (e.g. the other arm holding or parking)."""
+    return [replace(p, goals=_merged(extra, p.goals)) for p in phases]
+
+
+def _merged(a, b):
+    return lambda s: {**a(s), **b(s)}

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from sim.errors import UnknownTaskError
 from sim.tasks.base import Episode, Progress, Subtask, Task
+from sim.tasks.drawer import DrawerPlace
 from sim.tasks.dual_arm_lift import DualArmLift
 from sim.tasks.handover import Handover
+from sim.tasks.long_horizon import DrawerThenSort, SortThenLift
 from sim.tasks.single_arm_grasp import SingleArmGrasp
 from sim.tasks.sort_cubes import SortCubes
 
@@ -16,6 +18,9 @@ REGISTRY: dict[str, type[Task]] = {
         SortCubes,
         DualArmLift,
         Handover,
+        DrawerPlace,
+        DrawerThenSort,
+        SortThenLift,
     )
 }
 

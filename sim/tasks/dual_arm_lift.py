@@ -48,7 +48,11 @@ class DualArmLift(Task):
         c = self.config
         self.set_free_pose(state, "bar", (rng.uniform(*c["x_range"]), rng.uniform(*c["y_range"]), BAR_HALF[2]),
                            rng.uniform(*c["yaw_range"]))
-        subtasks = [
+        return Episode(self.pick(rng, INSTRUCTIONS), self.subtasks(), {})
+
+    @staticmethod
+    def subtasks() -> list[Subtask]:
+        return [
             Subtask("grasp_left_end", "grasp the left end of the bar with the left gripper",
                     lambda s: s.grasped("left", "bar")),
             Subtask("grasp_right_end", "grasp the right end of the bar with the right gripper",
@@ -57,4 +61,3 @@ class DualArmLift(Task):
                     lambda s: s.grasped("left", "bar") and s.grasped("right", "bar")
                     and s.body_pos("bar")[2] > LIFT_Z and level(s)),
         ]
-        return Episode(self.pick(rng, INSTRUCTIONS), subtasks, {})

@@ -1,0 +1,78 @@
+"""Long-horizon compositions in the style of LIBERO-Long ("… and then …"): ordered chains of other tasks' subtasks."""
+
+from __future__ import annotations
+
+from sim.objects import COLORS, add_free_box
+from sim.tasks.base import Episode, Subtask, Task
+from sim.tasks.bin_place import CUBE_HALF, add_color_bin, add_cube, cube_in_bin, move_bin
+from sim.tasks.drawer import add_drawer_scene, drawer_subtasks, place_drawer
+from sim.tasks.dual_arm_lift import BAR_HALF, DualArmLift
+
+
+class DrawerThenSort(Task):
+    name = "DrawerThenSort"
+    max_steps = 1400
+    description = "Put the red cube in the drawer and close it, and then put the blue cube in the blue bin."
+    instructions = (
+        "put the red cube in the drawer and close it, and then put the blue cube in the blue bin",
+        "store the red cube in the drawer, shut it, then drop the blue cube into the blue bin",
+    )
+
+    def __init__(self, config: dict | None = None):
+        self.config = {"drawer_x": (-0.03, 0.03), "drawer_y": (0.17, 0.19), **(config or {})}
+
+    def add_objects(self, spec) -> None:
+        add_drawer_scene(spec)
+        add_cube(spec, "red_cube", "red")
+        add_cube(spec, "blue_cube", "blue")
+        add_color_bin(spec, "blue_bin", "blue")
+
+    def reset(self, rng, state) -> Episode:
+        place_drawer(state, rng, self.config)
+        cube_arm = self.pick(rng, ("left", "right"))
+        drawer_arm = "right" if cube_arm == "left" else "left"
+        sc, sd = (-1.0 if cube_arm == "left" else 1.0), (-1.0 if drawer_arm == "left" else 1.0)
+        self.set_free_pose(state, "red_cube", (sc * rng.uniform(0.12, 0.22), rng.uniform(-0.15, -0.07), CUBE_HALF),
+                           rng.uniform(-0.7, 0.7))
+        self.set_free_pose(state, "blue_cube", (sd * rng.uniform(0.16, 0.24), rng.uniform(-0.16, -0.1), CUBE_HALF),
+                           rng.uniform(-0.7, 0.7))
+        move_bin(state, "blue_bin", (sd * rng.uniform(0.22, 0.27), rng.uniform(0.04, 0.1)))
+        subtasks = drawer_subtasks(drawer_arm, cube_arm, "red", cube="red_cube") + [
+            Subtask("place_blue", f"put the blue cube in the blue bin with the {drawer_arm} gripper",
+                    lambda s: cube_in_bin(s, "blue_cube", "blue_bin")),
+        ]
+        return Episode(self.pick(rng, self.instructions), subtasks, {"drawer_arm": drawer_arm, "cube_arm": cube_arm})
+
+
+class SortThenLift(Task):
+    name = "SortThenLift"
+    max_steps = 1000
+    description = "Put the red cube in the red bin, and then lift the bar with both arms."
+    instructions = (
+        "put the red cube in the red bin and then lift the bar with both arms",
+        "first drop the red cube into the red bin, then raise the bar using both grippers",
+    )
+
+    def add_objects(self, spec) -> None:
+        add_cube(spec, "red_cube", "red")
+        add_color_bin(spec, "red_bin", "red")
+        add_free_box(spec, "bar", BAR_HALF, COLORS["green"], mass=0.12)
+
+    def __init__(self, config: dict | None = None):
+        self.config = dict(config or {})
+
+    def reset(self, rng, state) -> Episode:
+        arm = self.pick(rng, ("left", "right"))
+        sx = -1.0 if arm == "left" else 1.0
+        self.set_free_pose(state, "red_cube", (sx * rng.uniform(0.1, 0.2), rng.uniform(0.0, 0.08), CUBE_HALF),
+                           rng.uniform(-0.7, 0.7))
+        move_bin(state, "red_bin", (sx * rng.uniform(0.2, 0.26), rng.uniform(0.12, 0.16)))
+        self.set_free_pose(state, "bar", (rng.uniform(-0.03, 0.03), rng.uniform(-0.16, -0.1), BAR_HALF[2]),
+                           rng.uniform(-0.25, 0.25))
+        lift = DualArmLift.subtasks()
+        subtasks = [
+            Subtask("place_red", f"put the red cube in the red bin with the {arm} gripper",
+                    lambda s: cube_in_bin(s, "red_cube", "red_bin")),
+            *lift,
+        ]
+        return Episode(self.pick(rng, self.instructions), subtasks, {"arm": arm})
