@@ -107,5 +107,16 @@ def text_box_near_label(page, label: str):
     return page.locator(f"xpath=//*[normalize-space(text())='{label}']/following::input[1]")
 
 
+def maybe_screenshot(page, name: str) -> Path | None:
+    """Save ``<$ICIVLA_SCREENSHOT_DIR>/<name>.png`` when that variable is set (to look at what a test saw)."""
+    out = os.environ.get("ICIVLA_SCREENSHOT_DIR")
+    if not out:
+        return None
+    path = Path(out) / f"{name}.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(path))
+    return path
+
+
 def body_text(page) -> str:
     return page.evaluate("() => document.body.innerText")

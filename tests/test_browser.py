@@ -7,7 +7,7 @@ import re
 import pytest
 
 from browser_utils import (
-    body_text, chromium, chromium_available, click_button, image_bytes, image_src, open_viser,
+    body_text, chromium, chromium_available, click_button, image_bytes, image_src, maybe_screenshot, open_viser,
     text_box_near_label,
 )
 
@@ -62,6 +62,7 @@ def test_run_expert_updates_images_and_subtask(page, workbench):
         timeout=60_000,
     )
     assert subtask_number(page) > 1
+    maybe_screenshot(page, "run_expert")
     assert image_src(page, "Overhead camera") != before_src
     assert image_bytes(page, "Overhead camera") != before
     assert workbench.session.snapshot().step > 0

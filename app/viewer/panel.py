@@ -10,7 +10,7 @@ from backend.expert_session import ExpertSession
 from backend.snapshot import Snapshot
 
 CAMERA_LABELS = {"overhead": "Overhead camera", "wrist_left": "Left wrist camera", "wrist_right": "Right wrist camera"}
-DISPLAY_WIDTH = {"overhead": 352, "wrist_left": 256, "wrist_right": 256}  # [px] images are upscaled to
+DISPLAY_WIDTH = {"overhead": 336, "wrist_left": 192, "wrist_right": 192}  # [px] shown width per camera
 PLACEHOLDER = np.full((96, 128, 3), 40, np.uint8)
 
 
