@@ -15,9 +15,11 @@ def handover_skills(src: str, dst: str) -> list[Skill]:
     # then grasps the other half. Both hold fixed points (not "where I am now", which would drift under load).
     sign = {arm: (-1.0 if arm == "left" else 1.0) for arm in (src, dst)}
     point = {arm: HANDOVER_POINT + [sign[arm] * END_OFFSET, 0.0, 0.0] for arm in (src, dst)}
-    # Housings (camera side) face each arm's own base, so the two wrists do not meet over the block.
-    yaw = {arm: (np.pi if arm == "left" else 0.0) for arm in (src, dst)}
-    pick_src = pick_phases(src, "block", grasp_point=lambda s: block_end(s, src), period=np.pi, flip=True)
+    # The source keeps its natural yaw (gripper housing towards the middle); the destination grasps with its wrist
+    # turned by pi, housing towards its own base, so the two housings do not meet over the block.
+    natural = {"left": 0.0, "right": np.pi}
+    yaw = {src: natural[src], dst: natural[dst] + np.pi}
+    pick_src = pick_phases(src, "block", grasp_point=lambda s: block_end(s, src), period=np.pi)
     bring = carry_phase(src, "block", lambda s: point[src], name="bring", yaw=lambda s: yaw[src], tol=0.012)
 
     def hold(arm, grip):

@@ -35,7 +35,7 @@ def near_handover_point(s, body="block", tol=0.06) -> bool:
 
 class Handover(Task):
     name = "Handover"
-    max_steps = 600
+    max_steps = 700
     description = "Pick a block up with one gripper and hand it over to the other in mid-air."
 
     def __init__(self, config: dict | None = None):
