@@ -1,0 +1,111 @@
+"""Scripted experts: succeed over seeds, correct injected noise, recover from a dropped object, emit ordered subtask
+boundaries; deliberately broken experts (a stage skipped, stages out of order) fail."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim import EnvConfig, make_env
+from sim.experts import SKILLS, ScriptedExpert, Skill
+from sim.experts.base import ArmGoal, Phase
+from sim.experts.runner import NoiseConfig, run_expert
+from sim.tasks import REGISTRY
+
+
+@pytest.fixture(scope="module")
+def envs():
+    made = {}
+
+    def get(name):
+        if name not in made:
+            made[name] = make_env(name, EnvConfig(render=False))
+        return made[name]
+
+    yield get
+    for e in made.values():
+        e.close()
+
+
+@pytest.mark.parametrize("task", sorted(REGISTRY))
+def test_expert_succeeds_on_more_seeds(envs, task):
+    env = envs(task)
+    for seed in (1, 2):
+        rec = run_expert(env, seed)
+        assert rec.success, f"{task} seed {seed}: {rec.failure or 'timeout'} {rec.subtasks}"
+
+
+@pytest.mark.parametrize("task", ["SortCubes", "DrawerPlace"])
+def test_subtask_boundaries_are_ordered_and_cover_the_episode(envs, task):
+    rec = run_expert(envs(task), 3)
+    assert rec.success
+    starts = [s["start"] for s in rec.subtasks]
+    ends = [s["end"] for s in rec.subtasks]
+    assert starts[0] == 0 and ends[-1] == rec.steps
+    assert all(e == s for e, s in zip(ends[:-1], starts[1:])), "subtasks must tile the episode"
+    assert all(e - s >= 3 for s, e in zip(starts, ends)), "each subtask lasts at least its hold_steps"
+    assert [s["name"] for s in rec.subtasks] == [s.name for s in envs(task).episode.subtasks]
+
+
+def test_noise_is_corrected_and_labels_stay_clean(envs):
+    env = envs("SingleArmGrasp")
+    rec = run_expert(env, 4, NoiseConfig(joint_std=0.03))
+    assert rec.success, rec.failure
+    diff = rec.executed - rec.actions
+    assert 0.02 < np.std(diff[:, :6]) < 0.04, "executed = label + noise"
+    assert np.all(diff[:, [6, 13]] == 0), "gripper commands carry no noise at gripper_flip_prob=0"
+    # Labels are a function of the state the noise produced: a clean run of the same seed takes other actions.
+    clean = run_expert(env, 4)
+    n = min(len(clean.actions), len(rec.actions))
+    assert np.abs(clean.actions[20:n] - rec.actions[20:n]).max() > 0.01
+
+
+def test_expert_recovers_a_dropped_cube(envs):
+    env = envs("SingleArmGrasp")
+    env.reset(5)
+    expert = ScriptedExpert(env, SKILLS["SingleArmGrasp"](env.episode))
+    dropped = False
+    for _ in range(env.max_steps):
+        _, info = env.step(expert.act())
+        if info["subtask"] == "lift_cube" and not dropped and env.state.body_pos("cube")[2] > 0.05:
+            # Knock the cube out of the gripper back onto the table, 5 cm away.
+            pos = env.state.body_pos("cube")
+            env.task.set_free_pose(env.state, "cube", (pos[0], pos[1] + 0.05, 0.02))
+            dropped = True
+        if info["terminated"]:
+            break
+    assert dropped
+    assert info["success"], "the closed-loop expert should re-grasp and lift the cube"
+
+
+def test_stages_out_of_order_fail(envs):
+    env = envs("SortCubes")
+    env.reset(0)
+    good = SKILLS["SortCubes"](env.episode)
+    expert = ScriptedExpert(env, list(reversed(good)))  # places the second cube first
+    for _ in range(env.max_steps):
+        _, info = env.step(expert.act())
+        if info["terminated"]:
+            break
+    assert not info["success"]
+    assert info["failure"] and "completed before" in info["failure"]
+
+
+def test_skipped_stage_fails(envs):
+    env = envs("DualArmLift")
+    env.reset(0)
+    good = SKILLS["DualArmLift"](env.episode)
+
+    def left_only_up(s):
+        p = s.gripper_pos("left")
+        return {"left": ArmGoal(np.array([p[0], p[1], 0.16]), 0.0, 0.0, tol=0.01)}
+
+    # The right-end grasp is skipped: the left arm lifts alone.
+    broken = [good[0], Skill([Phase("lift_alone", left_only_up)]), good[2]]
+    expert = ScriptedExpert(env, broken)
+    for _ in range(env.max_steps):
+        _, info = env.step(expert.act())
+        if info["terminated"]:
+            break
+    assert not info["success"]
+    assert env.progress.index == 1, "stuck at the skipped stage"
