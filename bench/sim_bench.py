@@ -1,8 +1,9 @@
 """Simulation throughput: 50 Hz control steps/s with and without the three cameras, render-fast vs as shipped.
 
-    python bench/sim_bench.py [--steps N] [--shipped-steps M] [--sweep] [--json] [--out results/sim_bench.json]
+    python bench/sim_bench.py [--steps N] [--shipped-steps M] [--sweep] [--cores 1] [--json] [--out results/sim_bench.json]
 
-One process. Measures
+One process, pinned to one CPU by default (``--cores 0`` leaves the affinity alone; llvmpipe's render threads share
+the pinned CPUs). Measures
   (a) full control steps/s (10 physics substeps + three cameras at the default EnvConfig sizes + observation),
       render-fast scene, a fixed small sinusoid action (no expert);
   (b) physics-only control steps/s (EnvConfig(render=False));
@@ -56,7 +57,7 @@ def machine() -> dict:
         pass
     return {
         "nproc": os.cpu_count(),
-        "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "pinned_to_cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
         "cpu_model": cpu,
         "platform": platform.platform(),
         "python": platform.python_version(),
@@ -90,10 +91,12 @@ def timed_steps(env, n: int, desc: str, chunk: int = 10) -> dict:
     env.reset(seed=0)
     env.step(action_at(env, 0))  # warm up (first frame, lazy allocations)
     times = []
+    cpu0 = time.process_time()
     for t in tqdm(range(n), desc=desc, unit="step", leave=False, file=sys.stderr):
         t0 = time.perf_counter()
         env.step(action_at(env, t + 1))
         times.append(time.perf_counter() - t0)
+    cpu = time.process_time() - cpu0  # all threads of this process (llvmpipe renders on its own threads)
     chunks = [sum(times[i : i + chunk]) / len(times[i : i + chunk]) for i in range(0, len(times), chunk)]
     return {
         "steps": n,
@@ -101,6 +104,8 @@ def timed_steps(env, n: int, desc: str, chunk: int = 10) -> dict:
         "median_chunk_steps_per_s": 1.0 / statistics.median(chunks),
         "best_chunk_steps_per_s": 1.0 / min(chunks),
         "ms_per_step": 1e3 * sum(times) / n,
+        "cpu_ms_per_step": 1e3 * cpu / n,
+        "steps_per_cpu_s": n / cpu if cpu > 0 else None,
     }
 
 
@@ -202,38 +207,58 @@ def measure_model(label: str, scene: SceneConfig, camera_sizes: dict, n_full: in
         phys_env.close()
 
 
-def sweep(n: int) -> list[dict]:
-    """Candidate settings for >= 50 full steps/s with the cube still >= ~6 px across."""
+def sweep(n: int, rounds: int = 5) -> list[dict]:
+    """Candidate settings for >= 50 full steps/s with the cube still >= ~6 px across.
+
+    All candidates are built first and then measured round-robin (``rounds`` blocks of ``n // rounds`` steps each), so
+    that load from other processes on a shared machine hits them alike; the median block rate is reported.
+    """
     default = EnvConfig().camera_sizes
+    wr = {"wrist_left": (80, 60), "wrist_right": (80, 60)}
     candidates = [
         ("default", default, 1500, None),
         ("visual_faces=800", default, 800, None),
         ("visual_faces=400", default, 400, None),
-        ("wrists 80x60", {**default, "wrist_left": (80, 60), "wrist_right": (80, 60)}, 1500, None),
+        ("wrists 80x60", {**default, **wr}, 1500, None),
         ("wrists 64x48", {**default, "wrist_left": (64, 48), "wrist_right": (64, 48)}, 1500, None),
-        ("wrists 64x48, visual_faces=800", {**default, "wrist_left": (64, 48), "wrist_right": (64, 48)}, 800, None),
-        ("all 96x72", {k: (96, 72) for k in default}, 1500, None),
-        ("overhead 112x84, wrists 80x60", {"overhead": (112, 84), "wrist_left": (80, 60), "wrist_right": (80, 60)},
-         1500, None),
-        ("overhead 96x72 fovy 40, wrists 80x60", {"overhead": (96, 72), "wrist_left": (80, 60), "wrist_right": (80, 60)},
-         1500, 40.0),
+        ("all 128x96 (one GL context)", {k: (128, 96) for k in default}, 1500, None),
+        ("all 96x72 (one GL context)", {k: (96, 72) for k in default}, 1500, None),
+        ("overhead 160x120", {**default, "overhead": (160, 120)}, 1500, None),
+        ("overhead 160x120, visual_faces=800", {**default, "overhead": (160, 120)}, 800, None),
+        ("overhead 160x120, visual_faces=400", {**default, "overhead": (160, 120)}, 400, None),
+        ("overhead 128x96 fovy 42, visual_faces=800", default, 800, 42.0),
     ]
-    rows = []
-    for name, sizes, faces, fovy in tqdm(candidates, desc="sweep", unit="config", file=sys.stderr):
+    envs = []
+    for name, sizes, faces, fovy in tqdm(candidates, desc="sweep: build", unit="config", file=sys.stderr):
         scene = SceneConfig(visual_faces=faces) if fovy is None else SceneConfig(visual_faces=faces, overhead_fovy=fovy)
-        env = make_env(TASK, EnvConfig(scene=scene, camera_sizes=sizes))
-        try:
-            r = timed_steps(env, n, f"sweep {name}")
-            cov = cube_coverage(env, seeds=range(6))
-        finally:
+        envs.append(make_env(TASK, EnvConfig(scene=scene, camera_sizes=sizes)))
+    per_block = max(5, n // rounds)
+    blocks: list[list[dict]] = [[] for _ in envs]
+    try:
+        for r in tqdm(range(rounds), desc="sweep: rounds", unit="round", file=sys.stderr):
+            for i, env in enumerate(envs):
+                blocks[i].append(timed_steps(env, per_block, f"sweep {candidates[i][0]}", chunk=per_block))
+        rows = []
+        for (name, sizes, faces, _), env, bl in zip(candidates, envs, blocks):
+            cov = cube_coverage(env, seeds=range(8))
+            m = env.model
+            rows.append({
+                "name": name, "camera_sizes_wh": {k: list(v) for k, v in sizes.items()}, "visual_faces": faces,
+                "visual_triangles": int(sum(
+                    m.mesh_facenum[m.geom_dataid[g]] for g in range(m.ngeom)
+                    if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and m.geom_group[g] == 2
+                )),
+                "overhead_fovy_deg": cov["overhead_fovy_deg"],
+                "steps_per_s": statistics.median(b["steps_per_s"] for b in bl),
+                "steps_per_s_range": [min(b["steps_per_s"] for b in bl), max(b["steps_per_s"] for b in bl)],
+                "steps_per_cpu_s": statistics.median(b["steps_per_cpu_s"] for b in bl),
+                "cube_side_px_min": cov["segmentation_side_px"]["min"],
+                "cube_side_px_median": cov["segmentation_side_px"]["median"],
+                "cube_extent_px_min": min(cov["projected_extent_px"]["width_min"], cov["projected_extent_px"]["height_min"]),
+            })
+    finally:
+        for env in envs:
             env.close()
-        rows.append({
-            "name": name, "camera_sizes_wh": {k: list(v) for k, v in sizes.items()}, "visual_faces": faces,
-            "overhead_fovy_deg": cov["overhead_fovy_deg"],
-            "steps_per_s": r["steps_per_s"], "median_chunk_steps_per_s": r["median_chunk_steps_per_s"],
-            "cube_side_px_min": cov["segmentation_side_px"]["min"],
-            "cube_extent_px_min": min(cov["projected_extent_px"]["width_min"], cov["projected_extent_px"]["height_min"]),
-        })
     return rows
 
 
@@ -243,10 +268,16 @@ def main(argv=None) -> dict:
     p.add_argument("--shipped-steps", type=int, default=3, help="full steps on the shipped model (~10 s each)")
     p.add_argument("--frames", type=int, default=100, help="frames per camera for frames/s (shipped: --shipped-steps)")
     p.add_argument("--sweep", action="store_true", help="also measure candidate camera sizes / visual_faces")
+    p.add_argument("--cores", type=int, default=1,
+                   help="pin this process (and llvmpipe's render threads) to this many CPUs; 0: leave as is")
     p.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
     p.add_argument("--out", type=Path, default=ROOT / "results" / "sim_bench.json")
     args = p.parse_args(argv)
 
+    if args.cores and hasattr(os, "sched_setaffinity"):
+        cpus = sorted(os.sched_getaffinity(0))
+        # The last CPUs: the first ones tend to carry the interrupts and other work on a small machine.
+        os.sched_setaffinity(0, set(cpus[-args.cores :]))
     load_before = os.getloadavg()
     t0 = time.time()
     sizes = EnvConfig().camera_sizes
@@ -278,7 +309,7 @@ def main(argv=None) -> dict:
         },
     }
     if args.sweep:
-        result["sweep"] = sweep(max(50, args.steps // 2))
+        result["sweep"] = sweep(max(50, args.steps))
     result["load_average_1min"] = {"before": load_before[0], "after": os.getloadavg()[0]}
     result["wall_s"] = time.time() - t0
 
@@ -289,7 +320,8 @@ def main(argv=None) -> dict:
     else:
         f, s = fast, shipped
         print(f"render-fast: full {f['full']['steps_per_s']:.1f} steps/s (median chunk "
-              f"{f['full']['median_chunk_steps_per_s']:.1f}), physics-only {f['physics_only']['steps_per_s']:.0f} steps/s")
+              f"{f['full']['median_chunk_steps_per_s']:.1f}, {f['full']['steps_per_cpu_s']:.1f} per CPU-s), "
+              f"physics-only {f['physics_only']['steps_per_s']:.0f} steps/s")
         print(f"shipped:     full {s['full']['steps_per_s']:.3f} steps/s, physics-only "
               f"{s['physics_only']['steps_per_s']:.0f} steps/s")
         print("frames/s:", {k: round(v["frames_per_s"], 1) for k, v in f["cameras"].items()}, "(fast)",
@@ -300,7 +332,10 @@ def main(argv=None) -> dict:
               f"{cov['segmentation_side_px']['median']:.1f} px (min..median), projected extent >= "
               f"{cov['projected_extent_px']['width_min']:.1f} px")
         for row in result.get("sweep", []):
-            print(f"  sweep {row['name']:<40} {row['steps_per_s']:6.1f} steps/s  cube side >= {row['cube_side_px_min']:.1f} px")
+            lo, hi = row["steps_per_s_range"]
+            print(f"  sweep {row['name']:<40} {row['steps_per_s']:6.1f} steps/s [{lo:5.1f}..{hi:5.1f}] "
+                  f"({row['steps_per_cpu_s']:5.1f} per CPU-s), {row['visual_triangles']} vis tris, "
+                  f"cube side >= {row['cube_side_px_min']:.1f} px, extent >= {row['cube_extent_px_min']:.1f} px")
         print(f"load average {result['load_average_1min']}; wrote {args.out}")
     return result
 
