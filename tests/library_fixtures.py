@@ -1,0 +1,82 @@
+"""Shared helpers of the library tests: a real short expert episode, cheap copies of it, a fitted micro-demo builder."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+
+from backend.library.microdemo import MicroDemoBuilder, MicroDemoConfig
+from backend.library.schema import EpisodeData
+from backend.library.store import NORM_STATS_FILE, WORKSPACE_FILE
+from backend.library.workspace import WorkspaceBounds
+from models.text_actions import NormStats
+
+TASK = "SingleArmGrasp"
+
+
+def record_episode(seed: int = 0, partition: str = "library") -> EpisodeData:
+    """One real scripted-expert episode with images (~150 frames, ~10 s on 2 cores)."""
+    from sim import EnvConfig, make_env
+    from sim.experts.runner import run_expert
+
+    rec = run_expert(make_env(TASK, EnvConfig()), seed, record_images=True)
+    assert rec.success, rec.failure
+    return EpisodeData.from_record(rec, f"{TASK}-expert-{seed:06d}", partition)
+
+
+def variant(ep: EpisodeData, episode_id: str, partition: str | None = None, source: str | None = None,
+            frames: int | None = None) -> EpisodeData:
+    """A copy of ``ep`` under another id (optionally another partition/source, or only its first ``frames``)."""
+    out = copy.deepcopy(ep)
+    out.episode_id = episode_id
+    out.partition = partition or ep.partition
+    out.source = source or ep.source
+    if frames is not None:
+        out.actions, out.proprio, out.gripper_pos = out.actions[:frames], out.proprio[:frames], out.gripper_pos[:frames]
+        out.executed = None if out.executed is None else out.executed[:frames]
+        out.images = {k: v[:frames] for k, v in out.images.items()}
+        out.subtasks = [s for s in out.subtasks if s.start < frames]
+        if out.subtasks:
+            out.subtasks[-1].end = min(out.subtasks[-1].end, frames)
+    return out
+
+
+def fitted_stats(episodes: list[EpisodeData]) -> tuple[NormStats, WorkspaceBounds]:
+    return (NormStats.fit([e.actions for e in episodes], [e.proprio for e in episodes]),
+            WorkspaceBounds.fit([e.gripper_pos for e in episodes]))
+
+
+def builder(episodes: list[EpisodeData], stride: int = 10) -> MicroDemoBuilder:
+    stats, bounds = fitted_stats(episodes)
+    return MicroDemoBuilder(MicroDemoConfig(stride=stride), stats, bounds)
+
+
+def write_builder_files(data_dir: Path, episodes: list[EpisodeData]) -> None:
+    """What the server's default micro-demo builder reads (``store.default_to_microdemos``)."""
+    stats, bounds = fitted_stats(episodes)
+    root = Path(data_dir) / "library"
+    root.mkdir(parents=True, exist_ok=True)
+    stats.save(root / NORM_STATS_FILE)
+    bounds.save(root / WORKSPACE_FILE)
+
+
+def save_episode(ep: EpisodeData, path: Path) -> None:
+    from backend.library.episode_files import save_npz
+
+    save_npz(ep, Path(path))
+
+
+def load_episode(path: Path) -> EpisodeData:
+    from backend.library.episode_files import load_npz
+
+    return load_npz(Path(path))
+
+
+def assert_same_arrays(a: EpisodeData, b: EpisodeData) -> None:
+    for key in ("actions", "proprio", "gripper_pos"):
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+    assert a.images.keys() == b.images.keys()
+    for k in a.images:
+        np.testing.assert_array_equal(a.images[k], b.images[k])
