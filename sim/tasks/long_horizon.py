@@ -64,11 +64,12 @@ class SortThenLift(Task):
     def reset(self, rng, state) -> Episode:
         arm = self.pick(rng, ("left", "right"))
         sx = -1.0 if arm == "left" else 1.0
-        self.set_free_pose(state, "red_cube", (sx * rng.uniform(0.1, 0.2), rng.uniform(0.0, 0.08), CUBE_HALF),
+        # Cube in front, bin behind it (as in SortCubes), the bar at the front edge: open fingers clear everything.
+        self.set_free_pose(state, "red_cube", (sx * rng.uniform(0.12, 0.22), rng.uniform(-0.10, -0.04), CUBE_HALF),
                            rng.uniform(-0.7, 0.7))
-        move_bin(state, "red_bin", (sx * rng.uniform(0.2, 0.26), rng.uniform(0.12, 0.16)))
-        self.set_free_pose(state, "bar", (rng.uniform(-0.03, 0.03), rng.uniform(-0.16, -0.1), BAR_HALF[2]),
-                           rng.uniform(-0.25, 0.25))
+        move_bin(state, "red_bin", (sx * rng.uniform(0.16, 0.24), rng.uniform(0.08, 0.14)))
+        self.set_free_pose(state, "bar", (rng.uniform(-0.03, 0.03), rng.uniform(-0.22, -0.19), BAR_HALF[2]),
+                           rng.uniform(-0.08, 0.08))
         lift = DualArmLift.subtasks()
         subtasks = [
             Subtask("place_red", f"put the red cube in the red bin with the {arm} gripper",
