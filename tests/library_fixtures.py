@@ -80,3 +80,29 @@ def assert_same_arrays(a: EpisodeData, b: EpisodeData) -> None:
     assert a.images.keys() == b.images.keys()
     for k in a.images:
         np.testing.assert_array_equal(a.images[k], b.images[k])
+
+
+def cached_episode(cache_dir: Path, seed: int = 0, partition: str = "library") -> EpisodeData:
+    """``record_episode`` once per version of the simulator's code: cached as ``.npz`` under ``cache_dir``
+    (pytest's cache), keyed by a hash of ``sim/`` and the record schema."""
+    import hashlib
+
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha1()
+    for f in sorted([*(root / "sim").rglob("*.py"), root / "backend/library/schema.py"]):
+        h.update(f.read_bytes())
+    path = Path(cache_dir) / f"{TASK}-{seed}-{partition}-{h.hexdigest()[:12]}.npz"
+    if path.is_file():
+        try:
+            return load_episode(path)
+        except Exception:  # a torn or stale file: record again
+            path.unlink(missing_ok=True)
+    ep = record_episode(seed, partition)
+    save_episode(ep, path)
+    return ep
+
+
+def cache_dir(pytestconfig, tmp_path_factory) -> Path:
+    """pytest's cache folder for recorded episodes (a temporary one when the cache plugin is off)."""
+    cache = getattr(pytestconfig, "cache", None)
+    return Path(cache.mkdir("icivla_library")) if cache is not None else tmp_path_factory.mktemp("episodes")

@@ -600,7 +600,7 @@ class Library:
         if exclude_episode is not None:
             f.extra.append(f"episode_id != {sql_str(exclude_episode)}")
         q = self.snapshot().demos.search(np.asarray(vector, np.float32), vector_column_name="vector").select(
-            SUMMARY_COLUMNS).limit(k)
+            SUMMARY_COLUMNS + ["_distance"]).limit(k)
         where = f.where()
         if where:
             q = q.where(where, prefilter=True)
