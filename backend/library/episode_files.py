@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +39,11 @@ def save_npz(ep: EpisodeData, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
-        np.savez_compressed(f, meta=np.array(json.dumps(meta)), **arrays)
+        # an .npz (np.load reads it) deflated at level 1: ~4x faster to write than np.savez_compressed, ~20% larger
+        with zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as z:
+            for key, arr in {"meta": np.array(json.dumps(meta)), **arrays}.items():
+                with z.open(key + ".npy", "w", force_zip64=True) as member:
+                    np.lib.format.write_array(member, np.asarray(arr), allow_pickle=False)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)

@@ -88,7 +88,8 @@ class LibraryConfig:
     thumb_max_side: [px] longest side of the UI thumbnails.
     keep_frames: keep each added episode's frames (``<library>/frames/<id>.npz``) unless the caller points at a
         dataset that already holds them; needed to export the episode later.
-    compact_every: compact the tables (merge the one-fragment-per-add files) every this many operations; 0: never.
+    compact_every: compact the tables (merge the one-file-per-add fragments) once the micro-demo table has more
+        than this many fragments; 0: never.
     """
 
     data_dir: str | Path | None = None
@@ -344,8 +345,16 @@ class Library:
             if f.name not in kept:
                 f.unlink(missing_ok=True)
 
-    def snapshot(self) -> Snapshot:
-        """The latest committed state (cached until the next commit)."""
+    def snapshot(self, seq: int | None = None) -> Snapshot:
+        """The latest committed state (cached until the next commit), or the state right after history entry
+        ``seq`` (time travel through LanceDB versions; entries older than a compaction's clean-up may be gone)."""
+        if seq is not None:
+            rows = self._history.search().where(f"seq = {int(seq)}").limit(1).to_arrow().to_pylist()
+            if not rows:
+                raise NotFound(f"history entry {seq} not found")
+            h = rows[0]
+            return Snapshot(seq=h["seq"], demos=self._db.open_table(DEMOS, version=h["demos_version"]),
+                            episodes=self._db.open_table(EPISODES, version=h["episodes_version"]))
         head = self._head()
         with self._snap_lock:
             if self._snap is None or self._snap.seq != head["seq"]:
@@ -355,8 +364,9 @@ class Library:
                 )
             return self._snap
 
-    def _maybe_compact(self, seq: int) -> None:
-        if self.config.compact_every and seq % self.config.compact_every == 0:
+    def _maybe_compact(self) -> None:
+        n = self.config.compact_every
+        if n and self._demos.stats()["fragment_stats"]["num_fragments"] > n:
             self.compact()
 
     # ---------------------------------------------------------------- writes
@@ -394,7 +404,7 @@ class Library:
             self._episodes.add(episode_row(episode, len(demos), seq, dataset_path, fmt, episode_index))
             _pause_point("after_episode")
             self._commit(seq, "add", episode.episode_id, f"{len(demos)} micro-demos, {episode.length} frames")
-        self._maybe_compact(seq)
+        self._maybe_compact()
         return AddResult(episode.episode_id, len(demos), seq, dataset_path)
 
     def relabel(self, episode_id: str, subtasks: dict[int, dict] | None = None,
@@ -461,7 +471,7 @@ class Library:
             self._commit(head["seq"] + 1, "delete", episode_id, f"{n} micro-demos")
             if row["dataset_format"] == episode_files.NPZ and row["dataset_path"]:
                 (self.data_dir / row["dataset_path"]).unlink(missing_ok=True)
-        self._maybe_compact(head["seq"] + 1)
+        self._maybe_compact()
         return n
 
     def set_vectors(self, demo_ids: list[str], vectors: np.ndarray, note: str = "") -> int:
