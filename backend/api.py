@@ -11,6 +11,8 @@ from fastapi import FastAPI
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
+from backend.routers.library import LibraryProvider, install_error_handlers
+from backend.routers.library import create_router as create_library_router
 from backend.schemas import Health, TaskInfo, TaskList
 
 ASSETS = Path(__file__).resolve().parents[1] / "frontend_assets"
@@ -31,14 +33,20 @@ def task_infos() -> list[TaskInfo]:
     ]
 
 
-def create_app(viser_url: str | None = None) -> FastAPI:
+def create_app(viser_url: str | None = None, *, library=None, data_dir: str | Path | None = None,
+               to_microdemos=None) -> FastAPI:
     """Args:
     viser_url: where the viser UI is served (linked from the landing page and reported by /healthz).
+    library: the ``backend.library.store.Library`` served under /api/library (None: opened on first use in
+        ``data_dir``, default ``$ICIVLA_DATA_DIR`` or ./data).
+    to_microdemos: cuts episodes added through the API into micro-demos (None: ``store.default_to_microdemos``).
     """
     started = time.monotonic()
     version = package_version()
     app = FastAPI(title="ICI-VLA workbench", version=version)
     app.mount("/static", StaticFiles(directory=ASSETS), name="static")
+    install_error_handlers(app)  # 422s carry a one-line message and do not echo large payloads
+    app.include_router(create_library_router(LibraryProvider(library, data_dir), to_microdemos))
 
     @app.get("/healthz", response_model=Health)
     def healthz() -> Health:

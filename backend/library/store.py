@@ -684,9 +684,13 @@ class Library:
             episode_ids = [r["episode_id"] for r in rows]
         if not episode_ids:
             raise NotFound("no episodes to export")
-        episodes = [self.load_episode(e) for e in episode_ids]
+        for e in episode_ids:
+            row = self.get_episode(e)  # fail before writing anything
+            if not row["dataset_path"]:
+                raise NotFound(f"episode {e!r}: its frames were not kept")
         out_dir = Path(out_dir)
-        lerobot_v3.write_dataset(episodes, out_dir)
+        # a generator: one episode's frames in memory at a time; the writer renames the dataset into place at the end
+        lerobot_v3.write_dataset((self.load_episode(e) for e in episode_ids), out_dir)
         return out_dir, episode_ids
 
 

@@ -1,0 +1,352 @@
+"""Pydantic request/response models of the library API (``backend/routers/library.py``).
+
+``EpisodeIn`` mirrors ``backend.library.schema.EpisodeData`` with arrays as nested lists and camera frames as base64
+JPEG/PNG strings; it checks shapes, frame counts and subtask spans at the edge, so a malformed payload is a 422 that
+names what is wrong ("actions: expected shape (T, 14), got (5, 13)").
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import uuid
+from datetime import datetime
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
+
+from backend.library.schema import FPS, EpisodeData, SubtaskSpan
+from backend.library.store import EPISODE_ID_RE
+from backend.library.thumbnails import decode_image
+
+Partition = Literal["policy_train", "retriever_train", "library", "validation", "evaluation"]
+Source = Literal["expert", "teleop"]
+MAX_FRAMES = 20_000  # 400 s at 50 Hz
+CAMERA_RE = r"^[a-z][a-z0-9_]{0,63}$"
+
+
+def _array(value, name: str, shape: tuple) -> np.ndarray:
+    """Nested lists → float32 array of ``shape`` (None = any length), or a ValueError that says what is wrong."""
+    want = "(" + ", ".join("T" if d is None else str(d) for d in shape) + ")"
+    try:
+        arr = np.asarray(value, dtype=np.float32)
+    except ValueError:
+        raise ValueError(f"{name}: ragged nested lists, expected shape {want}") from None
+    if arr.ndim != len(shape) or any(d is not None and d != a for d, a in zip(shape, arr.shape)):
+        raise ValueError(f"{name}: expected shape {want}, got {tuple(arr.shape)}")
+    if not len(arr):
+        raise ValueError(f"{name}: no frames")
+    if len(arr) > MAX_FRAMES:
+        raise ValueError(f"{name}: {len(arr)} frames, at most {MAX_FRAMES}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name}: non-finite values")
+    return arr
+
+
+class SubtaskSpanModel(BaseModel):
+    name: str = Field(min_length=1, max_length=200)
+    instruction: str = Field(min_length=1, max_length=2000)
+    start: int = Field(ge=0, description="first frame (inclusive)")
+    end: int = Field(ge=1, description="last frame (exclusive)")
+
+
+class EpisodeIn(BaseModel):
+    """A recorded episode (e.g. teleoperated), as ``POST /api/library/episodes`` takes it."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    episode_id: str | None = Field(None, pattern=EPISODE_ID_RE.pattern,
+                                   description="unique id; None: the server assigns 'teleop-<hex>'")
+    task: str = Field(min_length=1, max_length=200, description="a registered task name")
+    source: Source = "teleop"
+    partition: Partition = "library"
+    instruction: str = Field(min_length=1, max_length=2000)
+    subtasks: list[SubtaskSpanModel] = Field(description="ordered, non-overlapping spans inside [0, T)")
+    actions: list[list[float]] = Field(description="(T, 14) operator/expert labels")
+    proprio: list[list[float]] = Field(description="(T, 14) before each action")
+    gripper_pos: list[list[list[float]]] = Field(description="(T, 2, 3) [m], robot base frame (left, right)")
+    executed: list[list[float]] | None = Field(None, description="(T, 14) what the robot was sent")
+    images: dict[str, list[str]] | None = Field(
+        None, description="camera key → T base64 JPEG/PNG frames (a 'data:image/...;base64,' prefix is allowed); "
+                          "omitted: no images (and micro-demos without images)")
+    seed: int | None = None
+    success: bool = True
+    fps: int = Field(FPS, ge=1, le=1000)
+
+    _frames: dict[str, np.ndarray] = PrivateAttr(default_factory=dict)
+
+    @field_validator("task")
+    @classmethod
+    def _registered(cls, v):
+        from sim.tasks import REGISTRY
+
+        if v not in REGISTRY:
+            raise ValueError(f"task: unknown task {v!r}; known: {sorted(REGISTRY)}")
+        return v
+
+    @field_validator("actions", "proprio", "executed")
+    @classmethod
+    def _t_by_14(cls, v, info):
+        if v is not None:
+            _array(v, info.field_name, (None, 14))
+        return v
+
+    @field_validator("gripper_pos")
+    @classmethod
+    def _t_by_2_by_3(cls, v):
+        _array(v, "gripper_pos", (None, 2, 3))
+        return v
+
+    @field_validator("images")
+    @classmethod
+    def _camera_keys(cls, v):
+        import re
+
+        for cam in v or {}:
+            if not re.match(CAMERA_RE, cam):
+                raise ValueError(f"images: camera key {cam!r} must match {CAMERA_RE}")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "EpisodeIn":
+        t = len(self.actions)
+        for name in ("proprio", "gripper_pos", "executed"):
+            v = getattr(self, name)
+            if v is not None and len(v) != t:
+                raise ValueError(f"{name}: {len(v)} frames, actions have T = {t}")
+        prev_end = 0
+        for i, s in enumerate(self.subtasks):
+            if not s.start < s.end <= t:
+                raise ValueError(f"subtasks[{i}] ({s.name!r}): span [{s.start}, {s.end}) must satisfy "
+                                 f"0 <= start < end <= T = {t}")
+            if s.start < prev_end:
+                raise ValueError(f"subtasks[{i}] ({s.name!r}): starts at {s.start}, before the previous subtask "
+                                 f"ends ({prev_end}); spans must be ordered and must not overlap")
+            prev_end = s.end
+        self._frames = {cam: self._decode(cam, frames, t) for cam, frames in (self.images or {}).items()}
+        return self
+
+    @staticmethod
+    def _decode(cam: str, frames: list[str], t: int) -> np.ndarray:
+        if len(frames) != t:
+            raise ValueError(f"images[{cam!r}]: {len(frames)} frames, actions have T = {t}")
+        out = []
+        for i, s in enumerate(frames):
+            if s.startswith("data:"):
+                s = s.partition(",")[2]
+            try:
+                data = base64.b64decode(s, validate=True)
+            except (binascii.Error, ValueError):
+                raise ValueError(f"images[{cam!r}][{i}]: not valid base64") from None
+            try:
+                img = decode_image(data)
+            except ValueError as e:
+                raise ValueError(f"images[{cam!r}][{i}]: {e}") from None
+            if out and img.shape != out[0].shape:
+                raise ValueError(f"images[{cam!r}][{i}]: size {img.shape[1]}x{img.shape[0]} differs from frame 0 "
+                                 f"({out[0].shape[1]}x{out[0].shape[0]})")
+            out.append(img)
+        return np.stack(out)
+
+    def to_episode(self) -> EpisodeData:
+        return EpisodeData(
+            episode_id=self.episode_id or f"teleop-{uuid.uuid4().hex[:12]}", task=self.task, source=self.source,
+            partition=self.partition, instruction=self.instruction,
+            subtasks=[SubtaskSpan(s.name, s.instruction, s.start, s.end) for s in self.subtasks],
+            actions=np.asarray(self.actions, np.float32), proprio=np.asarray(self.proprio, np.float32),
+            gripper_pos=np.asarray(self.gripper_pos, np.float32), images=dict(self._frames),
+            executed=None if self.executed is None else np.asarray(self.executed, np.float32), seed=self.seed,
+            success=self.success, fps=self.fps,
+        )
+
+    @classmethod
+    def from_episode(cls, ep: EpisodeData, image_format: str = "JPEG") -> "EpisodeIn":
+        """The payload a client would send for ``ep`` (tests, the teleop UI)."""
+        import io
+
+        from PIL import Image
+
+        def b64(frame: np.ndarray) -> str:
+            buf = io.BytesIO()
+            Image.fromarray(frame).save(buf, format=image_format)
+            return base64.b64encode(buf.getvalue()).decode()
+
+        return cls(
+            episode_id=ep.episode_id, task=ep.task, source=ep.source, partition=ep.partition,
+            instruction=ep.instruction, subtasks=[SubtaskSpanModel(**vars(s)) for s in ep.subtasks],
+            actions=ep.actions.tolist(), proprio=ep.proprio.tolist(), gripper_pos=ep.gripper_pos.tolist(),
+            executed=None if ep.executed is None else ep.executed.tolist(),
+            images={cam: [b64(f) for f in frames] for cam, frames in ep.images.items()}, seed=ep.seed,
+            success=ep.success, fps=ep.fps,
+        )
+
+
+class SubtaskLabel(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    index: int = Field(ge=0, description="which subtask of the episode (0-based)")
+    name: str | None = Field(None, min_length=1, max_length=200)
+    instruction: str | None = Field(None, min_length=1, max_length=2000)
+
+    @model_validator(mode="after")
+    def _something(self) -> "SubtaskLabel":
+        if self.name is None and self.instruction is None:
+            raise ValueError(f"subtasks: entry for index {self.index} changes neither name nor instruction")
+        return self
+
+
+class RelabelRequest(BaseModel):
+    """``PATCH /api/library/episodes/{id}``: new subtask names/instructions and/or a new global instruction."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    subtasks: list[SubtaskLabel] = Field(default_factory=list)
+    instruction: str | None = Field(None, min_length=1, max_length=2000)
+
+    @model_validator(mode="after")
+    def _something(self) -> "RelabelRequest":
+        if not self.subtasks and self.instruction is None:
+            raise ValueError("nothing to relabel: give 'subtasks' and/or 'instruction'")
+        idx = [s.index for s in self.subtasks]
+        if len(set(idx)) != len(idx):
+            raise ValueError(f"subtasks: an index appears twice ({idx})")
+        return self
+
+
+class ExportRequest(BaseModel):
+    """``POST /api/library/export``: which episodes (default all, or by partition/task, or by id) and a name."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str | None = Field(None, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$",
+                             description="directory under <data dir>/exports; None: 'library-<UTC time>'")
+    partition: Partition | None = None
+    task: str | None = None
+    episode_ids: list[str] | None = Field(None, min_length=1, max_length=100_000)
+
+
+# --- responses -------------------------------------------------------------------------------------------------------
+
+
+class DemoSummary(BaseModel):
+    demo_id: str = Field(description="'<episode_id>/<subtask_index>/<start>'")
+    episode_id: str
+    task: str
+    partition: str
+    source: str
+    global_instruction: str
+    subtask_name: str
+    subtask_instruction: str
+    subtask_index: int
+    start: int = Field(description="first frame of the window in the source episode")
+    horizon: int = Field(description="k: actions and waypoints in the chunk")
+    phase: float = Field(description="position of the window in its subtask, 0..1")
+    action_text: str
+    dataset_path: str | None = Field(description="where the source episode's frames live, relative to the data dir")
+    episode_index: int | None = Field(description="the episode's index in that dataset (LeRobot v3)")
+    has_vector: bool = Field(description="whether the retriever's embedding is set")
+
+
+class DemoPage(BaseModel):
+    items: list[DemoSummary]
+    total: int = Field(description="items matching the filters")
+    offset: int
+    limit: int
+
+
+class DemoDetail(DemoSummary):
+    proprio: list[float] = Field(description="(14,)")
+    actions: list[list[float]] = Field(description="(k, 14)")
+    waypoints: list[list[list[float]]] = Field(description="(k, 2, 3), normalised to [0, 1]")
+    thumbnails: dict[str, str] = Field(description="camera → base64 JPEG thumbnail")
+    image_urls: dict[str, str] = Field(description="camera → URL of the thumbnail (add ?full=true for the image)")
+    images: dict[str, str] | None = Field(None, description="camera → base64 JPEG at the window start (?images=true)")
+
+
+class SubtaskSpanOut(BaseModel):
+    name: str
+    instruction: str
+    start: int
+    end: int
+
+
+class EpisodeInfo(BaseModel):
+    episode_id: str
+    task: str
+    source: str
+    partition: str
+    instruction: str
+    subtasks: list[SubtaskSpanOut]
+    length: int = Field(description="frames")
+    n_demos: int
+    success: bool
+    seed: int | None
+    fps: int
+    created_at: datetime
+    dataset_path: str | None
+    dataset_format: str | None = Field(description="'npz' (kept by the library), 'lerobot_v3', or None")
+    episode_index: int | None
+
+
+class EpisodePage(BaseModel):
+    items: list[EpisodeInfo]
+    total: int
+    offset: int
+    limit: int
+
+
+class AddEpisodeResponse(BaseModel):
+    episode_id: str
+    n_demos: int
+    version: int = Field(description="history entry (commit) of the add")
+    dataset_path: str | None
+
+
+class DeleteResponse(BaseModel):
+    episode_id: str
+    n_demos: int = Field(description="micro-demos deleted")
+    version: int
+
+
+class ExportResponse(BaseModel):
+    path: str = Field(description="the LeRobot v3 dataset written")
+    n_episodes: int
+    episode_ids: list[str]
+
+
+class CountRow(BaseModel):
+    count: int
+    partition: str | None = None
+    task: str | None = None
+    subtask_name: str | None = None
+
+
+class LibraryStats(BaseModel):
+    n_demos: int
+    n_episodes: int
+    n_vectors: int
+    demos_by_partition: list[CountRow]
+    demos_by_task: list[CountRow]
+    demos_by_subtask: list[CountRow]
+    episodes_by_partition: list[CountRow]
+    episodes_by_task: list[CountRow]
+    size_bytes: int = Field(description="the library on disk (tables, all versions, kept frames)")
+    frames_bytes: int
+    version: int = Field(description="the latest history entry")
+
+
+class HistoryEntry(BaseModel):
+    seq: int
+    at: datetime
+    op: str = Field(description="create | add | relabel | delete | set_vectors | compact | recover")
+    episode_id: str | None
+    note: str
+    demos_version: int = Field(description="LanceDB version of the micro-demo table after the operation")
+    episodes_version: int
+    n_demos: int
+    n_episodes: int
+
+
+class HistoryList(BaseModel):
+    entries: list[HistoryEntry] = Field(description="newest first")

@@ -1,0 +1,218 @@
+"""Library API: browse, add, relabel, delete and export micro-demonstrations and their episodes.
+
+    GET    /api/library/items?task=&subtask=&partition=&source=&episode_id=&offset=&limit=   → DemoPage (no images)
+    GET    /api/library/items/{demo_id}?images=false             → DemoDetail (base64 thumbnails, arrays)
+    GET    /api/library/items/{demo_id}/images/{camera}?full=false → image/jpeg (thumbnail, or the full image)
+    GET    /api/library/episodes?task=&partition=&source=&offset=&limit=                     → EpisodePage
+    GET    /api/library/episodes/{episode_id}                    → EpisodeInfo
+    POST   /api/library/episodes        EpisodeIn               → 201 AddEpisodeResponse (atomic: all demos or none)
+    PATCH  /api/library/episodes/{episode_id}   RelabelRequest   → EpisodeInfo
+    DELETE /api/library/episodes/{episode_id}                    → DeleteResponse
+    POST   /api/library/export          ExportRequest           → ExportResponse (a LeRobot v3 dataset)
+    GET    /api/library/stats                                    → LibraryStats
+    GET    /api/library/history?limit=                           → HistoryList (the commit log, newest first)
+
+Errors: 404 unknown ids, 409 an episode id that exists (or an export name in use), 422 malformed payloads (with a
+``message`` naming what is wrong), 503 when micro-demos cannot be cut (no training statistics in the library yet).
+Demo ids contain slashes (``<episode>/<subtask>/<start>``); they may be sent as they are or percent-encoded.
+"""
+
+from __future__ import annotations
+
+import base64
+import threading
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+from fastapi import APIRouter, FastAPI, HTTPException, Query, Request, Response
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+
+from backend.library.schema import EpisodeData, MicroDemo
+from backend.library.store import (
+    BuilderUnavailable, DuplicateEpisode, InvalidEpisode, Library, LibraryConfig, NotFound,
+)
+from backend.library_models import (
+    AddEpisodeResponse, DeleteResponse, DemoDetail, DemoPage, DemoSummary, EpisodeIn, EpisodeInfo, EpisodePage,
+    ExportRequest, ExportResponse, HistoryEntry, HistoryList, LibraryStats, Partition, RelabelRequest, Source,
+)
+
+PREFIX = "/api/library"
+MAX_LIMIT = 500
+
+
+class LibraryProvider:
+    """Opens the library on first use (so an app that never touches it creates nothing on disk).
+
+    Args:
+        library: an open ``Library`` to serve; None: open ``Library(LibraryConfig(data_dir=data_dir))`` lazily.
+        data_dir: None: ``$ICIVLA_DATA_DIR`` or ./data.
+    """
+
+    def __init__(self, library: Library | None = None, data_dir: str | Path | None = None):
+        self._library, self._data_dir = library, data_dir
+        self._lock = threading.Lock()
+
+    def __call__(self) -> Library:
+        with self._lock:
+            if self._library is None:
+                self._library = Library(LibraryConfig(data_dir=self._data_dir))
+            return self._library
+
+
+def _b64(data: bytes) -> str:
+    return base64.b64encode(data).decode("ascii")
+
+
+def _episode_info(row: dict) -> EpisodeInfo:
+    return EpisodeInfo(**{k: v for k, v in row.items() if k in EpisodeInfo.model_fields})
+
+
+def _validation_message(errors) -> str:
+    parts = []
+    for e in errors:
+        msg = str(e.get("msg", "")).removeprefix("Value error, ")
+        loc = [str(x) for x in e.get("loc", ()) if x != "body"]
+        if loc and not msg.startswith(loc[-1]):
+            msg = f"{'.'.join(loc)}: {msg}"
+        parts.append(msg)
+    return "; ".join(parts)
+
+
+async def validation_error_handler(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """FastAPI's 422 body plus a one-line ``message``; offending inputs longer than 200 characters are elided (a
+    payload of camera frames is not echoed back)."""
+    errors = []
+    for e in exc.errors():
+        e = {k: v for k, v in e.items() if k != "ctx" or all(isinstance(x, (str, int, float)) for x in v.values())}
+        if "input" in e and len(repr(e["input"])) > 200:
+            e["input"] = "<elided>"
+        errors.append(e)
+    return JSONResponse(status_code=422, content={"detail": errors, "message": _validation_message(errors)})
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(RequestValidationError, validation_error_handler)
+
+
+def create_router(get_library: Callable[[], Library],
+                  to_microdemos: Callable[[EpisodeData], list[MicroDemo]] | None = None) -> APIRouter:
+    """Args:
+    get_library: returns the ``Library`` to serve (e.g. a ``LibraryProvider``).
+    to_microdemos: cuts an added episode into micro-demos; None: ``store.default_to_microdemos`` (the
+        ``MicroDemoBuilder`` with the training split's statistics from the library's data directory).
+    """
+    router = APIRouter(prefix=PREFIX, tags=["library"])
+
+    def not_found(e: Exception) -> HTTPException:
+        return HTTPException(status_code=404, detail=str(e))
+
+    @router.get("/items", response_model=DemoPage)
+    def items(task: str | None = None, subtask: str | None = None, partition: Partition | None = None,
+              source: Source | None = None, episode_id: str | None = None,
+              offset: int = Query(0, ge=0, le=10_000_000), limit: int = Query(50, ge=1, le=MAX_LIMIT)) -> DemoPage:
+        rows, total = get_library().list_demos(task=task, subtask=subtask, partition=partition, source=source,
+                                               episode_id=episode_id, offset=offset, limit=limit)
+        return DemoPage(items=[DemoSummary(**r) for r in rows], total=total, offset=offset, limit=limit)
+
+    @router.get("/items/{demo_id:path}/images/{camera}", response_class=Response,
+                responses={200: {"content": {"image/jpeg": {}}}})
+    def item_image(demo_id: str, camera: str, full: bool = False) -> Response:
+        try:
+            data = get_library().image(demo_id, camera, full=full)
+        except NotFound as e:
+            raise not_found(e) from e
+        return Response(content=data, media_type="image/jpeg", headers={"Cache-Control": "max-age=60"})
+
+    @router.get("/items/{demo_id:path}", response_model=DemoDetail)
+    def item(demo_id: str, images: bool = False) -> DemoDetail:
+        try:
+            d = get_library().get_demo(demo_id, images=images)
+        except NotFound as e:
+            raise not_found(e) from e
+        return DemoDetail(
+            **{k: v for k, v in d.items() if k in DemoSummary.model_fields},
+            proprio=d["proprio"].tolist(), actions=d["actions"].tolist(), waypoints=d["waypoints"].tolist(),
+            thumbnails={cam: _b64(j) for cam, j in d["thumbnails"].items()},
+            image_urls={cam: f"{PREFIX}/items/{demo_id}/images/{cam}" for cam in d["thumbnails"]},
+            images={cam: _b64(j) for cam, j in d["images"].items()} if images else None,
+        )
+
+    @router.get("/episodes", response_model=EpisodePage)
+    def episodes(task: str | None = None, partition: Partition | None = None, source: Source | None = None,
+                 offset: int = Query(0, ge=0, le=10_000_000),
+                 limit: int = Query(50, ge=1, le=MAX_LIMIT)) -> EpisodePage:
+        rows, total = get_library().list_episodes(task=task, partition=partition, source=source, offset=offset,
+                                                  limit=limit)
+        return EpisodePage(items=[_episode_info(r) for r in rows], total=total, offset=offset, limit=limit)
+
+    @router.get("/episodes/{episode_id}", response_model=EpisodeInfo)
+    def episode(episode_id: str) -> EpisodeInfo:
+        try:
+            return _episode_info(get_library().get_episode(episode_id))
+        except NotFound as e:
+            raise not_found(e) from e
+
+    @router.post("/episodes", response_model=AddEpisodeResponse, status_code=201)
+    def add_episode(payload: EpisodeIn) -> AddEpisodeResponse:
+        ep = payload.to_episode()
+        try:
+            res = get_library().add_episode(ep, to_microdemos=to_microdemos)
+        except DuplicateEpisode as e:
+            raise HTTPException(status_code=409, detail=str(e)) from e
+        except BuilderUnavailable as e:
+            raise HTTPException(status_code=503, detail=str(e)) from e
+        except (InvalidEpisode, ValueError) as e:
+            raise HTTPException(status_code=422, detail=str(e)) from e
+        return AddEpisodeResponse(episode_id=res.episode_id, n_demos=res.n_demos, version=res.seq,
+                                  dataset_path=res.dataset_path)
+
+    @router.patch("/episodes/{episode_id}", response_model=EpisodeInfo)
+    def relabel(episode_id: str, req: RelabelRequest) -> EpisodeInfo:
+        changes = {s.index: {k: v for k, v in (("name", s.name), ("instruction", s.instruction)) if v is not None}
+                   for s in req.subtasks}
+        try:
+            row = get_library().relabel(episode_id, changes, instruction=req.instruction)
+        except NotFound as e:
+            raise not_found(e) from e
+        except InvalidEpisode as e:
+            raise HTTPException(status_code=422, detail=str(e)) from e
+        return _episode_info(row)
+
+    @router.delete("/episodes/{episode_id}", response_model=DeleteResponse)
+    def delete(episode_id: str) -> DeleteResponse:
+        lib = get_library()
+        try:
+            n = lib.delete_episode(episode_id)
+        except NotFound as e:
+            raise not_found(e) from e
+        return DeleteResponse(episode_id=episode_id, n_demos=n, version=lib.history(limit=1)[0]["seq"])
+
+    @router.post("/export", response_model=ExportResponse)
+    def export(req: ExportRequest) -> ExportResponse:
+        lib = get_library()
+        name = req.name or "library-" + datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
+        out = (lib.data_dir / "exports" / name).resolve()
+        if out.exists():
+            raise HTTPException(status_code=409, detail=f"export {name!r} exists already ({out})")
+        try:
+            path, ids = lib.export_lerobot(out, episode_ids=req.episode_ids, partition=req.partition, task=req.task)
+        except NotFound as e:
+            raise not_found(e) from e
+        except ImportError as e:  # pragma: no cover - backend/library/lerobot_v3.py is part of the package
+            raise HTTPException(status_code=501, detail=f"LeRobot v3 writer unavailable: {e}") from e
+        return ExportResponse(path=str(path), n_episodes=len(ids), episode_ids=ids)
+
+    @router.get("/stats", response_model=LibraryStats)
+    def stats() -> LibraryStats:
+        return LibraryStats(**get_library().stats())
+
+    @router.get("/history", response_model=HistoryList)
+    def history(limit: int = Query(100, ge=1, le=10_000)) -> HistoryList:
+        return HistoryList(entries=[HistoryEntry(**h) for h in get_library().history(limit=limit)])
+
+    return router
+
+
+__all__ = ["LibraryProvider", "create_router", "install_error_handlers", "validation_error_handler"]
