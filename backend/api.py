@@ -1,4 +1,4 @@
-"""FastAPI app: health, the task registry, and the landing page (``frontend_assets/``)."""
+"""FastAPI app: health, the task registry, recordings (``backend/routers/recordings.py``) and the landing page."""
 
 from __future__ import annotations
 
@@ -11,8 +11,11 @@ from fastapi import FastAPI
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
+from backend.recording import ReplayViewer
+from backend.recording import recordings_dir as default_recordings_dir
 from backend.routers.library import LibraryProvider, install_error_handlers
 from backend.routers.library import create_router as create_library_router
+from backend.routers.recordings import create_router as create_recordings_router
 from backend.schemas import Health, TaskInfo, TaskList
 
 ASSETS = Path(__file__).resolve().parents[1] / "frontend_assets"
@@ -33,10 +36,12 @@ def task_infos() -> list[TaskInfo]:
     ]
 
 
-def create_app(viser_url: str | None = None, *, library=None, data_dir: str | Path | None = None,
-               to_microdemos=None) -> FastAPI:
+def create_app(viser_url: str | None = None, recordings_dir: str | Path | None = None, replay=None, *,
+               library=None, data_dir: str | Path | None = None, to_microdemos=None) -> FastAPI:
     """Args:
     viser_url: where the viser UI is served (linked from the landing page and reported by /healthz).
+    recordings_dir: where the ``.rrd`` recordings are (None: ``backend.recording.recordings_dir()``).
+    replay: the ``ReplayViewer`` the recordings endpoints drive (None: a new one, stopped at exit).
     library: the ``backend.library.store.Library`` served under /api/library (None: opened on first use in
         ``data_dir``, default ``$ICIVLA_DATA_DIR`` or ./data).
     to_microdemos: cuts episodes added through the API into micro-demos (None: ``store.default_to_microdemos``).
@@ -45,6 +50,7 @@ def create_app(viser_url: str | None = None, *, library=None, data_dir: str | Pa
     version = package_version()
     app = FastAPI(title="ICI-VLA workbench", version=version)
     app.mount("/static", StaticFiles(directory=ASSETS), name="static")
+    app.include_router(create_recordings_router(recordings_dir or default_recordings_dir(), replay or ReplayViewer()))
     install_error_handlers(app)  # 422s carry a one-line message and do not echo large payloads
     app.include_router(create_library_router(LibraryProvider(library, data_dir), to_microdemos))
 

@@ -1,0 +1,76 @@
+"""Recordings API: list the ``.rrd`` files, replay one in the rerun web viewer (loopback), stop the replay.
+
+    GET  /api/recordings                 → RecordingList (newest first)
+    POST /api/recordings/{name}/replay   → ReplayStatus with the viewer URL (stops the replay before)
+    GET  /api/recordings/replay          → ReplayStatus
+    POST /api/recordings/replay/stop     → ReplayStatus (not running)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fastapi import APIRouter, HTTPException
+from pydantic import BaseModel, Field
+
+from backend.recording import ReplayViewer, ReplayViewerError, find_recording, list_recordings
+
+
+class Recording(BaseModel):
+    name: str = Field(description="file name, the id used by the replay endpoint")
+    size_bytes: int
+    modified: float = Field(description="modification time [s since the epoch]")
+
+
+class RecordingList(BaseModel):
+    directory: str
+    recordings: list[Recording]
+
+
+class ReplayStatus(BaseModel):
+    running: bool
+    name: str | None = Field(None, description="the recording being served")
+    url: str | None = Field(None, description="the rerun web viewer page, on 127.0.0.1")
+
+
+def replay_status(replay: ReplayViewer) -> ReplayStatus:
+    if not replay.running:
+        return ReplayStatus(running=False)
+    return ReplayStatus(running=True, name=replay.path.name if replay.path else None, url=replay.url)
+
+
+def create_router(directory: str | Path, replay: ReplayViewer) -> APIRouter:
+    """Args:
+    directory: where the recordings are (read at every request: new runs show up).
+    replay: the one viewer the app drives (its owner stops it at shutdown).
+    """
+    router = APIRouter(prefix="/api/recordings", tags=["recordings"])
+
+    @router.get("", response_model=RecordingList)
+    def recordings() -> RecordingList:
+        items = [Recording(name=r.name, size_bytes=r.size_bytes, modified=r.modified)
+                 for r in list_recordings(directory)]
+        return RecordingList(directory=str(directory), recordings=items)
+
+    @router.get("/replay", response_model=ReplayStatus)
+    def status() -> ReplayStatus:
+        return replay_status(replay)
+
+    @router.post("/replay/stop", response_model=ReplayStatus)
+    def stop() -> ReplayStatus:
+        replay.stop()
+        return replay_status(replay)
+
+    @router.post("/{name}/replay", response_model=ReplayStatus)
+    def start(name: str) -> ReplayStatus:
+        try:
+            path = find_recording(directory, name)
+        except FileNotFoundError as e:
+            raise HTTPException(status_code=404, detail=str(e)) from e
+        try:
+            replay.start(path)
+        except ReplayViewerError as e:
+            raise HTTPException(status_code=503, detail=str(e)) from e
+        return replay_status(replay)
+
+    return router
