@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from app.commands import data as data_cmd
 from app.commands import serve as serve_cmd
 from app.commands import sim as sim_cmd
 
@@ -14,6 +15,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="icivla", description=__doc__)
     groups = parser.add_subparsers(dest="group", required=True)
     sim_cmd.register(groups)
+    data_cmd.register(groups)
     serve_cmd.register(groups)
     return parser
 

@@ -1,0 +1,212 @@
+"""`data generate`: a real (small) expert generation checked for partition leakage, noise and layout, plus fast
+scheduler checks with a fake recorder (failed seeds, growth, atomicity) and the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from backend.library.generate import MANIFEST, GenerateConfig, RecordJob, generate, read_manifest
+from backend.library.lerobot_v3 import encode_episode, is_dataset, iter_episodes, list_episodes, read_episode
+from backend.library.partitions import SEED_RANGES, partition_of
+from backend.library.schema import PARTITIONS, EpisodeData, SubtaskSpan
+
+SMALL_CAMS = {"overhead": (64, 48), "wrist_left": (48, 36), "wrist_right": (48, 36)}  # (width, height) [px]
+
+
+# --- one real generation, shared by the module --------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def gen(tmp_path_factory):
+    """SingleArmGrasp (~150 steps), one episode in policy_train (noisy) and one in evaluation (clean): one per worker.
+    All five partitions are exercised by the fake-recorder tests below."""
+    cfg = GenerateConfig(name="test", tasks=("SingleArmGrasp",), camera_sizes=SMALL_CAMS,
+                         episodes={"policy_train": 1, "evaluation": 1})
+    out = tmp_path_factory.mktemp("gen") / "episodes"
+    manifest = generate(cfg, out, workers=2)
+    return out, manifest
+
+
+def _episodes(out, manifest):
+    return {p: list(iter_episodes(out / v["dataset"], images=False)) for p, v in manifest["partitions"].items()
+            if v["dataset"]}
+
+
+def test_manifest_lists_ranges_ids_counts_and_config(gen):
+    out, manifest = gen
+    on_disk = read_manifest(out)
+    assert on_disk["partitions"] == manifest["partitions"] and on_disk["config"]["name"] == "test"
+    assert set(manifest["partitions"]) == set(PARTITIONS)
+    for p, v in manifest["partitions"].items():
+        assert v["seed_range"] == [SEED_RANGES[p].start, SEED_RANGES[p].stop]
+        if p in ("policy_train", "evaluation"):
+            assert v["counts"] == {"SingleArmGrasp": 1} and v["dataset"] == p and is_dataset(out / p)
+            assert [r["episode_id"] for r in list_episodes(out / p)] == v["episode_ids"]
+        else:
+            assert v["dataset"] is None and not (out / p).exists()
+    fig = manifest["figures"]
+    assert fig["episodes_kept"] == 2 and fig["bytes_per_episode"]["videos"] > 0 and fig["episodes_per_min"] > 0
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".")], "staging left behind"
+    assert not (out / ".shards").exists()
+
+
+def test_no_evaluation_seed_or_action_reaches_other_partitions(gen):
+    out, manifest = gen
+    eps = _episodes(out, manifest)
+    seeds = {p: {e.seed for e in es} for p, es in eps.items()}
+    for p, s in seeds.items():
+        assert all(partition_of(x) == p for x in s)  # seed ranges decide, nothing else
+        assert all(e.partition == p for e in eps[p])
+    parts = list(seeds)
+    for i, a in enumerate(parts):
+        for b in parts[i + 1:]:
+            assert not seeds[a] & seeds[b], (a, b)
+    # No action row (let alone a whole array) of an evaluation episode appears in any other partition.
+    eval_rows = {r.tobytes() for e in eps["evaluation"] for r in e.actions}
+    for p, es in eps.items():
+        if p == "evaluation":
+            continue
+        for e in es:
+            assert not any(np.array_equal(e.actions, ev.actions) for ev in eps["evaluation"])
+            assert not eval_rows & {r.tobytes() for r in e.actions}, f"{p} shares action rows with evaluation"
+
+
+def test_training_runs_noisy_and_evaluation_clean(gen):
+    out, manifest = gen
+    eps = _episodes(out, manifest)
+    (train,), (ev,) = eps["policy_train"], eps["evaluation"]
+    assert manifest["partitions"]["policy_train"]["noisy_seeds"] == {"SingleArmGrasp": [train.seed]}
+    noise = train.executed - train.actions
+    assert 0.01 < noise[:, :6].std() < 0.03 and np.all(noise[:, 6] == 0)  # 0.02 rad on arm joints, grippers clean
+    assert np.array_equal(ev.executed, ev.actions)
+    assert manifest["partitions"]["evaluation"]["noisy_seeds"] == {"SingleArmGrasp": []}
+
+
+def test_generated_episode_reads_back_with_images_and_subtasks(gen):
+    out, _ = gen
+    ep = read_episode(out / "evaluation", 0)
+    assert ep.success and ep.task == "SingleArmGrasp" and ep.source == "expert"
+    assert {k: v.shape[1:] for k, v in ep.images.items()} == {c: (h, w, 3) for c, (w, h) in SMALL_CAMS.items()}
+    assert [s.name for s in ep.subtasks] == ["reach_cube", "grasp_cube", "lift_cube"]
+    assert ep.subtasks[0].start == 0 and ep.subtasks[-1].end == ep.length
+
+
+def test_cli_export_rewrites_a_partition(gen, tmp_path, capsys):
+    out, _ = gen
+    assert main(["data", "export", "--src", str(out), "--partition", "policy_train", "--out", str(tmp_path / "x"),
+                 "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["episodes"] == 1
+    a, b = read_episode(out / "policy_train", 0), read_episode(tmp_path / "x", 0)
+    assert np.array_equal(a.actions, b.actions) and a.episode_id == b.episode_id
+    assert np.abs(a.images["overhead"].astype(int) - b.images["overhead"]).mean() < 3  # re-encoded once more
+
+
+# --- the scheduler, with a fake recorder (no simulation) -----------------------------------------------------------
+
+
+def fake_record(job: RecordJob) -> dict:
+    """Fails every third seed of a range (its first included); a success is a 6-frame episode whose actions encode
+    the seed."""
+    if (job.seed - SEED_RANGES[job.partition].start) % 3 == 0:
+        return {"job": job, "success": False, "failure": "fake failure", "steps": 6, "encoded": None}
+    t = 6
+    ep = EpisodeData(
+        episode_id=f"{job.task}-expert-{job.seed:06d}", task=job.task, source="expert", partition=job.partition,
+        instruction=f"do {job.task}", subtasks=[SubtaskSpan("all", "do it all", 0, t)],
+        actions=np.full((t, 14), job.seed, np.float32), proprio=np.zeros((t, 14), np.float32),
+        gripper_pos=np.zeros((t, 2, 3), np.float32), images={"overhead": np.zeros((t, 16, 16, 3), np.uint8)},
+        executed=np.full((t, 14), job.seed + job.joint_std, np.float32), seed=job.seed)
+    return {"job": job, "success": True, "failure": None, "steps": t,
+            "encoded": encode_episode(ep, job.shard_dir, job.video)}
+
+
+def _fake_config(n: int, **kw) -> GenerateConfig:
+    return GenerateConfig(name="fake", tasks=("SingleArmGrasp", "DualArmLift"), episodes={p: n for p in PARTITIONS},
+                          **kw)
+
+
+def test_failed_seeds_are_replaced_by_the_next_seeds_of_the_range(tmp_path):
+    m = generate(_fake_config(2), tmp_path / "g", workers=1, record=fake_record)
+    for p, v in m["partitions"].items():
+        start = SEED_RANGES[p].start  # fails
+        assert v["seeds"] == {"SingleArmGrasp": [start + 1, start + 2], "DualArmLift": [start + 1, start + 2]}
+        assert v["failed_seeds"]["SingleArmGrasp"] == {str(start): "fake failure"}
+        eps = list(iter_episodes(tmp_path / "g" / p, images=False))
+        assert [e.seed for e in eps] == [start + 1, start + 2] * 2  # sorted by (task, seed)
+        assert all(e.actions[0, 0] == e.seed for e in eps)
+
+
+def test_all_five_partitions_are_disjoint_in_seeds_and_actions(tmp_path):
+    m = generate(_fake_config(2), tmp_path / "g", workers=1, record=fake_record)
+    eps = _episodes(tmp_path / "g", m)
+    assert set(eps) == set(PARTITIONS)
+    seen: dict[int, str] = {}
+    for p, es in eps.items():
+        for e in es:
+            assert partition_of(e.seed) == p == e.partition and seen.setdefault(e.seed, p) == p
+    eval_rows = {r.tobytes() for e in eps["evaluation"] for r in e.actions}
+    assert all(not eval_rows & {r.tobytes() for r in e.actions} for p, es in eps.items() if p != "evaluation"
+               for e in es)
+
+
+def test_more_episodes_later_keep_every_seed_in_its_partition(tmp_path):
+    small = generate(_fake_config(2), tmp_path / "small", workers=1, record=fake_record)
+    big = generate(_fake_config(5), tmp_path / "big", workers=2, record=fake_record)
+    for p in PARTITIONS:
+        for task in ("SingleArmGrasp", "DualArmLift"):
+            a, b = small["partitions"][p]["seeds"][task], big["partitions"][p]["seeds"][task]
+            assert b[: len(a)] == a and len(b) == 5 and all(partition_of(s) == p for s in b)
+
+
+def _always_fail(job: RecordJob) -> dict:
+    return {"job": job, "success": False, "failure": "fake failure", "steps": 6, "encoded": None}
+
+
+def test_shortfall_when_an_expert_keeps_failing(tmp_path):
+    m = generate(_fake_config(1, max_tries_per_episode=1.0), tmp_path / "g", workers=1, record=_always_fail)
+    assert m["partitions"]["library"]["failed_seeds"]["DualArmLift"] == {
+        str(s): "fake failure" for s in range(200_000, 200_003)}  # 1 episode x 1 try + 2 spare seeds
+    assert all(v["shortfall"] == {"SingleArmGrasp": 1, "DualArmLift": 1} for v in m["partitions"].values())
+    assert all(v["dataset"] is None for v in m["partitions"].values())
+    assert (tmp_path / "g" / MANIFEST).is_file()
+
+
+def _boom(job: RecordJob) -> dict:
+    if job.partition == "validation":
+        raise RuntimeError("killed mid-run")
+    return fake_record(job)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_failed_generation_leaves_nothing(tmp_path, workers):
+    with pytest.raises(RuntimeError, match="killed mid-run"):
+        generate(_fake_config(1), tmp_path / "g", workers=workers, record=_boom)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_existing_output_needs_overwrite(tmp_path):
+    generate(_fake_config(1), tmp_path / "g", workers=1, record=fake_record)
+    with pytest.raises(FileExistsError):
+        generate(_fake_config(1), tmp_path / "g", workers=1, record=fake_record)
+    with pytest.raises(RuntimeError):  # a failed overwrite keeps the old data
+        generate(_fake_config(1), tmp_path / "g", workers=1, overwrite=True, record=_boom)
+    assert read_manifest(tmp_path / "g")["config"]["name"] == "fake"
+    generate(_fake_config(2), tmp_path / "g", workers=1, overwrite=True, record=fake_record)
+    assert read_manifest(tmp_path / "g")["partitions"]["library"]["counts"]["DualArmLift"] == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g"]
+
+
+def test_named_configs():
+    tiny, full = GenerateConfig.named("tiny"), GenerateConfig.named("full")
+    assert tiny.tasks and all(n == 1 for n in tiny.episodes.values()) and set(tiny.episodes) == set(PARTITIONS)
+    assert sum(full.episodes.values()) == 300 and full.tasks == ()
+    assert GenerateConfig.named("bench").episodes == {"policy_train": 1, "evaluation": 1}
+    with pytest.raises(ValueError):
+        GenerateConfig.named("huge")
+    with pytest.raises(ValueError, match="unknown tasks"):
+        GenerateConfig(tasks=("NoSuchTask",)).task_list()
