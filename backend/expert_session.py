@@ -7,6 +7,7 @@
     session.stop_expert(); session.stop()
 
 All MuJoCo and rendering work happens on the one worker thread (an EGL context is bound to the thread using it).
+Every expert run is recorded to ``<recordings_dir>/<time>_expert_<task>_seed<seed>.rrd`` (``backend.recording``).
 """
 
 from __future__ import annotations
@@ -17,7 +18,10 @@ import queue
 import threading
 import time
 from concurrent.futures import Future
+from pathlib import Path
 
+from backend.recording import RunRecorder
+from backend.recording import recordings_dir as default_recordings_dir
 from backend.snapshot import Snapshot
 
 log = logging.getLogger(__name__)
@@ -28,11 +32,17 @@ class ExpertSession:
     """Args:
     env_config: a ``sim.EnvConfig`` (None: the default).
     speed: control steps run at ``speed`` × real time at most (None: as fast as the machine allows).
+    recordings_dir: where each run's ``.rrd`` goes (None: ``$ICIVLA_DATA_DIR/recordings`` or ``./data/recordings``).
+    record: write a recording of every expert run.
     """
 
-    def __init__(self, env_config=None, speed: float | None = 1.0):
+    def __init__(self, env_config=None, speed: float | None = 1.0, recordings_dir: str | Path | None = None,
+                 record: bool = True):
         self.env_config = env_config
         self.speed = speed
+        self.recordings_dir = Path(recordings_dir) if recordings_dir else default_recordings_dir()
+        self.record = record
+        self._obs = None  # the observation after the last reset (step 0 of a recording)
         self._cmds: queue.Queue = queue.Queue()
         self._lock = threading.Lock()
         self._snap = Snapshot()
@@ -137,7 +147,7 @@ class ExpertSession:
                 self._env = None
             self._env = make_env(task, self.env_config)
             self._model_id += 1
-        obs = self._env.reset(seed=seed)
+        obs = self._obs = self._env.reset(seed=seed)
         self._episode_id += 1
         env = self._env
         self._publish(
@@ -156,20 +166,50 @@ class ExpertSession:
         period = None if not self.speed else 1.0 / (CONTROL_HZ * self.speed)
         t0 = time.perf_counter()
         info = env.info()
-        for _ in range(env.max_steps - env.step_count):
-            if not self._current(epoch):
-                self._publish(status="stopped")
-                return
-            obs, info = env.step(expert.act())
-            elapsed = time.perf_counter() - t0
-            self._publish(steps_per_s=env.step_count / max(elapsed, 1e-6), **self._state(obs, info))
-            if info["terminated"]:
-                break
-            if period is not None:
-                lag = env.step_count * period - (time.perf_counter() - t0)
-                if lag > 0:
-                    time.sleep(lag)
+        rec = self._open_recorder(env, info)
+        try:
+            for _ in range(env.max_steps - env.step_count):
+                if not self._current(epoch):
+                    self._close_recorder(rec, "stopped")
+                    self._publish(status="stopped")
+                    return
+                obs, info = env.step(expert.act())
+                if rec is not None:
+                    rec.log_env_step(obs, info, env.last_action)
+                elapsed = time.perf_counter() - t0
+                self._publish(steps_per_s=env.step_count / max(elapsed, 1e-6), **self._state(obs, info))
+                if info["terminated"]:
+                    break
+                if period is not None:
+                    lag = env.step_count * period - (time.perf_counter() - t0)
+                    if lag > 0:
+                        time.sleep(lag)
+        except Exception as e:
+            self._close_recorder(rec, f"error: {type(e).__name__}: {e}")
+            raise
+        self._close_recorder(rec, "success" if info["success"] else f"failed: {info['failure'] or 'time limit'}")
         self._publish(status="done")
+
+    def _open_recorder(self, env, info: dict) -> RunRecorder | None:
+        """A recorder for this run with step 0 (the state after reset) logged; None when off or on failure."""
+        if not self.record:
+            return None
+        try:
+            rec = RunRecorder.create(self.recordings_dir, "expert", env.task.name, self._snap.seed)
+            rec.log_episode(env.instruction, [s.instruction for s in env.episode.subtasks], task=env.task.name,
+                            seed=self._snap.seed, source="scripted expert")
+            rec.log_env_step(self._obs, info, env.last_action)
+            return rec
+        except Exception:  # a recording problem must not stop the run
+            log.exception("expert session: could not start a recording in %s", self.recordings_dir)
+            return None
+
+    def _close_recorder(self, rec: RunRecorder | None, outcome: str) -> None:
+        if rec is not None and not rec.closed:
+            try:
+                rec.close(outcome)
+            except Exception:
+                log.exception("expert session: could not finish the recording %s", rec.path)
 
     def _state(self, obs, info: dict) -> dict:
         d = self._env.data
