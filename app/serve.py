@@ -18,6 +18,7 @@ import uvicorn
 
 from backend.api import create_app
 from backend.expert_session import ExpertSession
+from backend.recording import ReplayViewer
 
 
 class Workbench:
@@ -26,17 +27,19 @@ class Workbench:
     api_port / viser_port: 0 picks a free port.
     task / seed: what is loaded at start (None: the first registered task).
     env_config: a ``sim.EnvConfig`` for the session's env; speed: × real time (None: unpaced).
+    recordings_dir: where expert runs are recorded (None: ``$ICIVLA_DATA_DIR/recordings`` or ``./data/recordings``).
     """
 
     def __init__(self, host: str = "127.0.0.1", api_port: int = 0, viser_port: int = 0, task: str | None = None,
-                 seed: int = 0, env_config=None, speed: float | None = 1.0):
+                 seed: int = 0, env_config=None, speed: float | None = 1.0, recordings_dir=None):
         from sim import list_tasks
 
         self.host, self._api_port, self._viser_port = host, api_port, viser_port
         self.tasks = list_tasks()
         self.task = task or self.tasks[0]
         self.seed = seed
-        self.session = ExpertSession(env_config, speed=speed)
+        self.session = ExpertSession(env_config, speed=speed, recordings_dir=recordings_dir)
+        self.replay = ReplayViewer()  # the rerun web viewer for recordings, on 127.0.0.1 (always loopback)
         self.viewer = None
         self._uvicorn: uvicorn.Server | None = None
         self._api_thread: threading.Thread | None = None
@@ -55,8 +58,10 @@ class Workbench:
 
         self.session.start()
         loading = self.session.load(self.task, self.seed)
-        self.viewer = Viewer(self.session, self.tasks, self.task, self.seed, host=self.host, port=self._viser_port)
-        self._start_api(create_app(viser_url=self.viewer.url))
+        self.viewer = Viewer(self.session, self.tasks, self.task, self.seed, host=self.host, port=self._viser_port,
+                             replay=self.replay)
+        self._start_api(create_app(viser_url=self.viewer.url, recordings_dir=self.session.recordings_dir,
+                                   replay=self.replay))
         loading.result(timeout=load_timeout)
         self.viewer.refresh()
         self.viewer.start()
@@ -79,7 +84,7 @@ class Workbench:
             raise RuntimeError(f"the API server did not start on {self.host}:{self._api_port}")
 
     def stop(self) -> None:
-        """Stop the API server, the viewer and the session (each only if started)."""
+        """Stop the API server, the viewer, the rerun replay and the session (each only if started)."""
         if self._uvicorn is not None:
             self._uvicorn.should_exit = True
             self._api_thread.join(10.0)
@@ -89,6 +94,7 @@ class Workbench:
         if self.viewer is not None:
             self.viewer.stop()
             self.viewer = None
+        self.replay.close()
         self.session.stop()
 
     def __enter__(self) -> "Workbench":

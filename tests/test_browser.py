@@ -1,4 +1,5 @@
-"""The viser UI in a real headless Chromium: it loads, shows the task selector, and "Run expert" runs the expert."""
+"""The viser UI in a real headless Chromium: it loads, shows the task selector, "Run expert" runs the expert, and the
+finished run shows up under "Recordings" with a "Replay in rerun" link to 127.0.0.1."""
 
 from __future__ import annotations
 
@@ -20,10 +21,10 @@ SUBTASK = re.compile(r"Subtask (\d+)/(\d+)")
 
 
 @pytest.fixture(scope="module")
-def workbench():
+def workbench(tmp_path_factory):
     from app.serve import Workbench
 
-    wb = Workbench(api_port=0, viser_port=0).start()
+    wb = Workbench(api_port=0, viser_port=0, recordings_dir=tmp_path_factory.mktemp("recordings")).start()
     try:
         yield wb
     finally:
@@ -76,3 +77,22 @@ def test_stop_halts_the_run(page, workbench):
     step = workbench.session.snapshot().step
     page.wait_for_timeout(500)
     assert workbench.session.snapshot().step == step
+
+
+def test_finished_run_is_listed_and_replays_in_rerun(page, workbench):
+    from backend.recording import list_recordings
+
+    click_button(page, "Run expert")
+    page.wait_for_function("() => document.body.innerText.includes('Status: done')", timeout=60_000)
+    newest = list_recordings(workbench.session.recordings_dir)[0].name
+    assert "_expert_" in newest
+    box = text_box_near_label(page, "Recording")
+    page.wait_for_function("([el, name]) => el.value === name", arg=[box.element_handle(), newest], timeout=10_000)
+    click_button(page, "Replay in rerun")
+    link = page.get_by_role("link", name="open the rerun viewer")
+    link.wait_for(state="visible", timeout=30_000)
+    maybe_screenshot(page, "replay_link")
+    href = link.get_attribute("href")
+    assert href == workbench.replay.url and href.startswith("http://127.0.0.1:")
+    assert workbench.replay.running, workbench.replay._log_tail()
+    assert workbench.replay.path.name == newest

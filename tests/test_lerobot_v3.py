@@ -273,3 +273,40 @@ def test_mismatched_cameras_and_empty_datasets_are_rejected(tmp_path, episodes):
     (tmp_path / "x").mkdir()
     with pytest.raises(FileExistsError):
         DatasetWriter(tmp_path)
+
+
+def test_a_killed_writer_leaves_no_dataset_and_its_leftovers_are_cleared(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "ds"
+    code = f"""
+import sys, time
+sys.path.insert(0, {os.path.dirname(__file__)!r})
+from test_lerobot_v3 import make_episode
+from backend.library.lerobot_v3 import write_dataset
+def slow():
+    for i in range(100):
+        yield make_episode(i, 20)
+        print("episode", i, flush=True)
+        time.sleep(0.2)
+write_dataset(slow(), {str(out)!r})
+"""
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                            cwd=os.path.dirname(os.path.dirname(__file__)))
+    try:
+        assert proc.stdout.readline().startswith("episode 0")  # it is writing
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not out.exists(), "a killed writer must not leave a dataset at out_dir"
+    leftovers = [p for p in tmp_path.iterdir() if p.name.startswith(".ds.partial-")]
+    assert leftovers, "the killed writer's hidden staging dir is expected here"
+    write_dataset([make_episode(0, 10)], out)  # the next writer clears dead writers' leftovers
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]

@@ -8,6 +8,7 @@ import threading
 import viser
 
 from app.viewer.panel import ControlPanel
+from app.viewer.recordings_panel import RecordingsPanel
 from app.viewer.scene import MjSceneView
 from backend.expert_session import ExpertSession
 
@@ -20,10 +21,12 @@ class Viewer:
     tasks / task / seed: the task choices and the initial selection.
     host / port: where viser serves (port 0: a free port).
     pose_hz / panel_hz: how often body poses and the panel (status text, camera images) are refreshed.
+    replay: a ``backend.recording.ReplayViewer``: adds the "Recordings" folder for ``session.recordings_dir``.
     """
 
     def __init__(self, session: ExpertSession, tasks: list[str], task: str, seed: int = 0,
-                 host: str = "127.0.0.1", port: int = 0, pose_hz: float = 20.0, panel_hz: float = 5.0):
+                 host: str = "127.0.0.1", port: int = 0, pose_hz: float = 20.0, panel_hz: float = 5.0,
+                 replay=None):
         self.session = session
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
@@ -36,6 +39,7 @@ class Viewer:
         cam = self.server.initial_camera
         cam.position, cam.look_at, cam.up = (0.0, -1.05, 0.75), (0.0, 0.0, 0.1), (0.0, 0.0, 1.0)
         self.panel = ControlPanel(self.server, session, tasks, task, seed)
+        self.recordings = RecordingsPanel(self.server, session.recordings_dir, replay) if replay is not None else None
         self.scene: MjSceneView | None = None
         self._model_id = self._episode_id = self._frame = -1
         self._pose_period = 1.0 / pose_hz
@@ -87,3 +91,5 @@ class Viewer:
                 self._frame = s.frame
         if panel:
             self.panel.refresh(s)
+            if self.recordings is not None:
+                self.recordings.refresh()

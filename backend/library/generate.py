@@ -25,14 +25,21 @@ import math
 import os
 import shutil
 import time
-import uuid
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable
 
-from backend.library.lerobot_v3 import DatasetWriter, EncodedEpisode, dataset_bytes, encode_episode, move_into_place
+from backend.library.lerobot_v3 import (
+    DatasetWriter,
+    EncodedEpisode,
+    dataset_bytes,
+    encode_episode,
+    move_into_place,
+    partial_dir,
+    remove_stale_partials,
+)
 from backend.library.lerobot_video import VideoConfig
 from backend.library.partitions import SEED_RANGES, check_disjoint, is_noisy, partition_seeds
 from backend.library.schema import PARTITIONS, EpisodeData
@@ -219,10 +226,12 @@ def generate(config: GenerateConfig, out_dir: str | Path, workers: int = 2, over
         raise FileExistsError(f"{out} exists; pass overwrite=True to replace it")
     tasks = config.task_list()
     out.parent.mkdir(parents=True, exist_ok=True)
-    staging = out.parent / f".{out.name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    remove_stale_partials(out)
+    staging = partial_dir(out)
     shards = staging / ".shards"
     shards.mkdir(parents=True)
     t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
     try:
         slots = [_Slot(t, p, n, math.ceil(n * config.max_tries_per_episode) + 2)
                  for t in tasks for p in PARTITIONS if (n := config.episodes.get(p, 0)) > 0]
@@ -246,6 +255,9 @@ def generate(config: GenerateConfig, out_dir: str | Path, workers: int = 2, over
             "bytes_per_episode": {"data": data_b // max(kept, 1), "videos": video_b // max(kept, 1),
                                   "data_plus_videos": (data_b + video_b) // max(kept, 1)},
             "bytes_per_frame_data_plus_videos": round((data_b + video_b) / max(steps, 1), 1),
+            # other processes on the machine slow recording down; the 1-min load average says how busy it was
+            "load_avg_1m": {"start": round(load0, 2), "end": round(os.getloadavg()[0], 2),
+                            "cpus": os.cpu_count()},
         }
         (staging / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
         move_into_place(staging, out, overwrite)

@@ -229,13 +229,16 @@ class DatasetWriter:
                  data_files_size_in_mb: float = DATA_FILE_MB, video_files_size_in_mb: float = VIDEO_FILE_MB,
                  chunks_size: int = CHUNKS_SIZE):
         self.out_dir = Path(out_dir)
-        if self.out_dir.exists() and not overwrite and (atomic or any(self.out_dir.iterdir())):
+        if atomic and self.out_dir.exists() and not overwrite:
             raise FileExistsError(f"{self.out_dir} exists; pass overwrite=True to replace it")
+        if not atomic and self.out_dir.exists() and any(self.out_dir.iterdir()):
+            raise FileExistsError(f"{self.out_dir} is not empty (a non-atomic writer needs a new directory)")
         self.fps, self.video, self.overwrite, self.atomic = fps, video, overwrite, atomic
         self.robot_type = robot_type
         self.data_mb, self.video_mb, self.chunks_size = data_files_size_in_mb, video_files_size_in_mb, chunks_size
-        self.root = (self.out_dir.parent / f".{self.out_dir.name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-                     if atomic else self.out_dir)
+        if atomic:
+            remove_stale_partials(self.out_dir)
+        self.root = partial_dir(self.out_dir) if atomic else self.out_dir
         self.root.mkdir(parents=True, exist_ok=not atomic)
         self._work = self.root / ".work"
         self._cameras: dict[str, tuple[int, int, int]] | None = None  # camera → (H, W, 3), from the first episode
@@ -455,6 +458,25 @@ class DatasetWriter:
         (self.root / INFO_PATH).write_text(json.dumps(info, indent=4))
 
 
+def partial_dir(dst: Path) -> Path:
+    """A hidden sibling of ``dst`` to build it in: ``.<name>.partial-<pid>-<random>``."""
+    return dst.parent / f".{dst.name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
+def remove_stale_partials(dst: Path) -> None:
+    """Remove what killed writers of ``dst`` left behind (partial dirs whose process no longer runs)."""
+    if not dst.parent.is_dir():
+        return
+    for p in dst.parent.glob(f".{dst.name}.partial-*"):
+        try:
+            pid = int(p.name.rsplit(".partial-", 1)[1].split("-")[0])
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            shutil.rmtree(p, ignore_errors=True)
+        except (ValueError, IndexError, PermissionError):
+            continue
+
+
 def move_into_place(src: Path, dst: Path, overwrite: bool) -> None:
     """Rename a finished directory to ``dst``; an existing ``dst`` (overwrite) is moved aside first, then removed."""
     old = None
@@ -493,11 +515,11 @@ def _episodes_table(dataset_dir: Path, with_stats: bool = False) -> pa.Table:
     paths = sorted((dataset_dir / EPISODES_DIR).glob("chunk-*/file-*.parquet"))
     if not paths:
         raise FileNotFoundError(f"{dataset_dir} holds no {EPISODES_DIR}/*/*.parquet: not a LeRobot v3 dataset")
-    tables = [pq.read_table(p) for p in paths]
-    table = pa.concat_tables(tables, promote_options="default") if len(tables) > 1 else tables[0]
-    if not with_stats:
-        table = table.select([c for c in table.column_names if not c.startswith("stats/")])
-    return table
+    tables = []
+    for p in paths:
+        names = pq.read_schema(p).names
+        tables.append(pq.read_table(p, columns=[c for c in names if with_stats or not c.startswith("stats/")]))
+    return pa.concat_tables(tables, promote_options="default") if len(tables) > 1 else tables[0]
 
 
 def list_episodes(dataset_dir: str | Path) -> list[dict]:
@@ -587,5 +609,5 @@ __all__ = [
     "ACTION", "CODEBASE_VERSION", "DATA_PATH", "DatasetWriter", "EXECUTED_ACTION", "EncodedEpisode", "INFO_PATH",
     "OBS_GRIPPER_POS", "OBS_STATE", "SUBTASK_INDEX", "VIDEO_PATH", "VideoConfig", "aggregate_stats", "camera_of",
     "dataset_bytes", "encode_episode", "feature_stats", "image_key", "image_stats", "is_dataset", "iter_episodes",
-    "list_episodes", "move_into_place", "read_episode", "read_info", "read_tasks", "write_dataset",
+    "list_episodes", "move_into_place", "partial_dir", "read_episode", "read_info", "read_tasks", "remove_stale_partials", "write_dataset",
 ]
