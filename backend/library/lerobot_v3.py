@@ -10,8 +10,9 @@
       videos/observation.images.<cam>/chunk-000/file-000.mp4   one stream per camera, episodes back to back
 
 Frame columns: ``observation.state`` (14 float32), ``observation.gripper_pos`` (6: left xyz, right xyz [m], robot
-base frame), ``action`` (14, expert labels), ``executed_action`` (14, what the robot was sent; = action when an episode has none), ``subtask_index``
-(-1 outside every subtask), ``timestamp`` [s], ``frame_index``, ``episode_index``, ``index``, ``task_index``.
+base frame), ``action`` (14, expert labels), ``executed_action`` (14, what the robot was sent; = action when an
+episode has none), ``subtask_index`` (-1 outside every subtask), ``timestamp`` [s], ``frame_index``,
+``episode_index``, ``index``, ``task_index``.
 
 Episode extras beyond LeRobot's own columns: ``episode_id``, ``task_family``, ``partition``, ``source``, ``seed``,
 ``success``, and ``subtask_names`` / ``subtask_instructions`` / ``subtask_start_frames`` / ``subtask_end_frames``
@@ -330,7 +331,8 @@ class DatasetWriter:
             ACTION: np.asarray(ep.actions, np.float32).reshape(t, -1),
         }
         # An episode without separate executed actions (teleop) sent its labels to the robot.
-        cols[EXECUTED_ACTION] = np.asarray(ep.actions if ep.executed is None else ep.executed, np.float32).reshape(t, -1)
+        executed = ep.actions if ep.executed is None else ep.executed
+        cols[EXECUTED_ACTION] = np.asarray(executed, np.float32).reshape(t, -1)
         frame = np.arange(t, dtype=np.int64)
         cols.update({
             SUBTASK_INDEX: sub_idx,
@@ -609,5 +611,6 @@ __all__ = [
     "ACTION", "CODEBASE_VERSION", "DATA_PATH", "DatasetWriter", "EXECUTED_ACTION", "EncodedEpisode", "INFO_PATH",
     "OBS_GRIPPER_POS", "OBS_STATE", "SUBTASK_INDEX", "VIDEO_PATH", "VideoConfig", "aggregate_stats", "camera_of",
     "dataset_bytes", "encode_episode", "feature_stats", "image_key", "image_stats", "is_dataset", "iter_episodes",
-    "list_episodes", "move_into_place", "partial_dir", "read_episode", "read_info", "read_tasks", "remove_stale_partials", "write_dataset",
+    "list_episodes", "move_into_place", "partial_dir", "read_episode", "read_info", "read_tasks",
+    "remove_stale_partials", "write_dataset",
 ]
