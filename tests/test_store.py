@@ -339,3 +339,8 @@ def test_compaction_keeps_data_and_order(tmp_path, episode, build):
     rows = lib.list_demos(limit=1000)[0]
     assert [r["episode_id"] for r in rows] == sorted(r["episode_id"] for r in rows)
     assert lib.counts()[1] == 3
+    e = variant(episode, "c-3", frames=40)  # the commit log still appends after its own compaction
+    lib.add_episode(e, build(e))
+    assert [h["op"] for h in lib.history(limit=2)] == ["add", "compact"]
+    assert sorted(h["seq"] for h in lib.history()) == list(range(6))
+    assert lib.counts()[1] == 4 and lib.list_demos(episode_id="c-3")[1] == len(build(e))

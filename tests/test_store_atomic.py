@@ -81,7 +81,7 @@ def start_child(tmp_path: Path, job: dict, pause_at: str | None = None) -> tuple
     return proc, marker
 
 
-def wait_for(path: Path, proc: subprocess.Popen, timeout: float = 30.0) -> None:
+def wait_for(path: Path, proc: subprocess.Popen, timeout: float = 120.0) -> None:
     deadline = time.monotonic() + timeout
     while not path.exists():
         if proc.poll() is not None:

@@ -96,7 +96,7 @@ class LibraryConfig:
     vector_dim: int = 256
     thumb_max_side: int = THUMB_MAX_SIDE
     keep_frames: bool = True
-    compact_every: int = 64
+    compact_every: int = 32  # ~0.5 s for 6k micro-demos; a listing over 57 fragments took ~3x one over 1
 
     def __post_init__(self):
         self.data_dir = Path(self.data_dir) if self.data_dir is not None else default_data_dir()
