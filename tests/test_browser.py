@@ -82,10 +82,17 @@ def test_stop_halts_the_run(page, workbench):
 def test_finished_run_is_listed_and_replays_in_rerun(page, workbench):
     from backend.recording import list_recordings
 
+    directory = workbench.session.recordings_dir
+    before = {r.name for r in list_recordings(directory)}
     click_button(page, "Run expert")
-    page.wait_for_function("() => document.body.innerText.includes('Status: done')", timeout=60_000)
-    newest = list_recordings(workbench.session.recordings_dir)[0].name
-    assert "_expert_" in newest
+    for _ in range(300):  # the file appears (renamed into place) when the run ends
+        new = [r.name for r in list_recordings(directory) if r.name not in before]
+        if new:
+            break
+        page.wait_for_timeout(200)
+    assert new and "_expert_" in new[0], "no recording of the run appeared within 60 s"
+    newest = new[0]
+    page.wait_for_function("() => document.body.innerText.includes('Status: done')", timeout=30_000)
     box = text_box_near_label(page, "Recording")
     page.wait_for_function("([el, name]) => el.value === name", arg=[box.element_handle(), newest], timeout=10_000)
     click_button(page, "Replay in rerun")
