@@ -12,8 +12,8 @@ from sim import list_tasks
 
 
 @pytest.fixture(scope="module")
-def session():
-    s = ExpertSession(speed=None).start()
+def session(tmp_path_factory):
+    s = ExpertSession(speed=None, recordings_dir=tmp_path_factory.mktemp("recordings")).start()
     yield s
     s.stop()
     assert not s.running
