@@ -1,4 +1,4 @@
-"""The workbench process: FastAPI (uvicorn, in a thread) + the viser UI + one ExpertSession.
+"""The workbench process: FastAPI (uvicorn, in a thread) + the viser UI + one ExpertSession + one TeleopSession.
 
     wb = Workbench(api_port=0, viser_port=0).start()   # 0: a free port
     print(wb.api_url, wb.viser_url)
@@ -19,6 +19,7 @@ import uvicorn
 from backend.api import create_app
 from backend.expert_session import ExpertSession
 from backend.recording import ReplayViewer
+from backend.teleop_session import TeleopSession
 
 
 class Workbench:
@@ -26,19 +27,24 @@ class Workbench:
     host: the interface both servers bind (loopback by default).
     api_port / viser_port: 0 picks a free port.
     task / seed: what is loaded at start (None: the first registered task).
-    env_config: a ``sim.EnvConfig`` for the session's env; speed: × real time (None: unpaced).
+    env_config: a ``sim.EnvConfig`` for the sessions' envs; speed: × real time (None: unpaced).
+    data_dir: the library's data dir for teleop Save (None: ``$ICIVLA_DATA_DIR`` or ``./data``).
     recordings_dir: where expert runs are recorded (None: ``$ICIVLA_DATA_DIR/recordings`` or ``./data/recordings``).
     """
 
     def __init__(self, host: str = "127.0.0.1", api_port: int = 0, viser_port: int = 0, task: str | None = None,
-                 seed: int = 0, env_config=None, speed: float | None = 1.0, recordings_dir=None):
+                 seed: int = 0, env_config=None, speed: float | None = 1.0, recordings_dir=None, data_dir=None):
         from sim import list_tasks
 
         self.host, self._api_port, self._viser_port = host, api_port, viser_port
         self.tasks = list_tasks()
         self.task = task or self.tasks[0]
         self.seed = seed
+        self.data_dir = data_dir
         self.session = ExpertSession(env_config, speed=speed, recordings_dir=recordings_dir)
+        # Teleop drives its own env on its own thread; its recordings go next to the expert runs.
+        self.teleop = TeleopSession(env_config, speed=speed, recordings_dir=self.session.recordings_dir,
+                                    data_dir=data_dir)
         self.replay = ReplayViewer()  # the rerun web viewer for recordings, on 127.0.0.1 (always loopback)
         self.viewer = None
         self._uvicorn: uvicorn.Server | None = None
@@ -57,11 +63,12 @@ class Workbench:
         from app.viewer import Viewer
 
         self.session.start()
+        self.teleop.start()
         loading = self.session.load(self.task, self.seed)
         self.viewer = Viewer(self.session, self.tasks, self.task, self.seed, host=self.host, port=self._viser_port,
-                             replay=self.replay)
-        self._start_api(create_app(viser_url=self.viewer.url, recordings_dir=self.session.recordings_dir,
-                                   replay=self.replay))
+                             replay=self.replay, teleop=self.teleop)
+        self._start_api(create_app(viser_url=self.viewer.url, data_dir=self.data_dir,
+                                   recordings_dir=self.session.recordings_dir, replay=self.replay))
         loading.result(timeout=load_timeout)
         self.viewer.refresh()
         self.viewer.start()
@@ -96,6 +103,7 @@ class Workbench:
             self.viewer = None
         self.replay.close()
         self.session.stop()
+        self.teleop.stop()
 
     def __enter__(self) -> "Workbench":
         return self.start()

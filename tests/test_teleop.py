@@ -224,3 +224,19 @@ def test_session_discard_and_too_short(session, library_dir):
     assert not session.snapshot().recording and not session.snapshot().pending
     with pytest.raises(ValueError, match="finite"):
         session.set_target("left", [np.inf, 0.0, 0.0])
+
+
+def test_panel_text_shows_clamp_recording_and_proposal():
+    from app.viewer.teleop_panel import proposal_markdown, teleop_markdown
+    from backend.library.schema import SubtaskSpan
+    from backend.teleop_session import ArmView, TeleopSnapshot
+
+    arm = lambda clamped, d: ArmView(np.zeros(3), np.eye(3), np.zeros(3), np.eye(3), 0.0, clamped, d)  # noqa: E731
+    s = TeleopSnapshot(engaged=True, recording=True, frames=12, ticks_per_s=48.0, library_demos=7,
+                       arms={"left": arm(True, 0.123), "right": arm(False, 0.0004)})
+    text = teleop_markdown(s)
+    assert "recording 12 frames" in text and "library: 7 micro-demos" in text
+    assert "Left: **IK clamped**, 12.3 cm from target" in text and "Right: tracking (0 mm)" in text
+    spans = (SubtaskSpan("reach_cube", "move above the cube", 0, 40), SubtaskSpan("grasp_cube", "grasp it", 40, 90))
+    table = proposal_markdown(TeleopSnapshot(proposal=spans, frames=90))
+    assert "| 1 | reach_cube | 0..39 |" in table and "| 2 | grasp_cube | 40..89 |" in table

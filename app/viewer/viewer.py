@@ -10,6 +10,7 @@ import viser
 from app.viewer.panel import ControlPanel
 from app.viewer.recordings_panel import RecordingsPanel
 from app.viewer.scene import MjSceneView
+from app.viewer.teleop_panel import TeleopPanel
 from backend.expert_session import ExpertSession
 
 log = logging.getLogger(__name__)
@@ -21,12 +22,14 @@ class Viewer:
     tasks / task / seed: the task choices and the initial selection.
     host / port: where viser serves (port 0: a free port).
     pose_hz / panel_hz: how often body poses and the panel (status text, camera images) are refreshed.
+    teleop: a ``backend.teleop_session.TeleopSession``: adds the "Teleoperate" folder; while it is engaged the
+        scene and the camera images show its env instead of ``session``'s.
     replay: a ``backend.recording.ReplayViewer``: adds the "Recordings" folder for ``session.recordings_dir``.
     """
 
     def __init__(self, session: ExpertSession, tasks: list[str], task: str, seed: int = 0,
                  host: str = "127.0.0.1", port: int = 0, pose_hz: float = 20.0, panel_hz: float = 5.0,
-                 replay=None):
+                 replay=None, teleop=None):
         self.session = session
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
@@ -39,6 +42,8 @@ class Viewer:
         cam = self.server.initial_camera
         cam.position, cam.look_at, cam.up = (0.0, -1.05, 0.75), (0.0, 0.0, 0.1), (0.0, 0.0, 1.0)
         self.panel = ControlPanel(self.server, session, tasks, task, seed)
+        self.teleop = teleop
+        self.teleop_panel = TeleopPanel(self.server, teleop, self.panel) if teleop is not None else None
         self.recordings = RecordingsPanel(self.server, session.recordings_dir, replay) if replay is not None else None
         self.scene: MjSceneView | None = None
         self._model_id = self._episode_id = self._frame = -1
@@ -76,13 +81,16 @@ class Viewer:
 
     def refresh(self, panel: bool = True) -> None:
         """Bring the scene (and, with ``panel``, the GUI) up to the session's latest snapshot."""
-        s = self.session.snapshot()
-        if s.model is not None and s.model_id != self._model_id:
+        teleop = self.teleop.snapshot() if self.teleop is not None else None
+        shown = self.teleop if teleop is not None and teleop.engaged else self.session
+        s = teleop if shown is self.teleop else self.session.snapshot()
+        key = (id(shown), s.model_id)  # two sessions, two envs: their model ids are counted apart
+        if s.model is not None and key != self._model_id:
             if self.scene is not None:
                 self.scene.remove()
             self.scene = MjSceneView(self.server, s.model)
-            self._model_id, self._episode_id, self._frame = s.model_id, -1, -1
-        if self.scene is not None and s.model_id == self._model_id:
+            self._model_id, self._episode_id, self._frame = key, -1, -1
+        if self.scene is not None and key == self._model_id:
             if s.episode_id != self._episode_id and s.geom_rgba is not None:
                 self.scene.set_colors(s.geom_rgba)
                 self._episode_id = s.episode_id
@@ -91,5 +99,7 @@ class Viewer:
                 self._frame = s.frame
         if panel:
             self.panel.refresh(s)
+            if self.teleop_panel is not None:
+                self.teleop_panel.refresh(teleop)
             if self.recordings is not None:
                 self.recordings.refresh()
