@@ -55,8 +55,10 @@ class SegmenterConfig:
         hover_radius / hover_low / hover_high: the "above" region [m] over the grasp point (``predicates.above``).
         near_radius: a carried object counts as arrived this close [m] to where the arm next rests.
         lift_height: rise [m] above the grasp height that completes a lift.
-        smooth: moving-average window [steps] of the gripper speed.
+        smooth: window [steps] of the gripper speed (central difference of positions).
         rest_speed: a speed minimum below this [m/s] is a rest.
+        min_travel: the arm must have moved this far [m] before a rest counts, and a grasp must have carried
+            its gripper this far before its release completes a place/open/close (a re-grasp does not).
     """
 
     command_threshold: float = 0.5
@@ -77,6 +79,7 @@ class SegmenterConfig:
     lift_height: float = 0.08
     smooth: int = 5
     rest_speed: float = 0.05
+    min_travel: float = 0.04
     kinds: tuple[tuple[str, str], ...] = (
         (r"^(grasp|receive|pick|grab)_", "grasp"),
         (r"^place_in_", "place_in"),
@@ -157,15 +160,15 @@ class _Signals:
 
 def _signals(ep: EpisodeData, cfg: SegmenterConfig) -> _Signals:
     cmd, opening, pos, speed, closes, opens = {}, {}, {}, {}, {}, {}
-    kernel = np.ones(cfg.smooth) / cfg.smooth
     for k, arm in enumerate(ARMS):
         c = np.asarray(ep.actions[:, GRIPPER_INDEX[arm]], np.float64)
         cmd[arm], opening[arm] = c, np.asarray(ep.proprio[:, GRIPPER_INDEX[arm]], np.float64)
         pos[arm] = np.asarray(ep.gripper_pos[:, k], np.float64)
-        v = np.linalg.norm(np.diff(pos[arm], axis=0), axis=-1) * ep.fps
-        v = np.append(v, v[-1:]) if len(v) else np.zeros(1)
-        speed[arm] = np.convolve(np.pad(v, (cfg.smooth // 2, cfg.smooth - 1 - cfg.smooth // 2), mode="edge"),
-                                 kernel, mode="valid")
+        # Central difference over the smoothing window: zero-mean jitter (noisy commands) cancels in the
+        # displacement, where averaging per-step speeds would add it up.
+        h = max(cfg.smooth // 2, 1)
+        padded = np.pad(pos[arm], ((h, h), (0, 0)), mode="edge")
+        speed[arm] = np.linalg.norm(padded[2 * h :] - padded[: -2 * h], axis=-1) * ep.fps / (2 * h)
         below = c < cfg.command_threshold
         closes[arm] = [int(t) for t in np.flatnonzero(below[1:] & ~below[:-1]) + 1]
         opens[arm] = [int(t) for t in np.flatnonzero(~below[1:] & below[:-1]) + 1]
@@ -211,11 +214,16 @@ def _rule_grasp(sig, arms, prev, cfg):
 
 
 def _open_after_grasp(sig, arms, prev, cfg):
-    """First open event (of ``arms``) after ``prev`` that follows a grasp closed before it."""
+    """First open event (of ``arms``) after ``prev`` that ends a grasp which carried the gripper ≥ ``min_travel``
+    (an open that ends a grasp that moved nothing is a re-grasp, not a release)."""
     best = None
     for arm in arms:
         for to in sig.opens[arm]:
-            if to > prev and any(tc < to for tc in sig.closes[arm]):
+            closes = [tc for tc in sig.closes[arm] if tc < to]
+            if to <= prev or not closes:
+                continue
+            p = sig.pos[arm]
+            if np.linalg.norm(p[closes[-1] : to + 1] - p[closes[-1]], axis=1).max() >= cfg.min_travel:
                 if best is None or to < best[0]:
                     best = (to, arm)
                 break
@@ -310,13 +318,13 @@ def _first_run(mask: np.ndarray, n: int) -> int | None:
 
 
 def _next_rest(sig: _Signals, arm: str, prev: int, cfg: SegmenterConfig) -> int | None:
-    """First local minimum of the smoothed speed below ``rest_speed`` after the arm has moved (speed above
-    2 × rest_speed) since ``prev``."""
-    v = sig.speed[arm]
-    moving = np.flatnonzero(v[prev:] > 2 * cfg.rest_speed)
-    if not len(moving):
+    """First local minimum of the smoothed speed below ``rest_speed`` once the arm is ``min_travel`` away from
+    where it was at ``prev``."""
+    v, p = sig.speed[arm], sig.pos[arm]
+    away = np.flatnonzero(np.linalg.norm(p[prev:] - p[prev], axis=1) >= cfg.min_travel)
+    if not len(away):
         return None
-    for t in range(prev + int(moving[0]) + 1, len(v) - 1):
+    for t in range(prev + int(away[0]), len(v) - 1):
         if v[t] < cfg.rest_speed and v[t] <= v[t - 1] and v[t] <= v[t + 1]:
             return t
     return None
