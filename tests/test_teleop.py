@@ -240,3 +240,37 @@ def test_panel_text_shows_clamp_recording_and_proposal():
     spans = (SubtaskSpan("reach_cube", "move above the cube", 0, 40), SubtaskSpan("grasp_cube", "grasp it", 40, 90))
     table = proposal_markdown(TeleopSnapshot(proposal=spans, frames=90))
     assert "| 1 | reach_cube | 0..39 |" in table and "| 2 | grasp_cube | 40..89 |" in table
+
+
+def test_panel_moves_gizmos_to_the_grippers_and_draws_clamps(session):
+    """The panel without a browser: gizmos at the grippers after a reset, a gizmo pose → the session's target,
+    an out-of-reach target → the red clamp line and "IK clamped" in the status."""
+    import time
+
+    import viser
+
+    from app.viewer.teleop_panel import TeleopPanel
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        panel = TeleopPanel(server, session)
+        s = session.snapshot()
+        panel.refresh(s)
+        assert np.allclose(panel.gizmos["left"].position, s.arms["left"].gripper_pos, atol=1e-5)
+        g = panel.gizmos["left"]
+        g.position = tuple(s.arms["left"].gripper_pos + np.array([0.0, 0.0, 1.5]))  # as a client drag would
+        panel._on_gizmo("left", g)
+        deadline = time.monotonic() + 30
+        while not session.snapshot().arms["left"].clamped:
+            assert time.monotonic() < deadline, "the far target never clamped"
+            time.sleep(0.05)
+        panel.refresh()
+        assert panel.clamp_lines["left"].visible and "Left: **IK clamped**" in panel.status.content
+        session.set_target("left", s.arms["left"].gripper_pos)
+        while session.snapshot().arms["left"].clamped:
+            assert time.monotonic() < deadline, "the clamp never released"
+            time.sleep(0.05)
+        panel.refresh()
+        assert not panel.clamp_lines["left"].visible
+    finally:
+        server.stop()

@@ -7,7 +7,8 @@ images then show the teleop env); a gizmo at each gripper site sets that arm's t
 recording" resets to the seed and records; "Stop recording" shows the segmenter's proposal as a table with one text
 box per subtask (its label, editable); "Save to library" adds the episode and its micro-demos and the library count
 below goes up. "Discard" drops the recording. Arrows of a gizmo move along the world axes; its rotation rings turn
-the gripper relative to its orientation when the gizmo was placed.
+the gripper relative to its orientation when the gizmo was placed. A target out of reach is clamped: the arm stops at
+the edge of its workspace, a red line joins the gripper to the gizmo and the status line says "IK clamped".
 """
 
 from __future__ import annotations
@@ -24,10 +25,15 @@ log = logging.getLogger(__name__)
 
 GIZMO_SCALE = 0.12  # [m] arrow length
 GIZMO_ROOT = "/teleop"
+CLAMP_COLOR = (230, 40, 40)  # the line from a clamped gripper to its out-of-reach target
 
 
 def gizmo_name(arm: str) -> str:
     return f"{GIZMO_ROOT}/{arm}_target"
+
+
+def clamp_line_name(arm: str) -> str:
+    return f"{GIZMO_ROOT}/{arm}_clamp"
 
 
 def quat_to_matrix(wxyz) -> np.ndarray:
@@ -118,6 +124,7 @@ class TeleopPanel:
         self.label_boxes: list = []
         self.save_button = None
         self.gizmos: dict[str, viser.TransformControlsHandle] = {}
+        self.clamp_lines: dict[str, viser.LineSegmentsHandle] = {}
         self._base_rot: dict[str, np.ndarray] = {}  # arm → gripper rotation when its gizmo was placed
         self._episode_id = -1
         self._proposal_id = 0
@@ -142,6 +149,8 @@ class TeleopPanel:
     def _engage(self) -> None:
         task, seed = self._task_seed()
         if task:
+            if self.main is not None:
+                self.main.session.stop_expert()  # one simulation at a time on a small machine
             self._call(self.session.engage, task, seed)
 
     def _reengage(self) -> None:
@@ -199,7 +208,23 @@ class TeleopPanel:
 
     def _hide_gizmos(self) -> None:
         for g in self.gizmos.values():
-            g.visible = False
+            _set(g, "visible", False)
+
+    def _show_clamps(self, s: TeleopSnapshot) -> None:
+        """A red line from each clamped gripper to its out-of-reach target; hidden while the arm tracks."""
+        for arm in ARMS:
+            a = s.arms.get(arm) if s.engaged else None
+            line = self.clamp_lines.get(arm)
+            if a is not None and a.clamped:
+                pts = np.stack([a.gripper_pos, a.target_pos])[None].astype(np.float32)  # (1, 2, 3)
+                if line is None:
+                    self.clamp_lines[arm] = self.server.scene.add_line_segments(
+                        clamp_line_name(arm), pts, CLAMP_COLOR, thickness=3.0, thickness_units="screen")
+                else:
+                    line.points = pts
+                    _set(line, "visible", True)
+            elif line is not None:
+                _set(line, "visible", False)
 
     # --- proposal ----------------------------------------------------------------------------------------------
     def _show_proposal(self, s: TeleopSnapshot) -> None:
@@ -228,6 +253,7 @@ class TeleopPanel:
         elif not s.engaged and self.gizmos:
             self._hide_gizmos()
             self._episode_id = -1
+        self._show_clamps(s)
         if s.proposal and s.proposal_id != self._proposal_id:
             self._show_proposal(s)
             self._proposal_id = s.proposal_id
