@@ -16,6 +16,7 @@ from backend.recording import recordings_dir as default_recordings_dir
 from backend.routers.library import LibraryProvider, install_error_handlers
 from backend.routers.library import create_router as create_library_router
 from backend.routers.recordings import create_router as create_recordings_router
+from backend.routers.teleop import create_router as create_teleop_router
 from backend.schemas import Health, TaskInfo, TaskList
 
 ASSETS = Path(__file__).resolve().parents[1] / "frontend_assets"
@@ -37,7 +38,7 @@ def task_infos() -> list[TaskInfo]:
 
 
 def create_app(viser_url: str | None = None, recordings_dir: str | Path | None = None, replay=None, *,
-               library=None, data_dir: str | Path | None = None, to_microdemos=None) -> FastAPI:
+               library=None, data_dir: str | Path | None = None, to_microdemos=None, teleop=None) -> FastAPI:
     """Args:
     viser_url: where the viser UI is served (linked from the landing page and reported by /healthz).
     recordings_dir: where the ``.rrd`` recordings are (None: ``backend.recording.recordings_dir()``).
@@ -45,6 +46,7 @@ def create_app(viser_url: str | None = None, recordings_dir: str | Path | None =
     library: the ``backend.library.store.Library`` served under /api/library (None: opened on first use in
         ``data_dir``, default ``$ICIVLA_DATA_DIR`` or ./data).
     to_microdemos: cuts episodes added through the API into micro-demos (None: ``store.default_to_microdemos``).
+    teleop: a ``backend.teleop_session.TeleopSession`` served under /api/teleop (None: no teleop endpoints).
     """
     started = time.monotonic()
     version = package_version()
@@ -53,6 +55,8 @@ def create_app(viser_url: str | None = None, recordings_dir: str | Path | None =
     app.include_router(create_recordings_router(recordings_dir or default_recordings_dir(), replay or ReplayViewer()))
     install_error_handlers(app)  # 422s carry a one-line message and do not echo large payloads
     app.include_router(create_library_router(LibraryProvider(library, data_dir), to_microdemos))
+    if teleop is not None:
+        app.include_router(create_teleop_router(teleop))
 
     @app.get("/healthz", response_model=Health)
     def healthz() -> Health:

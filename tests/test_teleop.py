@@ -274,3 +274,34 @@ def test_panel_moves_gizmos_to_the_grippers_and_draws_clamps(session):
         assert not panel.clamp_lines["left"].visible
     finally:
         server.stop()
+
+
+def test_api_drives_the_session(session, library_dir):
+    from fastapi.testclient import TestClient
+
+    from backend.api import create_app
+
+    app = create_app(data_dir=library_dir, recordings_dir=library_dir / "recordings", teleop=session)
+    with TestClient(app) as client:
+        st = client.get("/api/teleop").json()
+        assert st["engaged"] and not st["recording"] and set(st["arms"]) == {"left", "right"}
+        assert client.post("/api/teleop/target", json={"arm": "left", "position": [0, 0]}).status_code == 422
+        assert client.post("/api/teleop/target", json={"arm": "up", "position": [0, 0, 0.2]}).status_code == 422
+        assert client.post("/api/teleop/engage", json={"task": "NoSuchTask"}).status_code == 404
+        assert client.post("/api/teleop/recording/save").status_code == 409
+        before = client.get("/api/library/stats").json()["n_demos"]
+        assert client.post("/api/teleop/recording/start").json()["recording"]
+        pos = np.asarray(client.get("/api/teleop").json()["arms"]["left"]["gripper"]) + [0.03, 0.0, -0.05]
+        assert client.post("/api/teleop/target", json={"arm": "left", "position": pos.tolist(),
+                                                       "wxyz": [1, 0, 0, 0]}).status_code == 204
+        assert client.post("/api/teleop/gripper", json={"arm": "left", "opening": 0.0}).status_code == 204
+        wait_frames(session, 20)
+        st = client.post("/api/teleop/recording/stop").json()
+        assert not st["recording"] and st["proposal"] and st["proposal"][-1]["end"] == st["frames"]
+        assert st["arms"]["left"]["grip"] == 0.0
+        saved = client.post("/api/teleop/recording/save", json={"labels": ["via the API"]}).json()
+        assert saved["n_demos"] > 0
+        assert client.get("/api/library/stats").json()["n_demos"] == before + saved["n_demos"]
+        ep = client.get(f"/api/library/episodes/{saved['episode_id']}").json()
+        assert ep["source"] == "teleop" and ep["subtasks"][0]["instruction"] == "via the API"
+        assert client.post("/api/teleop/recording/discard").status_code == 409  # nothing left to discard
