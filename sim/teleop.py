@@ -1,4 +1,4 @@
-"""Teleoperation by Cartesian targets: per-arm gripper-site goals → bounded reference steps → mink IK → 14-dim action.
+"""Teleoperation by Cartesian targets: per-arm gripper-site goals → bounded reference steps → IK → 14-dim action.
 
     ctl = TeleopController(env.model)
     ctl.reset(env.state)                                  # targets := where the grippers are now
