@@ -59,7 +59,7 @@ class ArmView:
     gripper_rot: np.ndarray
     grip: float  # command 0 (closed) .. 1 (open)
     clamped: bool
-    distance: float  # [m] left to the target
+    distance: float  # [m] from the measured gripper to the target
 
 
 @dataclass(frozen=True)
@@ -510,8 +510,9 @@ class TeleopSession:
         for arm in ARMS:
             st = ctl.status[arm]
             tp, tr = ctl.targets[arm]
-            arms[arm] = ArmView(tp.copy(), tr.copy(), env.state.gripper_pos(arm), env.state.gripper_mat(arm),
-                                ctl.grip[arm], st.clamped, st.distance)
+            gp = env.state.gripper_pos(arm)
+            arms[arm] = ArmView(tp.copy(), tr.copy(), gp, env.state.gripper_mat(arm), ctl.grip[arm], st.clamped,
+                                float(np.linalg.norm(gp - tp)))
         return {
             "step": info["step"], "subtask_index": info["subtask_index"], "success": bool(info["success"]),
             "failure": info["failure"], "images": dict(self._obs.images), "body_pos": d.xpos.copy(),

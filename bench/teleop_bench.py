@@ -58,7 +58,7 @@ def stats(times: list[float]) -> dict:
 
 def bench_full(env, ctl, home, n: int) -> dict:
     parts = {"ik": [], "physics": [], "render": []}
-    ticks, clamped = [], 0
+    ticks, clamped, track = [], 0, []
     env.config.render = False  # env.step then skips rendering; the three cameras are rendered (and timed) below
     try:
         for t in tqdm(range(n), desc="full tick (IK + physics + 3 cameras)", leave=False, disable=None):
@@ -75,11 +75,16 @@ def bench_full(env, ctl, home, n: int) -> dict:
             parts["render"].append(t3 - t2)
             ticks.append(t3 - t0)
             clamped += any(ctl.status[a].clamped for a in ARMS)
+            track.append([np.linalg.norm(env.state.gripper_pos(a) - ctl.targets[a][0]) for a in ARMS])
     finally:
         env.config.render = True
     out = stats(ticks)
     out["breakdown_ms"] = {k: float(np.mean(v) * 1e3) for k, v in parts.items()}
     out["ticks_with_a_clamped_arm"] = clamped
+    track = np.asarray(track)  # (n, 2) measured gripper → moving target [m]: servo lag + the bounded reference
+    out["tracking_error_m"] = {
+        a: {"median": float(np.median(track[:, i])), "p95": float(np.percentile(track[:, i], 95))}
+        for i, a in enumerate(ARMS)}
     return out
 
 
@@ -116,7 +121,6 @@ def main(argv=None) -> dict:
         env.step(ctl.step(env.state))
     full = bench_full(env, ctl, home, args.ticks)
     ik = bench_ik_only(env, ctl, home, args.ticks)
-    track = {a: float(np.linalg.norm(env.state.gripper_pos(a) - ctl.targets[a][0])) for a in ARMS}
     env.close()
 
     result = {
@@ -124,7 +128,6 @@ def main(argv=None) -> dict:
         "control_hz": CONTROL_HZ, "target_hz": TARGET_HZ,
         "full_tick": full, "ik_only": ik,
         "full_tick_meets_target": full["hz"] >= TARGET_HZ,
-        "final_tracking_error_m": track,
         "pinned_to_cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
         "loadavg_before": list(load_before), "loadavg_after": list(os.getloadavg()),
         "MUJOCO_GL": os.environ.get("MUJOCO_GL"),

@@ -25,7 +25,7 @@ import mink
 import mujoco
 import numpy as np
 
-from sim.constants import ARMS, CONTROL_HZ, gripper_site
+from sim.constants import ARM_JOINTS, ARMS, CONTROL_HZ, gripper_site, joint_name
 from sim.ik import BimanualIK, IKConfig, top_down_rotation
 
 log = logging.getLogger(__name__)
@@ -36,21 +36,29 @@ class TeleopConfig:
     """Args:
     max_speed: [m/s] of the reference position (a gizmo dragged 30 cm away is followed at this speed).
     max_angular_speed: [rad/s] of the reference orientation.
-    clamp_tolerance: [m] IK ending farther than this from the reference means the target is out of reach.
-    resync_distance: [m] a measured gripper this far from the reference (pushed by contact) re-syncs the reference.
+    clamp_tolerance: [m] IK ending farther than this from the reference pulls the reference back to what IK reached.
+    clamp_ticks: that many ticks in a row of it flag the arm ``clamped`` (a single hard tick, e.g. a quick turn near
+        the wrist singularity, is not reported).
+    resync_distance: [m] a measured gripper this far from the reference (blocked or pushed by contact) re-syncs the
+        reference and the IK seed to the measured pose; below it IK starts from the commanded joints (servo lag
+        at full speed is ~4-6 cm, so this stays above it).
     control_hz: ticks per second the bounded steps are computed for [Hz].
-    ik: IK settings (the experts' defaults).
+    ik: IK settings: the experts' defaults but a lower orientation cost, so a sideways drag that keeps the
+        orientation (near the wrist singularity of the neutral pose) is not held back; the orientation still
+        converges once the arm stops.
     """
 
     max_speed: float = 0.4
     max_angular_speed: float = 2.5
     clamp_tolerance: float = 0.004
-    resync_distance: float = 0.05
+    clamp_ticks: int = 3
+    resync_distance: float = 0.08
     control_hz: float = CONTROL_HZ
-    ik: IKConfig = field(default_factory=IKConfig)
+    ik: IKConfig = field(default_factory=lambda: IKConfig(orientation_cost=0.1))
 
     def __post_init__(self):
-        for name in ("max_speed", "max_angular_speed", "clamp_tolerance", "resync_distance", "control_hz"):
+        for name in ("max_speed", "max_angular_speed", "clamp_tolerance", "clamp_ticks", "resync_distance",
+                     "control_hz"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
 
@@ -114,6 +122,9 @@ class TeleopController:
         self.status: dict[str, ArmStatus] = {a: ArmStatus() for a in ARMS}
         self._ref: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._last_q: dict[str, np.ndarray] = {a: NEUTRAL_ARM.copy() for a in ARMS}
+        self._short: dict[str, int] = {a: 0 for a in ARMS}  # consecutive ticks IK fell short of the reference
+        self._qadr = {a: np.array([model.jnt_qposadr[model.joint(joint_name(a, j)).id] for j in ARM_JOINTS])
+                      for a in ARMS}
 
     # --- operator input ------------------------------------------------------------------------------------------
     def reset(self, state) -> None:
@@ -125,6 +136,7 @@ class TeleopController:
             self._last_q[arm] = state.arm_qpos(arm)
             self.grip[arm] = state.gripper_opening(arm)
             self.status[arm] = ArmStatus()
+            self._short[arm] = 0
 
     def set_target(self, arm: str, pos, rot=None, yaw: float | None = None) -> None:
         """Gripper-site target of ``arm``: ``pos`` [m] world frame; ``rot`` 3×3, or a top-down ``yaw`` [rad], or
@@ -165,13 +177,15 @@ class TeleopController:
         cfg = self.config
         dt = 1.0 / cfg.control_hz
         refs = {}
+        q = state.data.qpos.copy()
         for arm in ARMS:
-            measured = (state.gripper_pos(arm), state.gripper_mat(arm))
             ref = self._ref.get(arm)
-            if ref is None or np.linalg.norm(ref[0] - measured[0]) > cfg.resync_distance:
-                ref = measured
+            if ref is None or np.linalg.norm(ref[0] - state.gripper_pos(arm)) > cfg.resync_distance:
+                ref = (state.gripper_pos(arm), state.gripper_mat(arm))  # re-sync: solve from the measured joints
+            else:
+                q[self._qadr[arm]] = self._last_q[arm]  # solve from the commanded joints: one small step per tick
             refs[arm] = step_towards(*ref, *self.targets[arm], cfg.max_speed * dt, cfg.max_angular_speed * dt)
-        failed, joints, achieved = self._solve(state, refs)
+        failed, joints, achieved = self._solve(q, refs)
         action = []
         for arm in ARMS:
             goal = self.targets[arm][0]
@@ -181,18 +195,20 @@ class TeleopController:
                 self.status[arm] = ArmStatus(True, float(np.linalg.norm(goal - state.gripper_pos(arm))), 0.0, True)
             else:
                 ik_err = float(np.linalg.norm(achieved[arm][0] - refs[arm][0]))
-                clamped = ik_err > cfg.clamp_tolerance
-                # Out of reach: the reference falls back to what IK reached, so it never runs ahead of the arm.
-                self._ref[arm] = achieved[arm] if clamped else refs[arm]
+                short = ik_err > cfg.clamp_tolerance
+                self._short[arm] = self._short[arm] + 1 if short else 0
+                # IK fell short: the reference falls back to what IK reached, so it never runs ahead of the arm.
+                self._ref[arm] = achieved[arm] if short else refs[arm]
                 self._last_q[arm] = joints[arm]
-                self.status[arm] = ArmStatus(clamped, float(np.linalg.norm(goal - achieved[arm][0])), ik_err)
+                self.status[arm] = ArmStatus(self._short[arm] >= cfg.clamp_ticks,
+                                             float(np.linalg.norm(goal - achieved[arm][0])), ik_err)
             action += [self._last_q[arm], [self.grip[arm]]]
         return np.concatenate(action)
 
-    def _solve(self, state, refs):
-        """IK for both references from the measured configuration → (failed, joints, achieved site poses)."""
+    def _solve(self, qpos, refs):
+        """IK for both references from ``qpos`` → (failed, joints, achieved site poses)."""
         try:
-            res = self.ik.solve(state.data.qpos, refs)
+            res = self.ik.solve(qpos, refs)
             joints = res.joints
             if not all(np.all(np.isfinite(q)) for q in joints.values()):
                 raise FloatingPointError("IK returned non-finite joints")

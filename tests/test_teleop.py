@@ -69,7 +69,7 @@ def test_unreachable_target_clamps_within_limits_and_stays_usable(env, ctl):
     action = run(env, ctl, 100)
     st = ctl.status["left"]
     assert st.clamped and not st.ik_failed
-    assert st.distance > 1.4
+    assert st.distance > 1.0
     lo, hi = env.model.jnt_range[:, 0], env.model.jnt_range[:, 1]
     for arm, sl in zip(ARMS, (slice(0, 6), slice(7, 13))):
         ids = [env.model.joint(f"{arm}/{j}").id for j in ("waist", "shoulder", "elbow", "forearm_roll",
