@@ -227,10 +227,10 @@ class TeleopSession:
         """Stop ticking (a recording in progress is stopped as by ``stop_recording``)."""
         return self._submit(self._do_disengage)
 
-    def start_recording(self, reset: bool = True) -> Future:
-        """Start recording (``reset``: from the task's initial state at the engaged seed). Refused while a stopped
-        recording is neither saved nor discarded."""
-        return self._submit(self._do_start_recording, reset)
+    def start_recording(self, reset: bool = True, seed: int | None = None) -> Future:
+        """Start recording (``reset``: from the task's initial state at ``seed``, None: the engaged seed). Refused
+        while a stopped recording is neither saved nor discarded."""
+        return self._submit(self._do_start_recording, reset, seed)
 
     def stop_recording(self) -> Future:
         """Stop recording; the Future gives the segmenter's proposed ``SubtaskSpan``s (also in the snapshot)."""
@@ -376,14 +376,15 @@ class TeleopSession:
         if not self._engaged or self._env is None:
             raise TeleopError("teleop is not engaged: start teleop first")
 
-    def _do_start_recording(self, reset: bool) -> TeleopSnapshot:
+    def _do_start_recording(self, reset: bool, seed: int | None) -> TeleopSnapshot:
         self._require_engaged()
         if self._rec is not None:
             raise TeleopError("already recording")
         with self._lock:
             if self._pending is not None:
                 raise TeleopError("save or discard the stopped recording first")
-        env, seed = self._env, self._snap.seed
+        env = self._env
+        seed = self._snap.seed if seed is None or not reset else int(seed)
         if reset:
             self._reset(seed)
         templates = [(s.name, s.instruction) for s in env.episode.subtasks]

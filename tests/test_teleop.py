@@ -305,3 +305,10 @@ def test_api_drives_the_session(session, library_dir):
         ep = client.get(f"/api/library/episodes/{saved['episode_id']}").json()
         assert ep["source"] == "teleop" and ep["subtasks"][0]["instruction"] == "via the API"
         assert client.post("/api/teleop/recording/discard").status_code == 409  # nothing left to discard
+
+
+def test_recording_starts_from_the_requested_seed(session):
+    session.start_recording(seed=3).result(timeout=30)
+    assert session.snapshot().seed == 3 and session.snapshot().recording
+    session.discard().result(timeout=30)
+    assert not session.snapshot().recording

@@ -132,7 +132,7 @@ class TeleopPanel:
 
         self.engage_button.on_click(lambda _: self._engage())
         self.end_button.on_click(lambda _: self._call(self.session.disengage))
-        self.record_button.on_click(lambda _: self._call(self.session.start_recording))
+        self.record_button.on_click(lambda _: self._call(self.session.start_recording, True, self._task_seed()[1]))
         self.stop_button.on_click(lambda _: self._call(self.session.stop_recording))
         self.discard_button.on_click(lambda _: self._call(self.session.discard))
         if main is not None:
