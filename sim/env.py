@@ -39,14 +39,14 @@ NEUTRAL_GRIPPER = 1.0  # open
 class EnvConfig:
     """Args:
     scene: how the MuJoCo scene is built (render-fast settings, gravity compensation, camera framing).
-    camera_sizes: camera key → (width, height) [px]. Defaults resolve a 4 cm cube as ~7 px in the overhead view.
+    camera_sizes: camera key → (width, height) [px]. The default overhead view shows a 4 cm cube ≥ 7 px across.
     render: render camera images into observations (off for fast expert evaluation).
     max_steps: episode length in control steps (None: the task's own default).
     """
 
     scene: SceneConfig = field(default_factory=SceneConfig)
     camera_sizes: dict[str, tuple[int, int]] = field(
-        default_factory=lambda: {"overhead": (128, 96), "wrist_left": (96, 72), "wrist_right": (96, 72)}
+        default_factory=lambda: {"overhead": (160, 120), "wrist_left": (96, 72), "wrist_right": (96, 72)}
     )
     render: bool = True
     max_steps: int | None = None

@@ -39,7 +39,7 @@ from sim.tasks import REGISTRY, make_task
 NAMESPACE = "icivla"
 VERSION = 0
 RENDER_CAMERA = "overhead"  # what render() shows
-_DEFAULT_RENDER_SIZE = (128, 96)
+_DEFAULT_RENDER_SIZE = EnvConfig().camera_sizes[RENDER_CAMERA]
 _JOINT_MARGIN = 0.25  # [rad] beyond the joint limits (soft limits can be exceeded a little)
 _GRIPPER_POS_BOUND = 2.0  # [m]; the arms reach < 1 m from the robot base frame origin
 

@@ -31,7 +31,7 @@ class SceneConfig:
     """
 
     render_fast: bool = True
-    visual_faces: int = 1500
+    visual_faces: int = 400  # bench sweep: 1500 → 400 faces gave ~1.7x steps/s with no visible change at these sizes
     gravcomp: bool = True
     overhead_fovy: float = 48.0
     overhead_pos: tuple[float, float, float] = (0.0, -0.32, 0.82)

@@ -141,7 +141,7 @@ def test_malformed_episodes_are_422_with_a_message(client, payload):
         (dict(images={"overhead": [base64.b64encode(b"GIF89a-nope").decode()] + frames[1:]}),
          "images['overhead'][0]: not a readable JPEG/PNG image"),
         (dict(images={"overhead": frames[:59] + payload["images"]["wrist_left"][:1]}),
-         "images['overhead'][59]: size 96x72 differs from frame 0 (128x96)"),
+         "images['overhead'][59]: size 96x72 differs from frame 0 (160x120)"),
         (dict(images={"Over Head": frames}), "camera key 'Over Head' must match"),
         (dict(task="FlyToTheMoon"), "task: unknown task 'FlyToTheMoon'"),
         (dict(partition="train"), "partition: Input should be"),
