@@ -199,9 +199,9 @@ def _grasps(sig: _Signals, arms, after: int, cfg: SegmenterConfig) -> list[tuple
     return sorted(out)
 
 
-def _holding(sig: _Signals, at: int) -> list[str]:
+def _holding(sig: _Signals, at: int, cfg: SegmenterConfig) -> list[str]:
     """Arms whose gripper is commanded closed at frame ``at``."""
-    return [a for a in ARMS if sig.cmd[a][min(at, sig.length - 1)] < 0.5]
+    return [a for a in ARMS if sig.cmd[a][min(at, sig.length - 1)] < cfg.command_threshold]
 
 
 # --- rules: each returns (frame, rule) or None ----------------------------------------------------------------------
@@ -268,7 +268,8 @@ def _rule_reach(sig, arms, prev, cfg):
 
 
 def _rule_bring(sig, arms, prev, cfg):
-    arms = [a for a in arms if a in _holding(sig, prev)] or _holding(sig, prev) or list(arms)
+    held = _holding(sig, prev, cfg)
+    arms = [a for a in arms if a in held] or held or list(arms)
     best = None
     for arm in arms:
         rest = _next_rest(sig, arm, prev, cfg)
@@ -282,7 +283,8 @@ def _rule_bring(sig, arms, prev, cfg):
 
 
 def _rule_lift(sig, arms, prev, cfg):
-    arms = [a for a in arms if a in _holding(sig, prev)] or _holding(sig, prev) or list(arms)
+    held = _holding(sig, prev, cfg)
+    arms = [a for a in arms if a in held] or held or list(arms)
     best = None
     for arm in arms:
         z = sig.pos[arm][prev:, 2]
