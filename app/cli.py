@@ -7,6 +7,7 @@ import argparse
 import sys
 
 from app.commands import data as data_cmd
+from app.commands import library as library_cmd
 from app.commands import serve as serve_cmd
 from app.commands import sim as sim_cmd
 
@@ -16,6 +17,7 @@ def build_parser() -> argparse.ArgumentParser:
     groups = parser.add_subparsers(dest="group", required=True)
     sim_cmd.register(groups)
     data_cmd.register(groups)
+    library_cmd.register(groups)
     serve_cmd.register(groups)
     return parser
 

@@ -1,0 +1,83 @@
+"""Fill the library from generated episodes: fit the training split's statistics, then add the library partition.
+
+    stats = fit_training_stats(episodes_dir)          # policy_train only: no other partition informs normalisation
+    install_stats(library.data_dir, *stats)
+    build_library(library, episodes_dir)               # every episode of the library partition, atomically each
+
+Without generated data the library falls back to shipped statistics (``defaults/``), fitted on expert episodes of
+the policy-train seed range, so the workbench can cut teleoperated demos into micro-demos from the first start.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Callable
+
+from backend.library.lerobot_v3 import iter_episodes, list_episodes
+from backend.library.store import NORM_STATS_FILE, WORKSPACE_FILE
+from backend.library.workspace import WorkspaceBounds
+from models.text_actions import NormStats
+
+DEFAULTS_DIR = Path(__file__).parent / "defaults"
+TRAIN_PARTITION = "policy_train"
+
+
+def fit_training_stats(episodes_dir: str | Path) -> tuple[NormStats, WorkspaceBounds]:
+    """Min–max action/proprio statistics and gripper workspace bounds of the policy-train partition."""
+    part = Path(episodes_dir) / TRAIN_PARTITION
+    if not (part / "meta" / "info.json").is_file():
+        raise FileNotFoundError(f"no {TRAIN_PARTITION} dataset under {episodes_dir} (run `icivla data generate`)")
+    eps = list(iter_episodes(part, images=False))
+    meta = {"fitted_on": str(part), "partition": TRAIN_PARTITION, "episodes": len(eps)}
+    stats = NormStats.fit([e.actions for e in eps], [e.proprio for e in eps], meta)
+    bounds = WorkspaceBounds.fit([e.gripper_pos for e in eps], meta=meta)
+    return stats, bounds
+
+
+def install_stats(data_dir: str | Path, stats: NormStats, bounds: WorkspaceBounds, overwrite: bool = False) -> Path:
+    """Write the statistics the library cuts micro-demos with. Refuses to replace existing ones unless asked:
+    micro-demos already in the library were normalised with them."""
+    root = Path(data_dir) / "library"
+    root.mkdir(parents=True, exist_ok=True)
+    if not overwrite and (root / NORM_STATS_FILE).exists():
+        raise FileExistsError(f"{root / NORM_STATS_FILE} exists; pass overwrite=True to replace it")
+    stats.save(root / NORM_STATS_FILE)
+    bounds.save(root / WORKSPACE_FILE)
+    return root
+
+
+def ensure_stats(data_dir: str | Path) -> bool:
+    """Install the shipped default statistics if the library has none yet. Returns True if it installed them."""
+    root = Path(data_dir) / "library"
+    if (root / NORM_STATS_FILE).exists() and (root / WORKSPACE_FILE).exists():
+        return False
+    root.mkdir(parents=True, exist_ok=True)
+    for name in (NORM_STATS_FILE, WORKSPACE_FILE):
+        tmp = root / f".{name}.tmp"
+        shutil.copyfile(DEFAULTS_DIR / name, tmp)
+        tmp.replace(root / name)
+    return True
+
+
+def build_library(library, episodes_dir: str | Path, partition: str = "library",
+                  progress: Callable[[int, int], None] | None = None) -> dict:
+    """Add every episode of ``partition`` (default: the library partition) not yet in ``library``."""
+    part = Path(episodes_dir) / partition
+    if partition in ("evaluation", "validation", TRAIN_PARTITION, "retriever_train"):
+        raise ValueError(f"only the library partition goes into the library, not {partition!r}")
+    metas = list_episodes(part)
+    added = demos = 0
+    for i, ep in enumerate(iter_episodes(part, images=True)):
+        if not library.has_episode(ep.episode_id):  # re-running adds only what is missing
+            res = library.add_episode(ep, dataset_path=str(part), episode_index=metas[i]["episode_index"])
+            added += 1
+            demos += res.n_demos
+        if progress:
+            progress(i + 1, len(metas))
+    return {"episodes_added": added, "micro_demos_added": demos, "episodes_in_partition": len(metas)}
+
+
+def read_defaults_meta() -> dict:
+    return json.loads((DEFAULTS_DIR / NORM_STATS_FILE).read_text()).get("meta", {})

@@ -1,0 +1,56 @@
+"""Fit the library's shipped default statistics (backend/library/defaults/) on scripted-expert episodes of the
+policy-train seed range, with the same DART noise schedule as `icivla data generate`.
+
+    python scripts/fit_default_stats.py [--per-task 4]
+
+They let a fresh workbench cut teleoperated episodes into micro-demos before any data is generated;
+`icivla library build` replaces them with statistics fitted on the generated policy-train partition.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tqdm import tqdm  # noqa: E402
+
+from app.commands.provenance import provenance  # noqa: E402
+from backend.library.build import DEFAULTS_DIR  # noqa: E402
+from backend.library.partitions import is_noisy, partition_seeds  # noqa: E402
+from backend.library.store import NORM_STATS_FILE, WORKSPACE_FILE  # noqa: E402
+from backend.library.workspace import WorkspaceBounds  # noqa: E402
+from models.text_actions import NormStats  # noqa: E402
+from sim import EnvConfig, list_tasks, make_env  # noqa: E402
+from sim.experts.runner import NoiseConfig, run_expert  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--per-task", type=int, default=4)
+    ap.add_argument("--noise", type=float, default=0.02)
+    args = ap.parse_args()
+    actions, proprio, grip, used = [], [], [], []
+    jobs = [(t, s) for t in list_tasks() for s in partition_seeds("policy_train", args.per_task)]
+    envs = {}
+    for task, seed in tqdm(jobs, desc="expert episodes"):
+        env = envs.setdefault(task, make_env(task, EnvConfig(render=False)))
+        noise = NoiseConfig(joint_std=args.noise if is_noisy(seed, 0.5) else 0.0)
+        rec = run_expert(env, seed, noise)
+        if rec.success:
+            actions.append(rec.actions), proprio.append(rec.proprio), grip.append(rec.gripper_pos)
+            used.append(f"{task}:{seed}")
+    meta = {"fitted_on": "scripted-expert episodes, policy_train seed range", "episodes": len(used),
+            "episode_seeds": used, "made": provenance(), "date": time.strftime("%Y-%m-%d")}
+    DEFAULTS_DIR.mkdir(exist_ok=True)
+    NormStats.fit(actions, proprio, meta).save(DEFAULTS_DIR / NORM_STATS_FILE)
+    WorkspaceBounds.fit(grip, meta=meta).save(DEFAULTS_DIR / WORKSPACE_FILE)
+    print(json.dumps({"episodes": len(used), "out": str(DEFAULTS_DIR)}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,64 @@
+"""`library build`: statistics come from policy_train only, only the library partition enters the library, re-runs
+add nothing; a fresh data dir gets the shipped default statistics."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from app.cli import main
+from backend.library.build import DEFAULTS_DIR, build_library, ensure_stats, fit_training_stats, install_stats
+from backend.library.generate import GenerateConfig, generate
+from backend.library.store import NORM_STATS_FILE, WORKSPACE_FILE, Library, LibraryConfig
+
+SMALL_CAMS = {"overhead": (64, 48), "wrist_left": (48, 36), "wrist_right": (48, 36)}
+
+
+@pytest.fixture(scope="module")
+def episodes(tmp_path_factory):
+    cfg = GenerateConfig(name="test", tasks=("SingleArmGrasp",), camera_sizes=SMALL_CAMS,
+                         episodes={"policy_train": 1, "library": 1, "evaluation": 1})
+    out = tmp_path_factory.mktemp("gen") / "episodes"
+    return out, generate(cfg, out, workers=2)
+
+
+def test_stats_are_fitted_on_policy_train_only(episodes):
+    out, _ = episodes
+    stats, bounds = fit_training_stats(out)
+    assert stats.meta["partition"] == "policy_train" and stats.meta["episodes"] == 1
+    assert (bounds.high > bounds.low).all()
+
+
+def test_build_adds_the_library_partition_once(episodes, tmp_path):
+    out, manifest = episodes
+    lib = Library(LibraryConfig(data_dir=tmp_path))
+    install_stats(tmp_path, *fit_training_stats(out))
+    res = build_library(lib, out)
+    assert res["episodes_added"] == 1 and res["micro_demos_added"] > 0
+    ids = {r["episode_id"] for r in lib.list_episodes(limit=100)[0]}
+    assert ids == set(manifest["partitions"]["library"]["episode_ids"])
+    assert not ids & set(manifest["partitions"]["evaluation"]["episode_ids"])
+    assert build_library(lib, out)["episodes_added"] == 0, "a re-run adds only what is missing"
+    with pytest.raises(ValueError, match="only the library partition"):
+        build_library(lib, out, partition="evaluation")
+
+
+def test_cli_build_and_stats(episodes, tmp_path, capsys):
+    out, _ = episodes
+    assert main(["library", "build", "--episodes", str(out), "--data-dir", str(tmp_path), "--json"]) == 0
+    built = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert built["stats_fitted"] and built["counts"]["episodes"] == 1
+    assert main(["library", "stats", "--data-dir", str(tmp_path), "--json"]) == 0
+    st = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert st["n_demos"] == built["counts"]["micro_demos"] > 0
+
+
+def test_fresh_data_dir_gets_the_shipped_defaults_and_keeps_its_own(tmp_path):
+    assert ensure_stats(tmp_path)
+    lib_dir = tmp_path / "library"
+    assert (lib_dir / NORM_STATS_FILE).read_text() == (DEFAULTS_DIR / NORM_STATS_FILE).read_text()
+    own = '{"low": [0, 0, 0], "high": [1, 1, 1], "meta": {}}'
+    (lib_dir / WORKSPACE_FILE).write_text(own)
+    assert not ensure_stats(tmp_path), "existing statistics are never replaced"
+    assert (lib_dir / WORKSPACE_FILE).read_text() == own
