@@ -62,3 +62,18 @@ def test_fresh_data_dir_gets_the_shipped_defaults_and_keeps_its_own(tmp_path):
     (lib_dir / WORKSPACE_FILE).write_text(own)
     assert not ensure_stats(tmp_path), "existing statistics are never replaced"
     assert (lib_dir / WORKSPACE_FILE).read_text() == own
+
+
+def test_cli_exports_the_library_as_lerobot_v3(episodes, tmp_path, capsys):
+    from backend.library.lerobot_v3 import list_episodes
+
+    out, manifest = episodes
+    assert main(["library", "build", "--episodes", str(out), "--data-dir", str(tmp_path)]) == 0
+    dest = tmp_path / "export"
+    assert main(["data", "export", "--data-dir", str(tmp_path), "--out", str(dest), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["episodes"] == 1
+    assert [r["episode_id"] for r in list_episodes(dest)] == manifest["partitions"]["library"]["episode_ids"]
+    assert main(["data", "export", "--data-dir", str(tmp_path), "--out", str(dest)]) == 2, "no silent overwrite"
+    assert main(["data", "export", "--data-dir", str(tmp_path), "--source", "teleop", "--out",
+                 str(tmp_path / "none")]) == 2, "nothing to export is an error"

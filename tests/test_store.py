@@ -5,7 +5,6 @@ from __future__ import annotations
 import io
 import sys
 import threading
-import types
 
 import numpy as np
 import pytest
@@ -285,17 +284,15 @@ def test_pointer_to_a_lerobot_dataset_instead_of_kept_frames(lib, episode, build
     assert not (lib.root / "frames").exists() or not any((lib.root / "frames").iterdir())
 
 
-def test_export_calls_the_lerobot_writer(filled, monkeypatch, tmp_path):
-    lib, eps = filled
-    calls = []
-    fake = types.ModuleType("backend.library.lerobot_v3")
-    fake.write_dataset = lambda episodes, out_dir: calls.append(([e.episode_id for e in episodes], out_dir))
-    monkeypatch.setitem(sys.modules, "backend.library.lerobot_v3", fake)
-    import backend.library
+def test_export_writes_a_real_lerobot_dataset(filled, tmp_path):
+    from backend.library.lerobot_v3 import list_episodes
 
-    monkeypatch.setattr(backend.library, "lerobot_v3", fake, raising=False)
+    lib, eps = filled
     out, ids = lib.export_lerobot(tmp_path / "exports/x", partition="library")
-    assert ids == ["ep-a", "ep-c"] and calls == [(["ep-a", "ep-c"], tmp_path / "exports/x")]
+    assert ids == ["ep-a", "ep-c"]
+    assert [r["episode_id"] for r in list_episodes(out)] == ids
+    with pytest.raises(FileExistsError):
+        lib.export_lerobot(out, partition="library")
     with pytest.raises(NotFound, match="no episodes"):
         lib.export_lerobot(tmp_path / "exports/y", task="Handover")
 

@@ -21,8 +21,13 @@ def register(groups) -> None:
     g.add_argument("--json", action="store_true")
     g.set_defaults(func=cmd_generate)
 
-    e = verbs.add_parser("export", help="write episodes as a LeRobot v3 dataset")
-    e.add_argument("--src", required=True, help="a LeRobot v3 dataset dir, or a generated dir with manifest.json")
+    e = verbs.add_parser("export", help="write episodes as a LeRobot v3 dataset: the library's (default, teleoperated "
+                                        "ones included) or a generated dataset's")
+    e.add_argument("--src", help="a LeRobot v3 dataset dir, or a generated dir with manifest.json "
+                                 "(default: the library in --data-dir)")
+    e.add_argument("--data-dir", help="library data dir (default: $ICIVLA_DATA_DIR or ./data)")
+    e.add_argument("--task", help="library export: only this task")
+    e.add_argument("--source", choices=["expert", "teleop"], help="library export: only this source")
     e.add_argument("--partition", default="library", help="which partition of a generated dir (default: library)")
     e.add_argument("--out", required=True)
     e.add_argument("--overwrite", action="store_true")
@@ -87,6 +92,9 @@ def cmd_generate(args) -> int:
 def cmd_export(args) -> int:
     from pathlib import Path
 
+    if args.src is None:
+        return _export_library(args)
+
     from tqdm import tqdm
 
     from app.commands.output import emit
@@ -110,4 +118,23 @@ def cmd_export(args) -> int:
     info = read_info(out)
     result = {"src": str(src), "out": str(out), "episodes": info["total_episodes"], "frames": info["total_frames"]}
     emit(result, args.json, f"exported {result['episodes']} episodes ({result['frames']} frames) to {out}")
+    return 0
+
+
+def _export_library(args) -> int:
+    from app.commands.output import emit
+    from backend.library.lerobot_v3 import read_info
+    from backend.library.store import Library, LibraryConfig, NotFound
+
+    lib = Library(LibraryConfig(data_dir=args.data_dir))
+    rows, _ = lib.list_episodes(task=args.task, source=args.source, limit=1 << 31)
+    try:
+        path, ids = lib.export_lerobot(args.out, episode_ids=[r["episode_id"] for r in rows], overwrite=args.overwrite)
+    except (NotFound, FileExistsError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    info = read_info(path)
+    result = {"src": str(lib.root), "out": str(path), "episodes": info["total_episodes"],
+              "frames": info["total_frames"], "episode_ids": ids}
+    emit(result, args.json, f"exported {result['episodes']} library episodes ({result['frames']} frames) to {path}")
     return 0

@@ -675,7 +675,8 @@ class Library:
         return rows[:limit] if limit is not None else rows
 
     def export_lerobot(self, out_dir: str | Path, *, episode_ids: list[str] | None = None,
-                       partition: str | None = None, task: str | None = None) -> tuple[Path, list[str]]:
+                       partition: str | None = None, task: str | None = None,
+                       overwrite: bool = False) -> tuple[Path, list[str]]:
         """Write the chosen episodes (default: all) as one LeRobot v3 dataset with ``lerobot_v3.write_dataset``."""
         from backend.library import lerobot_v3
 
@@ -690,7 +691,7 @@ class Library:
                 raise NotFound(f"episode {e!r}: its frames were not kept")
         out_dir = Path(out_dir)
         # a generator: one episode's frames in memory at a time; the writer renames the dataset into place at the end
-        lerobot_v3.write_dataset((self.load_episode(e) for e in episode_ids), out_dir)
+        lerobot_v3.write_dataset((self.load_episode(e) for e in episode_ids), out_dir, overwrite=overwrite)
         return out_dir, episode_ids
 
 
