@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim import EnvConfig, make_env
 from sim.experts import SKILLS, ScriptedExpert, Skill
 from sim.experts.base import ArmGoal, Phase
 from sim.experts.runner import NoiseConfig, run_expert
@@ -14,17 +13,8 @@ from sim.tasks import REGISTRY
 
 
 @pytest.fixture(scope="module")
-def envs():
-    made = {}
-
-    def get(name):
-        if name not in made:
-            made[name] = make_env(name, EnvConfig(render=False))
-        return made[name]
-
-    yield get
-    for e in made.values():
-        e.close()
+def envs(physics_envs):
+    return physics_envs
 
 
 @pytest.mark.parametrize("task", sorted(REGISTRY))

@@ -17,21 +17,6 @@ BASE_TASK = "SingleArmGrasp"
 
 
 @pytest.fixture(scope="module")
-def physics_envs():
-    """One render-free env per task, built on first use."""
-    envs: dict[str, object] = {}
-
-    def get(name):
-        if name not in envs:
-            envs[name] = make_env(name, EnvConfig(render=False))
-        return envs[name]
-
-    yield get
-    for e in envs.values():
-        e.close()
-
-
-@pytest.fixture(scope="module")
 def render_env():
     env = make_env(BASE_TASK)  # default EnvConfig: three cameras at the default sizes
     yield env

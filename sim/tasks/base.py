@@ -42,6 +42,18 @@ class Task(abc.ABC):
     max_steps: int = 400
     description: str = ""
 
+    def __init__(self, config: dict | None = None):
+        """``config`` overrides entries of ``default_config()`` (randomisation ranges); unknown keys are an error."""
+        defaults = self.default_config()
+        unknown = sorted(set(config or {}) - set(defaults))
+        if unknown:
+            raise ValueError(f"{self.name}: unknown config keys {unknown}; known: {sorted(defaults)}")
+        self.config = {**defaults, **(config or {})}
+
+    @staticmethod
+    def default_config() -> dict:
+        return {}
+
     @abc.abstractmethod
     def add_objects(self, spec: mujoco.MjSpec) -> None:
         """Add this task's bodies to the scene spec."""

@@ -69,8 +69,7 @@ class DrawerPlace(Task):
     max_steps = 900
     description = "Open the drawer, put the cube inside, close the drawer."
 
-    def __init__(self, config: dict | None = None):
-        self.config = {**default_config(), **(config or {})}
+    default_config = staticmethod(default_config)
 
     def add_objects(self, spec) -> None:
         add_drawer_scene(spec)

@@ -38,8 +38,7 @@ class DualArmLift(Task):
     max_steps = 500
     description = "Grasp a 34 cm bar at both ends, one gripper each, and lift it level."
 
-    def __init__(self, config: dict | None = None):
-        self.config = {**default_config(), **(config or {})}
+    default_config = staticmethod(default_config)
 
     def add_objects(self, spec) -> None:
         add_free_box(spec, "bar", BAR_HALF, COLORS["green"], mass=0.12)

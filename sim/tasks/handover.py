@@ -38,8 +38,7 @@ class Handover(Task):
     max_steps = 700
     description = "Pick a block up with one gripper and hand it over to the other in mid-air."
 
-    def __init__(self, config: dict | None = None):
-        self.config = {**default_config(), **(config or {})}
+    default_config = staticmethod(default_config)
 
     def add_objects(self, spec) -> None:
         add_free_box(spec, "block", BLOCK_HALF, COLORS["yellow"], mass=0.05)

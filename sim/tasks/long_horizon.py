@@ -18,8 +18,9 @@ class DrawerThenSort(Task):
         "store the red cube in the drawer, shut it, then drop the blue cube into the blue bin",
     )
 
-    def __init__(self, config: dict | None = None):
-        self.config = {"drawer_x": (-0.03, 0.03), "drawer_y": (0.17, 0.19), **(config or {})}
+    @staticmethod
+    def default_config() -> dict:
+        return {"drawer_x": (-0.03, 0.03), "drawer_y": (0.17, 0.19)}
 
     def add_objects(self, spec) -> None:
         add_drawer_scene(spec)
@@ -57,9 +58,6 @@ class SortThenLift(Task):
         add_cube(spec, "red_cube", "red")
         add_color_bin(spec, "red_bin", "red")
         add_free_box(spec, "bar", BAR_HALF, COLORS["green"], mass=0.12)
-
-    def __init__(self, config: dict | None = None):
-        self.config = dict(config or {})
 
     def reset(self, rng, state) -> Episode:
         arm = self.pick(rng, ("left", "right"))

@@ -26,8 +26,7 @@ class SingleArmGrasp(Task):
     max_steps = 300
     description = "Pick up a cube with one gripper and lift it 8 cm."
 
-    def __init__(self, config: dict | None = None):
-        self.config = {**default_config(), **(config or {})}
+    default_config = staticmethod(default_config)
 
     def add_objects(self, spec) -> None:
         add_free_box(spec, "cube", (CUBE_HALF,) * 3, COLORS["red"])

@@ -22,8 +22,7 @@ class SortCubes(Task):
     max_steps = 700
     description = "Sort a red and a blue cube into the bins of matching colour, in the given order."
 
-    def __init__(self, config: dict | None = None):
-        self.config = {**default_config(), **(config or {})}
+    default_config = staticmethod(default_config)
 
     def add_objects(self, spec) -> None:
         for c in COLORS_USED:
