@@ -4,7 +4,10 @@ JSON object last."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede any mujoco import
 
 from app.commands import data as data_cmd
 from app.commands import library as library_cmd

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-import pytest
+import os
 
-from sim import EnvConfig, make_env
+os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco (it picks its GL backend on import)
+
+import pytest  # noqa: E402
+
+from sim import EnvConfig, make_env  # noqa: E402
 
 
 @pytest.fixture(scope="module")
