@@ -70,7 +70,7 @@ class Workbench:
         self.teleop.start()
         loading = self.session.load(self.task, self.seed)
         self.viewer = Viewer(self.session, self.tasks, self.task, self.seed, host=self.host, port=self._viser_port,
-                             replay=self.replay, teleop=self.teleop)
+                             replay=self.replay, teleop=self.teleop, library=self.teleop.library)
         self._start_api(create_app(viser_url=self.viewer.url, data_dir=self.data_dir, teleop=self.teleop,
                                    recordings_dir=self.session.recordings_dir, replay=self.replay))
         loading.result(timeout=load_timeout)

@@ -1,5 +1,6 @@
 """Teleoperation in a real headless Chromium: dragging a gripper gizmo moves the simulated gripper; a short recorded
-demo is labelled and saved, and the library count goes up in the UI and in GET /api/library/stats.
+demo is labelled and saved, the library count goes up in the UI and in GET /api/library/stats, and the "Library"
+panel shows the new episode.
 
 The drag: viser's transform gizmo is drei's ``PivotControls``; its arrow handles are meshes in the WebGL canvas. The
 test reads the client's camera (``client.camera``: pose and vertical fov, OpenCV axes: x right, y down, z forward),
@@ -165,3 +166,7 @@ def test_record_label_and_save_grows_the_library(page, workbench):
         ep = json.load(r)
     assert ep["source"] == "teleop" and ep["partition"] == "library"
     assert ep["subtasks"][0]["instruction"] == "reach over the cube by teleop"
+    # The Library panel (which polls the library every 2 s) lists and shows the new teleop episode.
+    header = json.dumps(f"{saved.episode_id} · {workbench.task} · teleop · library")
+    page.wait_for_function(f"() => document.body.innerText.includes({header})", timeout=10_000)
+    assert text_box_near_label(page, "Episode").input_value().startswith(f"{saved.episode_id} · ")

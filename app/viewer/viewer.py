@@ -7,6 +7,7 @@ import threading
 
 import viser
 
+from app.viewer.library_panel import LibraryPanel
 from app.viewer.panel import ControlPanel
 from app.viewer.recordings_panel import RecordingsPanel
 from app.viewer.scene import MjSceneView
@@ -25,11 +26,13 @@ class Viewer:
     teleop: a ``backend.teleop_session.TeleopSession``: adds the "Teleoperate" folder; while it is engaged the
         scene and the camera images show its env instead of ``session``'s.
     replay: a ``backend.recording.ReplayViewer``: adds the "Recordings" folder for ``session.recordings_dir``.
+    library: a ``backend.library.store.Library`` (or a callable returning one): adds the "Library" folder, which
+        reloads within ~2 s of any commit to it (a teleop Save, an API edit).
     """
 
     def __init__(self, session: ExpertSession, tasks: list[str], task: str, seed: int = 0,
                  host: str = "127.0.0.1", port: int = 0, pose_hz: float = 20.0, panel_hz: float = 5.0,
-                 replay=None, teleop=None):
+                 replay=None, teleop=None, library=None):
         self.session = session
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
@@ -45,6 +48,7 @@ class Viewer:
         self.teleop = teleop
         self.teleop_panel = TeleopPanel(self.server, teleop, self.panel) if teleop is not None else None
         self.recordings = RecordingsPanel(self.server, session.recordings_dir, replay) if replay is not None else None
+        self.library_panel = LibraryPanel(self.server, library) if library is not None else None
         self.scene: MjSceneView | None = None
         self._model_id = self._episode_id = self._frame = -1
         self._pose_period = 1.0 / pose_hz
@@ -103,3 +107,5 @@ class Viewer:
                 self.teleop_panel.refresh(teleop)
             if self.recordings is not None:
                 self.recordings.refresh()
+            if self.library_panel is not None:
+                self.library_panel.refresh()
