@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco (it picks its GL backend on import)
+# Whatever a test forgets to point elsewhere lands in a throwaway data dir, never in ./data or the user's library.
+os.environ["ICIVLA_DATA_DIR"] = tempfile.mkdtemp(prefix="icivla-test-data-")
+atexit.register(shutil.rmtree, os.environ["ICIVLA_DATA_DIR"], True)
 
 import pytest  # noqa: E402
 

@@ -24,7 +24,8 @@ SUBTASK = re.compile(r"Subtask (\d+)/(\d+)")
 def workbench(tmp_path_factory):
     from app.serve import Workbench
 
-    wb = Workbench(api_port=0, viser_port=0, recordings_dir=tmp_path_factory.mktemp("recordings")).start()
+    wb = Workbench(api_port=0, viser_port=0, data_dir=tmp_path_factory.mktemp("data"),
+                   recordings_dir=tmp_path_factory.mktemp("recordings")).start()
     try:
         yield wb
     finally:
