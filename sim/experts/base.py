@@ -43,6 +43,7 @@ class Phase:
         requires: must hold while in this phase, else fall back to ``fallback`` (e.g. object still grasped).
         done_if: the phase is already accomplished in this state and is skipped on (re)entry.
         max_steps: give up waiting and move on (e.g. a goal blocked by contact).
+        on_enter: called with the state each time the phase becomes current (e.g. to latch a hold pose).
     """
 
     name: str
@@ -53,6 +54,7 @@ class Phase:
     fallback: int = 0
     done_if: StatePredicate | None = None
     max_steps: int = 150
+    on_enter: Callable[[SceneState], None] | None = None
 
 
 class Skill:
@@ -64,13 +66,19 @@ class Skill:
         self.steps_in_phase = 0
 
     def start(self, state: SceneState, at: int = 0) -> None:
-        self.index = at
-        self.steps_in_phase = 0
-        while self.index < len(self.phases) - 1 and self._skippable(state):
-            self.index += 1
+        index = at
+        while index < len(self.phases) - 1 and self._skippable(state, index):
+            index += 1
+        self._enter(state, index)
 
-    def _skippable(self, state) -> bool:
-        p = self.phases[self.index]
+    def _enter(self, state: SceneState, index: int) -> None:
+        self.index = index
+        self.steps_in_phase = 0
+        if self.phases[index].on_enter is not None:
+            self.phases[index].on_enter(state)
+
+    def _skippable(self, state, index: int) -> bool:
+        p = self.phases[index]
         return p.done_if is not None and p.done_if(state)
 
     @property
@@ -87,8 +95,7 @@ class Skill:
         reached = all(np.linalg.norm(state.gripper_pos(a) - g.pos) < g.tol for a, g in goals.items())
         if self.index < len(self.phases) - 1 and self.steps_in_phase >= p.min_steps:
             if (reached and (p.until is None or p.until(state))) or self.steps_in_phase >= p.max_steps:
-                self.index += 1
-                self.steps_in_phase = 0
+                self._enter(state, self.index + 1)
         return goals
 
 

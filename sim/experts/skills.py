@@ -87,24 +87,20 @@ def carry_phase(arm: str, body: str, goal_point: Callable[[SceneState], np.ndarr
 
 
 def release_phases(arm: str, up: float = 0.08) -> list[Phase]:
-    """Open the gripper where it is, then retreat upwards."""
+    """Open the gripper where it is when the release begins, then retreat upwards from there."""
     hold = {}
 
+    def latch(s):
+        hold["p"], hold["y"] = s.gripper_pos(arm), current_yaw(s, arm)
+
     def open_goal(s):
-        hold.setdefault("p", s.gripper_pos(arm))
-        hold.setdefault("y", current_yaw(s, arm))
         return {arm: ArmGoal(hold["p"], hold["y"], 1.0, tol=0.02)}
 
     def up_goal(s):
-        p = hold.get("p", s.gripper_pos(arm))
-        return {arm: ArmGoal(p + [0, 0, up], hold.get("y", current_yaw(s, arm)), 1.0, tol=0.015)}
-
-    def reset_hold(s):
-        hold.clear()
-        return False
+        return {arm: ArmGoal(hold["p"] + [0, 0, up], hold["y"], 1.0, tol=0.015)}
 
     return [
-        Phase("release", open_goal, min_steps=12, done_if=reset_hold),
+        Phase("release", open_goal, min_steps=12, on_enter=latch),
         Phase("retreat", up_goal),
     ]
 
