@@ -19,7 +19,7 @@ import logging
 import numpy as np
 import viser
 
-from backend.teleop_session import ARMS, TeleopError, TeleopSession, TeleopSnapshot
+from backend.teleop import ARMS, TeleopError, TeleopSession, TeleopSnapshot, quat_to_matrix
 
 log = logging.getLogger(__name__)
 
@@ -34,16 +34,6 @@ def gizmo_name(arm: str) -> str:
 
 def clamp_line_name(arm: str) -> str:
     return f"{GIZMO_ROOT}/{arm}_clamp"
-
-
-def quat_to_matrix(wxyz) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) → 3×3 rotation matrix."""
-    w, x, y, z = np.asarray(wxyz, float) / np.linalg.norm(wxyz)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def label_name(i: int) -> str:

@@ -24,7 +24,7 @@ from fastapi import APIRouter, HTTPException, Response
 from pydantic import BaseModel, Field
 
 from backend.library.store import LibraryError
-from backend.teleop_session import TeleopError, TeleopSession, TeleopSnapshot
+from backend.teleop import TeleopError, TeleopSession, TeleopSnapshot, quat_to_matrix
 
 TIMEOUT_S = 120.0  # an engage builds an env (seconds); a save cuts and writes micro-demos
 
@@ -99,15 +99,6 @@ def status_of(s: TeleopSnapshot) -> TeleopStatus:
     )
 
 
-def _quat_matrix(wxyz) -> np.ndarray:
-    w, x, y, z = np.asarray(wxyz, float) / np.linalg.norm(wxyz)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def create_router(session: TeleopSession) -> APIRouter:
     router = APIRouter(prefix="/api/teleop", tags=["teleop"])
 
@@ -143,7 +134,7 @@ def create_router(session: TeleopSession) -> APIRouter:
         try:
             if req.wxyz is not None and not np.linalg.norm(req.wxyz) > 1e-9:
                 raise ValueError("wxyz must be a non-zero quaternion")
-            session.set_target(req.arm, req.position, None if req.wxyz is None else _quat_matrix(req.wxyz))
+            session.set_target(req.arm, req.position, None if req.wxyz is None else quat_to_matrix(req.wxyz))
         except ValueError as e:
             raise HTTPException(422, str(e)) from None
         return Response(status_code=204)
