@@ -17,8 +17,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 from backend.library.schema import FPS, EpisodeData, SubtaskSpan
-from backend.library.store import EPISODE_ID_RE
 from backend.library.thumbnails import decode_image
+from backend.library.validation import EPISODE_ID_RE, span_error
 
 Partition = Literal["policy_train", "retriever_train", "library", "validation", "evaluation"]
 Source = Literal["expert", "teleop"]
@@ -115,15 +115,9 @@ class EpisodeIn(BaseModel):
             v = getattr(self, name)
             if v is not None and len(v) != t:
                 raise ValueError(f"{name}: {len(v)} frames, actions have T = {t}")
-        prev_end = 0
-        for i, s in enumerate(self.subtasks):
-            if not s.start < s.end <= t:
-                raise ValueError(f"subtasks[{i}] ({s.name!r}): span [{s.start}, {s.end}) must satisfy "
-                                 f"0 <= start < end <= T = {t}")
-            if s.start < prev_end:
-                raise ValueError(f"subtasks[{i}] ({s.name!r}): starts at {s.start}, before the previous subtask "
-                                 f"ends ({prev_end}); spans must be ordered and must not overlap")
-            prev_end = s.end
+        err = span_error(self.subtasks, t)  # start >= 0 is already checked by SubtaskSpanModel
+        if err:
+            raise ValueError(err)
         self._frames = {cam: self._decode(cam, frames, t) for cam, frames in (self.images or {}).items()}
         return self
 

@@ -1,0 +1,47 @@
+"""Where the library lives and how it stores micro-demos: ``LibraryConfig``."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from backend.library.thumbnails import THUMB_MAX_SIDE
+
+
+def default_data_dir() -> Path:
+    """``$ICIVLA_DATA_DIR`` or ``./data``."""
+    return Path(os.environ.get("ICIVLA_DATA_DIR") or "data")
+
+
+@dataclass
+class LibraryConfig:
+    """Args:
+    data_dir: root of generated data (None: ``$ICIVLA_DATA_DIR`` or ``./data``); the library lives in
+        ``<data_dir>/library``, exports in ``<data_dir>/exports``.
+    vector_dim: width of the retriever's embedding column; fixed when the table is created (reopening with another
+        width raises).
+    thumb_max_side: [px] longest side of the UI thumbnails.
+    keep_frames: keep each added episode's frames (``<library>/frames/<id>.npz``) unless the caller points at a
+        dataset that already holds them; needed to export the episode later.
+    compact_every: compact the tables (merge the one-file-per-add fragments) once the micro-demo table has more
+        than this many fragments; 0: never.
+    """
+
+    data_dir: str | Path | None = None
+    vector_dim: int = 256
+    thumb_max_side: int = THUMB_MAX_SIDE
+    keep_frames: bool = True
+    compact_every: int = 32  # ~0.5 s for 6k micro-demos; a listing over 57 fragments took ~3x one over 1
+
+    def __post_init__(self):
+        self.data_dir = Path(self.data_dir) if self.data_dir is not None else default_data_dir()
+        if not 1 <= self.vector_dim <= 65536:
+            raise ValueError(f"vector_dim must be in 1..65536, got {self.vector_dim}")
+        if self.thumb_max_side < 8:
+            raise ValueError(f"thumb_max_side must be >= 8 px, got {self.thumb_max_side}")
+        if self.compact_every < 0:
+            raise ValueError(f"compact_every must be >= 0, got {self.compact_every}")
+
+
+__all__ = ["LibraryConfig", "default_data_dir"]
