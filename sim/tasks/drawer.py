@@ -66,7 +66,7 @@ def place_drawer(state, rng, config) -> None:
 
 class DrawerPlace(Task):
     name = "DrawerPlace"
-    max_steps = 900
+    max_steps = 1100
     description = "Open the drawer, put the cube inside, close the drawer."
 
     default_config = staticmethod(default_config)
