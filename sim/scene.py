@@ -28,9 +28,12 @@ class SceneConfig:
         gravcomp: gravity compensation on the arm bodies, so the position servos track targets within millimetres.
         overhead_fovy: vertical field of view [deg] of our overhead workspace camera.
         overhead_pos / overhead_target: where that camera sits and looks [m, world frame].
+        balanced_lighting: dimmer scene lights and headlight, little specular, so object colours survive (the
+            three shipped lights at 0.7 plus the 0.6 headlight wash light, untextured faces out to white).
     """
 
     render_fast: bool = True
+    balanced_lighting: bool = True  # the shipped lights saturate untextured tops (a red cube renders pink)
     visual_faces: int = 400  # bench sweep: 1500 → 400 faces gave ~1.7x steps/s with no visible change at these sizes
     gravcomp: bool = True
     overhead_fovy: float = 48.0
@@ -88,6 +91,13 @@ def build_spec(config: SceneConfig, add_objects: Callable[[mujoco.MjSpec], None]
     cam.alt.type = mujoco.mjtOrientation.mjORIENTATION_XYAXES
     cam.alt.xyaxes = _look_at_xyaxes(config.overhead_pos, config.overhead_target)
     cam.fovy = config.overhead_fovy
+
+    if config.balanced_lighting:
+        for light in spec.lights:
+            light.diffuse = np.full(3, 0.3)
+            light.specular = np.full(3, 0.1)
+        spec.visual.headlight.diffuse = np.full(3, 0.3)
+        spec.visual.headlight.ambient = np.full(3, 0.2)
 
     if config.render_fast:
         spec.visual.quality.offsamples = 0
