@@ -10,7 +10,6 @@ the policy-train seed range, so the workbench can cut teleoperated demos into mi
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 from typing import Callable
@@ -78,6 +77,3 @@ def build_library(library, episodes_dir: str | Path, partition: str = "library",
             progress(i + 1, len(metas))
     return {"episodes_added": added, "micro_demos_added": demos, "episodes_in_partition": len(metas)}
 
-
-def read_defaults_meta() -> dict:
-    return json.loads((DEFAULTS_DIR / NORM_STATS_FILE).read_text()).get("meta", {})

@@ -230,25 +230,16 @@ def _open_after_grasp(sig, arms, prev, cfg):
     return best
 
 
-def _rule_place(sig, arms, prev, cfg):
-    hit = _open_after_grasp(sig, arms, prev, cfg)
-    if hit:
-        return hit[0] + cfg.place_offset, f"open of {hit[1]} at {hit[0]}", hit[1]
-    return None
+def _rule_open(offset_field: str):
+    """A boundary ``cfg.<offset_field>`` steps after the first gripper opening that follows a real grasp."""
 
+    def rule(sig, arms, prev, cfg):
+        hit = _open_after_grasp(sig, arms, prev, cfg)
+        if hit:
+            return hit[0] + getattr(cfg, offset_field), f"open of {hit[1]} at {hit[0]}", hit[1]
+        return None
 
-def _rule_place_in(sig, arms, prev, cfg):
-    hit = _open_after_grasp(sig, arms, prev, cfg)
-    if hit:
-        return hit[0] + cfg.place_in_offset, f"open of {hit[1]} at {hit[0]}", hit[1]
-    return None
-
-
-def _rule_letgo(sig, arms, prev, cfg):
-    hit = _open_after_grasp(sig, arms, prev, cfg)
-    if hit:
-        return hit[0] + cfg.letgo_offset, f"open of {hit[1]} at {hit[0]}", hit[1]
-    return None
+    return rule
 
 
 def _rule_reach(sig, arms, prev, cfg):
@@ -305,7 +296,8 @@ def _rule_other(sig, arms, prev, cfg):
     return None
 
 
-_RULES = {"grasp": _rule_grasp, "place": _rule_place, "place_in": _rule_place_in, "letgo": _rule_letgo, "reach": _rule_reach,
+_RULES = {"grasp": _rule_grasp, "place": _rule_open("place_offset"), "place_in": _rule_open("place_in_offset"),
+          "letgo": _rule_open("letgo_offset"), "reach": _rule_reach,
           "bring": _rule_bring, "lift": _rule_lift, "other": _rule_other}
 
 
