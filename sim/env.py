@@ -18,6 +18,7 @@ from sim.constants import (
     ARMS,
     CAMERAS,
     GRIPPER_CTRL_RANGE,
+    GRIPPER_DIMS,
     N_SUBSTEPS,
     joint_name,
 )
@@ -71,7 +72,7 @@ class Observation:
 def action_to_ctrl(action: np.ndarray) -> np.ndarray:
     lo, hi = GRIPPER_CTRL_RANGE
     ctrl = np.array(action, dtype=np.float64)
-    for i in (6, 13):
+    for i in GRIPPER_DIMS:
         ctrl[i] = lo + np.clip(ctrl[i], 0.0, 1.0) * (hi - lo)
     return ctrl
 

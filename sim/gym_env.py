@@ -31,7 +31,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sim.constants import ACTION_DIM, ARM_JOINTS, ARMS, CAMERAS, CONTROL_HZ, joint_name
+from sim.constants import ACTION_DIM, ARM_JOINTS, ARMS, CAMERAS, CONTROL_HZ, GRIPPER_DIMS, joint_name
 from sim.env import AlohaEnv, EnvConfig, Observation
 from sim.render import MultiCameraRenderer
 from sim.tasks import REGISTRY, make_task
@@ -86,7 +86,7 @@ class AlohaGymEnv(gym.Env):
         lo = m.actuator_ctrlrange[:, 0].astype(np.float32).copy()
         hi = m.actuator_ctrlrange[:, 1].astype(np.float32).copy()
         assert lo.shape == (ACTION_DIM,), f"expected {ACTION_DIM} actuators, the model has {lo.shape[0]}"
-        for i in (6, 13):  # grippers are commanded as a normalised opening
+        for i in GRIPPER_DIMS:  # grippers are commanded as a normalised opening
             lo[i], hi[i] = 0.0, 1.0
         return spaces.Box(lo, hi, shape=(ACTION_DIM,), dtype=np.float32)
 

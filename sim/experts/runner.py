@@ -7,6 +7,8 @@ from typing import Callable
 
 import numpy as np
 
+from sim.constants import ARM_JOINTS, ARM_OFFSET, GRIPPER_DIMS
+
 
 @dataclass
 class NoiseConfig:
@@ -44,10 +46,10 @@ class EpisodeRecord:
 def perturb(action: np.ndarray, noise: NoiseConfig, rng: np.random.Generator) -> np.ndarray:
     out = action.copy()
     if noise.joint_std > 0:
-        for base in (0, 7):
-            out[base : base + 6] += rng.normal(0.0, noise.joint_std, 6)
+        for base in ARM_OFFSET.values():
+            out[base : base + len(ARM_JOINTS)] += rng.normal(0.0, noise.joint_std, len(ARM_JOINTS))
     if noise.gripper_flip_prob > 0:
-        for i in (6, 13):
+        for i in GRIPPER_DIMS:
             if rng.random() < noise.gripper_flip_prob:
                 out[i] = float(np.clip(out[i] + rng.choice([-0.3, 0.3]), 0.0, 1.0))
     return out
