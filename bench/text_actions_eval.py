@@ -14,22 +14,13 @@ import argparse
 import multiprocessing as mp
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from app.commands.provenance import write_result  # noqa: E402
-from models.text_actions import (  # noqa: E402
-    GRIPPER_DIMS,
-    JOINT_DIMS,
-    ActionVocab,
-    NormStats,
-    TextActionCodec,
-    TextActionConfig,
-    config_dict,
-)
+from app.commands.provenance import write_result
+from models.normalization import NormStats
+from models.text_actions import ActionVocab, TextActionCodec, TextActionConfig, config_dict
+from sim.constants import GRIPPER_DIMS, JOINT_DIMS
 
 _ENVS: dict = {}
 

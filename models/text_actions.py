@@ -7,29 +7,33 @@
     res = codec.decode_actions(generated_text)       # DecodeResult; res.ok is False on unparsable text
     ids = ActionVocab(codec.config).encode(text)     # token ids for a policy (one token per number)
 
-Each dimension is min–max normalised with statistics of the *training* split (``NormStats``, saved as JSON) and
-quantised to ``bins`` integer levels 0..bins-1; decoding maps a level back to its exact grid value, so the round-trip
+Each dimension is min–max normalised with statistics of the *training* split (``models.normalization.NormStats``,
+saved as JSON) and quantised to ``bins`` integer levels 0..bins-1; decoding maps a level back to its exact grid value, so the round-trip
 error of an in-range value is at most half a bin width, (max - min) / (2 (bins - 1)) per dimension.
 
 Decoding is tolerant of what a language model may generate: too few numbers → the last complete action is repeated,
 too many → cut at k steps, out-of-range levels → clipped. Text that is not a sequence of integers, or that holds no
 complete action, gives ``DecodeResult(ok=False, error=...)`` (``decode_actions_or_raise`` raises
 ``TextActionDecodeError``), never a silently wrong chunk.
+
+Decision (where this codec lives): the text-action format is a *shared data format*, not the policy's private
+concern. The library writes every micro-demo's ``action_text`` with it, the retriever and the policy read the same
+text, and a client that only replays or inspects chunks needs it without a model. So this module is a leaf: numpy
+only, no torch and no ``backend`` import (it reads the robot's layout from the pure-Python ``sim.constants`` and the
+bounds from ``models.normalization``), importable from every layer; ``tests/test_layering.py`` keeps it so. Its
+public names — ``TextActionCodec``, ``TextActionConfig``, ``ActionVocab``, ``DecodeResult`` — are imported from here.
 """
 
 from __future__ import annotations
 
-import json
 import re
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from models.normalization import NormStats
 from sim.constants import ACTION_DIM, CONTROL_HZ
 
-GRIPPER_DIMS = (6, 13)  # gripper opening 0..1 in the 14-dim action/proprio layout; the rest are joints [rad]
-JOINT_DIMS = tuple(i for i in range(ACTION_DIM) if i not in GRIPPER_DIMS)
 _INT = re.compile(r"^[+-]?\d+$")
 
 
@@ -71,57 +75,6 @@ class TextActionConfig:
     def span_s(self) -> float:
         """Time the chunk covers [s] (k steps, r control steps apart, at 50 Hz)."""
         return self.chunk_len * self.chunk_rate / CONTROL_HZ
-
-
-# --- statistics ------------------------------------------------------------------------------------------------------
-@dataclass
-class Bounds:
-    """Per-dimension minimum and maximum of one key over the training split."""
-
-    low: np.ndarray  # (D,)
-    high: np.ndarray  # (D,)
-
-    @classmethod
-    def fit(cls, arrays) -> "Bounds":
-        flat = np.concatenate([np.asarray(a, np.float64).reshape(-1, np.shape(a)[-1]) for a in arrays])
-        if not np.all(np.isfinite(flat)):
-            raise ValueError("cannot fit bounds on non-finite values")
-        return cls(flat.min(0), flat.max(0))
-
-    @property
-    def width(self) -> np.ndarray:
-        return np.maximum(self.high - self.low, 1e-8)  # a constant dimension still maps to level 0
-
-
-@dataclass
-class NormStats:
-    """Training-split min–max statistics for actions and proprioception; saved and loaded as JSON."""
-
-    action: Bounds
-    proprio: Bounds
-    meta: dict = field(default_factory=dict)  # e.g. which episodes/partition they were fitted on
-
-    @classmethod
-    def fit(cls, actions, proprio, meta: dict | None = None) -> "NormStats":
-        """``actions``/``proprio``: iterables of (T, D) arrays (one per training episode)."""
-        return cls(Bounds.fit(actions), Bounds.fit(proprio), dict(meta or {}))
-
-    def to_json(self) -> dict:
-        return {k: {"low": getattr(self, k).low.tolist(), "high": getattr(self, k).high.tolist()}
-                for k in ("action", "proprio")} | {"meta": self.meta}
-
-    @classmethod
-    def from_json(cls, d: dict) -> "NormStats":
-        b = {k: Bounds(np.asarray(d[k]["low"], np.float64), np.asarray(d[k]["high"], np.float64))
-             for k in ("action", "proprio")}
-        return cls(b["action"], b["proprio"], d.get("meta", {}))
-
-    def save(self, path) -> None:
-        Path(path).write_text(json.dumps(self.to_json(), indent=1) + "\n")
-
-    @classmethod
-    def load(cls, path) -> "NormStats":
-        return cls.from_json(json.loads(Path(path).read_text()))
 
 
 # --- decoding result -------------------------------------------------------------------------------------------------
@@ -170,13 +123,12 @@ class TextActionCodec:
     # values ↔ levels
     def to_bins(self, x, key: str = "action") -> np.ndarray:
         """(..., D) values → int levels 0..bins-1 (values outside the training range are clipped)."""
-        b = getattr(self.stats, key)
-        u = (np.asarray(x, np.float64) - b.low) / b.width
-        return np.clip(np.rint(u * (self.config.bins - 1)), 0, self.config.bins - 1).astype(np.int64)
+        u = getattr(self.stats, key).normalize(x)  # [0, 1], clipped
+        return np.rint(u * (self.config.bins - 1)).astype(np.int64)
 
     def from_bins(self, levels, key: str = "action") -> np.ndarray:
-        b = getattr(self.stats, key)
-        return (b.low + np.asarray(levels, np.float64) / (self.config.bins - 1) * b.width).astype(np.float32)
+        u = np.asarray(levels, np.float64) / (self.config.bins - 1)
+        return getattr(self.stats, key).denormalize(u).astype(np.float32)
 
     def bin_width(self, key: str = "action") -> np.ndarray:
         """(D,) value step between neighbouring levels (joint dims [rad], gripper dims [opening])."""
@@ -291,6 +243,6 @@ def config_dict(config: TextActionConfig) -> dict:
 
 
 __all__ = [
-    "ActionVocab", "Bounds", "DecodeResult", "GRIPPER_DIMS", "JOINT_DIMS", "NormStats", "SPECIAL_TOKENS",
-    "TextActionCodec", "TextActionConfig", "TextActionDecodeError", "config_dict",
+    "ActionVocab", "DecodeResult", "SPECIAL_TOKENS", "TextActionCodec", "TextActionConfig", "TextActionDecodeError",
+    "config_dict",
 ]

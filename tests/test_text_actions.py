@@ -6,15 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.text_actions import (
-    GRIPPER_DIMS,
-    ActionVocab,
-    NormStats,
-    TextActionCodec,
-    TextActionConfig,
-    TextActionDecodeError,
-)
+from models.normalization import NormStats
+from models.text_actions import ActionVocab, TextActionCodec, TextActionConfig, TextActionDecodeError
 from sim import EnvConfig, make_env
+from sim.constants import GRIPPER_DIMS
 from sim.experts.runner import NoiseConfig, run_expert
 
 
