@@ -50,7 +50,7 @@ fi
 import sys
 import numpy as np
 from backend.library.generate import read_manifest
-from backend.library.lerobot_v3 import iter_episodes, read_info
+from backend.library.lerobot import iter_episodes, read_info
 
 src, out = sys.argv[1], sys.argv[2]
 ref = {}
@@ -140,7 +140,7 @@ outcome["dataset"] = {"config": read_manifest(sys.argv[2])["config"]["name"],
                       "path": sys.argv[2] if "/icivla-lerobot-check." not in sys.argv[2] else "(a temp dir)"}
 outcome["how"] = ("LeRobotDataset(repo_id, root=<partition dir>) offline from a throwaway venv; first and last frame "
                   "of every episode read through LeRobot (video via torchcodec) and compared with "
-                  "backend.library.lerobot_v3.read_episode; an action chunk via delta_timestamps")
+                  "backend.library.lerobot.read_episode; an action chunk via delta_timestamps")
 write_result("results/lerobot_compat.json", outcome)
 print("wrote results/lerobot_compat.json")
 EOF

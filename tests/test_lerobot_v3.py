@@ -11,7 +11,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from backend.library.lerobot_v3 import (
+from backend.library.lerobot import (
     CODEBASE_VERSION,
     DATA_PATH,
     INFO_PATH,
@@ -287,7 +287,7 @@ def test_a_killed_writer_leaves_no_dataset_and_its_leftovers_are_cleared(tmp_pat
 import sys, time
 sys.path.insert(0, {os.path.dirname(__file__)!r})
 from test_lerobot_v3 import make_episode
-from backend.library.lerobot_v3 import write_dataset
+from backend.library.lerobot import write_dataset
 def slow():
     for i in range(100):
         yield make_episode(i, 20)

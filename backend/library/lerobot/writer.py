@@ -1,4 +1,4 @@
-"""Write episodes as a LeRobot v3 dataset (layout in ``lerobot_layout``): encode an episode's cameras, append
+"""Write episodes as a LeRobot v3 dataset (layout in ``lerobot.layout``): encode an episode's cameras, append
 episodes to data/ and videos/ files that roll over at episode boundaries, then write meta/.
 
 A dataset is written into a hidden sibling directory and renamed into place when complete (``atomic_dir``), so an
@@ -18,13 +18,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from backend.library.atomic_dir import move_into_place, partial_dir, remove_stale_partials
-from backend.library.lerobot_layout import (
+from backend.library.lerobot.layout import (
     ACTION, CHUNKS_SIZE, CODEBASE_VERSION, DATA_FILE_MB, DATA_PATH, EPISODES_PATH, EXECUTED_ACTION, INFO_PATH,
     OBS_GRIPPER_POS, OBS_STATE, ROBOT_TYPE, STATS_PATH, SUBTASK_INDEX, SUBTASKS_PATH, TASKS_PATH, VIDEO_FILE_MB,
     VIDEO_PATH, image_key, info_features,
 )
-from backend.library.lerobot_stats import aggregate_stats, feature_stats, image_stats
-from backend.library.lerobot_video import VideoConcatenator, VideoConfig, encode_frames
+from backend.library.lerobot.stats import aggregate_stats, feature_stats, image_stats
+from backend.library.lerobot.video import VideoConcatenator, VideoConfig, encode_frames
 from backend.library.schema import FPS, EpisodeData
 
 

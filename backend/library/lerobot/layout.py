@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from backend.library.lerobot_video import video_info
+from backend.library.lerobot.video import video_info
 
 CODEBASE_VERSION = "v3.0"
 INFO_PATH = "meta/info.json"

@@ -1,4 +1,4 @@
-"""Read a LeRobot v3 dataset back (layout in ``lerobot_layout``): info, tasks, episode metadata, whole episodes."""
+"""Read a LeRobot v3 dataset back (layout in ``lerobot.layout``): info, tasks, episode metadata, whole episodes."""
 
 from __future__ import annotations
 
@@ -9,11 +9,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from backend.library.lerobot_layout import (
+from backend.library.lerobot.layout import (
     ACTION, EPISODES_DIR, EXECUTED_ACTION, INFO_PATH, OBS_GRIPPER_POS, OBS_STATE, TASKS_PATH, camera_of,
 )
-from backend.library.lerobot_video import decode_frames
-from backend.library.schema import EpisodeData, SubtaskSpan
+from backend.library.lerobot.video import decode_frames
+from backend.library.partitions import LIBRARY
+from backend.library.schema import EXPERT, EpisodeData, SubtaskSpan
 
 
 def read_info(dataset_dir: str | Path) -> dict:
@@ -90,8 +91,8 @@ def read_episode(dataset_dir: str | Path, episode_index: int, images: bool = Tru
     return EpisodeData(
         episode_id=meta.get("episode_id") or f"episode-{episode_index:06d}",
         task=meta.get("task_family") or meta["tasks"][0],
-        source=meta.get("source") or "expert",
-        partition=meta.get("partition") or "library",
+        source=meta.get("source") or EXPERT,
+        partition=meta.get("partition") or LIBRARY,
         instruction=meta["tasks"][0],
         subtasks=subtasks,
         actions=col(ACTION),
