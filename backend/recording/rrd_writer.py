@@ -21,12 +21,12 @@ import time
 import uuid
 from pathlib import Path
 
-import cv2
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from sim.constants import ARM_JOINTS, ARMS, CONTROL_HZ
+from backend.library.images import encode_jpeg
+from sim.constants import ARM_JOINTS, ARMS, CAMERA_KEYS, CONTROL_HZ
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +69,7 @@ def recording_name(kind: str, task: str | None = None, seed: int | None = None, 
     return re.sub(r"[^A-Za-z0-9_.-]+", "-", "_".join(parts))
 
 
-def default_blueprint(cameras=("overhead", "wrist_left", "wrist_right")) -> rrb.Blueprint:
+def default_blueprint(cameras=CAMERA_KEYS) -> rrb.Blueprint:
     """Cameras on top; per-arm joint plots and the gripper paths (accumulated up to the cursor) below; subtasks."""
     paths_so_far = [  # on either timeline: everything from the start up to the time cursor
         rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
@@ -200,11 +200,7 @@ class RunRecorder:
         """(H, W, 3) uint8 RGB → JPEG ``rr.EncodedImage`` (or a raw ``rr.Image`` when ``jpeg_quality`` is None)."""
         if not self.jpeg_quality:
             return rr.Image(np.ascontiguousarray(img))
-        bgr = np.ascontiguousarray(img[..., ::-1])
-        ok, jpeg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
-        if not ok:
-            raise ValueError(f"JPEG encoding failed for an image of shape {img.shape}")
-        return rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg")
+        return rr.EncodedImage(contents=encode_jpeg(img, self.jpeg_quality), media_type="image/jpeg")
 
     def _log_grippers(self, pos: np.ndarray) -> None:
         for i, arm in enumerate(ARMS):

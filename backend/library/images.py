@@ -1,9 +1,10 @@
-"""Small JPEGs for the UI, made from the micro-demos' camera images."""
+"""Camera images as bytes: JPEG encoding (micro-demos, recordings), decoding of JPEG/PNG uploads, UI thumbnails."""
 
 from __future__ import annotations
 
 import io
 
+import cv2
 import numpy as np
 from PIL import Image
 
@@ -11,11 +12,13 @@ THUMB_MAX_SIDE = 64  # [px] longest side of a thumbnail
 THUMB_QUALITY = 75
 
 
-def encode_jpeg(image: np.ndarray, quality: int = 90) -> bytes:
-    """(H, W, 3) uint8 → JPEG bytes."""
-    buf = io.BytesIO()
-    Image.fromarray(np.asarray(image, np.uint8)).save(buf, format="JPEG", quality=quality)
-    return buf.getvalue()
+def encode_jpeg(image: np.ndarray, quality: int = 85) -> bytes:
+    """(H, W, 3) uint8 RGB → JPEG bytes (OpenCV: ~3× faster than PIL at these sizes)."""
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError(f"JPEG encoding failed for an image of shape {np.shape(image)}")
+    return buf.tobytes()
 
 
 def decode_image(data: bytes) -> np.ndarray:
@@ -43,3 +46,6 @@ def thumbnail(jpeg: bytes, max_side: int = THUMB_MAX_SIDE, quality: int = THUMB_
 
 def thumbnails(images: dict[str, bytes], max_side: int = THUMB_MAX_SIDE) -> dict[str, bytes]:
     return {cam: thumbnail(data, max_side) for cam, data in images.items()}
+
+
+__all__ = ["THUMB_MAX_SIDE", "THUMB_QUALITY", "decode_image", "encode_jpeg", "thumbnail", "thumbnails"]
