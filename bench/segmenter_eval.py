@@ -4,7 +4,8 @@
     python bench/segmenter_eval.py --tasks SortCubes --seeds 2 --out /tmp/seg.json
 
 Seeds start at 100: the segmenter's thresholds were tuned on seeds 0–5 and its tests use seeds 21–23. The templates
-come from ``subtask_templates(task, seed)`` (a reset of the task), never from the expert's boundaries. An "even split"
+come from the task's reset at that seed (what ``subtask_templates(task, seed)`` returns; read from the env that ran
+the expert), never from the expert's boundaries. An "even split"
 baseline (n − 1 equally spaced boundaries) is scored the same way for scale.
 """
 
@@ -15,20 +16,16 @@ import multiprocessing as mp
 import sys
 import time
 from collections import defaultdict
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from app.commands.provenance import write_result  # noqa: E402
-from backend.library.schema import EpisodeData  # noqa: E402
-from backend.library.segmenter import (  # noqa: E402
+from app.commands.provenance import write_result
+from backend.library.schema import EpisodeData
+from backend.library.segmenter import (
     SegmenterConfig,
     boundary_scores,
     match_boundaries,
     segment_detailed,
-    subtask_templates,
 )
 
 NOISE = {  # name → sim.experts.runner.NoiseConfig fields
@@ -46,7 +43,8 @@ def _record(job):
     task, seed, noise = job
     env = _ENVS.get(task) or _ENVS.setdefault(task, make_env(task, EnvConfig(render=False)))
     rec = run_expert(env, seed, NoiseConfig(**NOISE[noise]))
-    return task, seed, noise, rec
+    templates = [(s.name, s.instruction) for s in env.episode.subtasks]  # = subtask_templates(task, seed)
+    return task, seed, noise, rec, templates
 
 
 def record(jobs, workers: int):
@@ -64,13 +62,13 @@ def evaluate(tasks, seeds, noises, tolerance: int, workers: int, config: Segment
     per_task_errors = defaultdict(list)
     skipped, episodes, misses = [], 0, []
     t0 = time.time()
-    for task, seed, noise, rec in record([(t, s, n) for n in noises for t in tasks for s in seeds], workers):
+    for task, seed, noise, rec, templates in record([(t, s, n) for n in noises for t in tasks for s in seeds], workers):
         if not rec.success:
             skipped.append({"task": task, "seed": seed, "noise": noise, "failure": rec.failure})
             continue
         episodes += 1
         ep = EpisodeData.from_record(rec, f"{task}-{seed}-{noise}", "validation")
-        seg = segment_detailed(ep, subtask_templates(task, seed), cfg)
+        seg = segment_detailed(ep, templates, cfg)
         true = [s.start for s in ep.subtasks[1:]]
         pred = seg.boundaries
         n = len(ep.subtasks)

@@ -30,9 +30,8 @@ from functools import lru_cache
 import numpy as np
 
 from backend.library.schema import EpisodeData, SubtaskSpan
-from sim.constants import ARMS
+from sim.constants import ARMS, GRIPPER_DIM
 
-GRIPPER_INDEX = {"left": 6, "right": 13}  # opening channel in the 14-dim action/proprio layout
 _ARM_WORD = re.compile(r"\b(left|right) (?:gripper|arm|hand)\b")
 
 
@@ -128,19 +127,23 @@ class Segmentation:
 
 
 # --- templates -------------------------------------------------------------------------------------------------------
-@lru_cache(maxsize=16)
-def _template_env(task: str):
+@lru_cache(maxsize=1024)  # names only (a few hundred bytes a draw); no env is kept
+def _templates(task: str, seed: int) -> tuple[tuple[str, str], ...]:
     from sim import EnvConfig, make_env
 
-    return make_env(task, EnvConfig(render=False))
+    env = make_env(task, EnvConfig(render=False))  # ~0.4 s: the task's reset needs its scene
+    try:
+        env.reset(seed)
+        return tuple((s.name, s.instruction) for s in env.episode.subtasks)
+    finally:
+        env.close()
 
 
 def subtask_templates(task: str, seed: int | None = None) -> list[tuple[str, str]]:
     """(name, instruction) of each subtask of ``task`` in order, as a reset with ``seed`` draws them (the order and
-    the arms of some tasks depend on the seed; without one, seed 0's draw is returned)."""
-    env = _template_env(task)
-    env.reset(0 if seed is None else seed)
-    return [(s.name, s.instruction) for s in env.episode.subtasks]
+    the arms of some tasks depend on the seed; without one, seed 0's draw is returned). A caller that holds an env
+    reset to that seed has them already: ``[(s.name, s.instruction) for s in env.episode.subtasks]``."""
+    return list(_templates(task, 0 if seed is None else int(seed)))
 
 
 # --- signals ---------------------------------------------------------------------------------------------------------
@@ -161,8 +164,8 @@ class _Signals:
 def _signals(ep: EpisodeData, cfg: SegmenterConfig) -> _Signals:
     cmd, opening, pos, speed, closes, opens = {}, {}, {}, {}, {}, {}
     for k, arm in enumerate(ARMS):
-        c = np.asarray(ep.actions[:, GRIPPER_INDEX[arm]], np.float64)
-        cmd[arm], opening[arm] = c, np.asarray(ep.proprio[:, GRIPPER_INDEX[arm]], np.float64)
+        c = np.asarray(ep.actions[:, GRIPPER_DIM[arm]], np.float64)
+        cmd[arm], opening[arm] = c, np.asarray(ep.proprio[:, GRIPPER_DIM[arm]], np.float64)
         pos[arm] = np.asarray(ep.gripper_pos[:, k], np.float64)
         # Central difference over the smoothing window: zero-mean jitter (noisy commands) cancels in the
         # displacement, where averaging per-step speeds would add it up.
