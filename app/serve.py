@@ -62,7 +62,7 @@ class Workbench:
     def start(self, load_timeout: float = 120.0) -> "Workbench":
         from app.viewer import Viewer
         from backend.library.build import ensure_stats
-        from backend.library.store import LibraryConfig
+        from backend.library import LibraryConfig
 
         # A fresh data dir gets the shipped statistics, so teleop Save can cut micro-demos before any data exists.
         ensure_stats(LibraryConfig(data_dir=self.data_dir).data_dir)

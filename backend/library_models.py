@@ -17,7 +17,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 from backend.library.schema import FPS, EpisodeData, SubtaskSpan
-from backend.library.thumbnails import decode_image
+from backend.library.images import decode_image
 from backend.library.validation import EPISODE_ID_RE, span_error
 
 Partition = Literal["policy_train", "retriever_train", "library", "validation", "evaluation"]

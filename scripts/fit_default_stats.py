@@ -11,22 +11,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tqdm import tqdm
 
-from tqdm import tqdm  # noqa: E402
-
-from app.commands.provenance import provenance  # noqa: E402
-from backend.library.build import DEFAULTS_DIR  # noqa: E402
-from backend.library.partitions import is_noisy, partition_seeds  # noqa: E402
-from backend.library.store import NORM_STATS_FILE, WORKSPACE_FILE  # noqa: E402
-from backend.library.workspace import WorkspaceBounds  # noqa: E402
-from models.text_actions import NormStats  # noqa: E402
-from sim import EnvConfig, list_tasks, make_env  # noqa: E402
-from sim.experts.runner import NoiseConfig, run_expert  # noqa: E402
+from app.commands.provenance import provenance
+from backend.library import NORM_STATS_FILE, WORKSPACE_FILE
+from backend.library.build import DEFAULTS_DIR
+from backend.library.partitions import POLICY_TRAIN, is_noisy, partition_seeds
+from models.normalization import NormStats, WorkspaceBounds
+from sim import EnvConfig, list_tasks, make_env
+from sim.experts.runner import NoiseConfig, run_expert
 
 
 def main() -> None:
@@ -35,7 +30,7 @@ def main() -> None:
     ap.add_argument("--noise", type=float, default=0.02)
     args = ap.parse_args()
     actions, proprio, grip, used = [], [], [], []
-    jobs = [(t, s) for t in list_tasks() for s in partition_seeds("policy_train", args.per_task)]
+    jobs = [(t, s) for t in list_tasks() for s in partition_seeds(POLICY_TRAIN, args.per_task)]
     envs = {}
     for task, seed in tqdm(jobs, desc="expert episodes"):
         env = envs.setdefault(task, make_env(task, EnvConfig(render=False)))

@@ -9,9 +9,8 @@ import numpy as np
 
 from backend.library.microdemo import MicroDemoBuilder, MicroDemoConfig
 from backend.library.schema import EpisodeData
-from backend.library.store import NORM_STATS_FILE, WORKSPACE_FILE
-from backend.library.workspace import WorkspaceBounds
-from models.text_actions import NormStats
+from backend.library import NORM_STATS_FILE, WORKSPACE_FILE
+from models.normalization import NormStats, WorkspaceBounds
 
 TASK = "SingleArmGrasp"
 

@@ -11,8 +11,7 @@ from fastapi.testclient import TestClient
 from PIL import Image
 
 from backend.api import create_app
-from backend.library import lerobot_v3
-from backend.library.store import Library, LibraryConfig
+from backend.library import Library, LibraryConfig, lerobot
 from backend.library_models import EpisodeIn
 from library_fixtures import builder, cache_dir, cached_episode, variant, write_builder_files
 
@@ -212,9 +211,9 @@ def test_export_writes_lerobot_v3(client, added):
     body = r.json()
     assert body["n_episodes"] == 2 and body["episode_ids"] == ["api-a", "api-b"]
     assert body["path"].endswith("exports/two")
-    rows = lerobot_v3.list_episodes(body["path"])
+    rows = lerobot.list_episodes(body["path"])
     assert [row["episode_id"] for row in rows] == ["api-a", "api-b"] and rows[0]["length"] == 60
-    back = lerobot_v3.read_episode(body["path"], 1, images=False)
+    back = lerobot.read_episode(body["path"], 1, images=False)
     labels = client.get(f"{BASE}/episodes/api-b").json()["subtasks"]  # the library's labels, relabelled or not
     assert [(s.name, s.instruction) for s in back.subtasks] == [(s["name"], s["instruction"]) for s in labels]
     assert client.post(f"{BASE}/export", json={"name": "two"}).status_code == 409

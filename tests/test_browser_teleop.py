@@ -33,9 +33,8 @@ LIBRARY = re.compile(r"library: (\d+) micro-demos")
 
 def write_builder_files(data_dir) -> None:
     """Fitted statistics where the library's default micro-demo builder reads them (the training split's, normally)."""
-    from backend.library.store import NORM_STATS_FILE, WORKSPACE_FILE
-    from backend.library.workspace import WorkspaceBounds
-    from models.text_actions import NormStats
+    from backend.library import NORM_STATS_FILE, WORKSPACE_FILE
+    from models.normalization import NormStats, WorkspaceBounds
 
     root = data_dir / "library"
     root.mkdir(parents=True, exist_ok=True)

@@ -10,9 +10,9 @@ import pytest
 
 from app.cli import main
 from backend.library.generate import MANIFEST, GenerateConfig, RecordJob, generate, read_manifest
-from backend.library.lerobot_v3 import encode_episode, is_dataset, iter_episodes, list_episodes, read_episode
-from backend.library.partitions import SEED_RANGES, partition_of
-from backend.library.schema import PARTITIONS, EpisodeData, SubtaskSpan
+from backend.library.lerobot import encode_episode, is_dataset, iter_episodes, list_episodes, read_episode
+from backend.library.partitions import PARTITIONS, SEED_RANGES, partition_of
+from backend.library.schema import EpisodeData, SubtaskSpan
 
 SMALL_CAMS = {"overhead": (64, 48), "wrist_left": (48, 36), "wrist_right": (48, 36)}  # (width, height) [px]
 

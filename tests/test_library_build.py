@@ -10,7 +10,7 @@ import pytest
 from app.cli import main
 from backend.library.build import DEFAULTS_DIR, build_library, ensure_stats, fit_training_stats, install_stats
 from backend.library.generate import GenerateConfig, generate
-from backend.library.store import NORM_STATS_FILE, WORKSPACE_FILE, Library, LibraryConfig
+from backend.library import NORM_STATS_FILE, WORKSPACE_FILE, Library, LibraryConfig
 
 SMALL_CAMS = {"overhead": (64, 48), "wrist_left": (48, 36), "wrist_right": (48, 36)}
 
@@ -65,7 +65,7 @@ def test_fresh_data_dir_gets_the_shipped_defaults_and_keeps_its_own(tmp_path):
 
 
 def test_cli_exports_the_library_as_lerobot_v3(episodes, tmp_path, capsys):
-    from backend.library.lerobot_v3 import list_episodes
+    from backend.library.lerobot import list_episodes
 
     out, manifest = episodes
     assert main(["library", "build", "--episodes", str(out), "--data-dir", str(tmp_path)]) == 0

@@ -11,7 +11,7 @@ import viser
 
 from app.viewer import library_panel as lp
 from app.viewer.library_view import ALL, NO_EPISODES, pick_demos
-from backend.library.store import Library, LibraryConfig
+from backend.library import Library, LibraryConfig
 from library_fixtures import builder, cache_dir, cached_episode, variant
 
 

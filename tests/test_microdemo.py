@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from backend.library.microdemo import MicroDemoBuilder, MicroDemoConfig, decode_jpeg, window_starts
+from backend.library.images import decode_image
+from backend.library.microdemo import MicroDemoBuilder, MicroDemoConfig, window_starts
 from backend.library.schema import EpisodeData, SubtaskSpan
-from backend.library.workspace import WorkspaceBounds
-from models.text_actions import NormStats
+from models.normalization import NormStats, WorkspaceBounds
 from sim import EnvConfig, make_env
 from sim.experts.runner import run_expert
 
@@ -73,7 +73,7 @@ def test_images_are_small_jpegs_of_the_window_start(episode, built):
     assert set(d.images) == {"overhead", "wrist_left", "wrist_right"}
     for cam, data in d.images.items():
         assert data[:2] == b"\xff\xd8" and len(data) < 20_000
-        img = decode_jpeg(data)
+        img = decode_image(data)
         assert img.shape == episode.images[cam][d.start].shape
         assert np.abs(img.astype(int) - episode.images[cam][d.start]).mean() < 12  # lossy but the same picture
 

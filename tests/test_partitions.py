@@ -6,6 +6,7 @@ import pytest
 
 from backend.library.generate import GenerateConfig
 from backend.library.partitions import (
+    PARTITIONS,
     SEED_RANGES,
     SeedOutOfRangeError,
     check_disjoint,
@@ -14,7 +15,6 @@ from backend.library.partitions import (
     partition_seeds,
     seed_range,
 )
-from backend.library.schema import PARTITIONS
 
 
 def test_ranges_are_fixed_disjoint_and_cover_every_partition():

@@ -10,7 +10,7 @@ import pytest
 from PIL import Image
 
 from backend.library.schema import SubtaskSpan
-from backend.library.store import (
+from backend.library import (
     BuilderUnavailable, DuplicateEpisode, InvalidEpisode, Library, LibraryConfig, LibraryError, NotFound,
     default_data_dir,
 )
@@ -284,7 +284,7 @@ def test_pointer_to_a_lerobot_dataset_instead_of_kept_frames(lib, episode, build
 
 
 def test_export_writes_a_real_lerobot_dataset(filled, tmp_path):
-    from backend.library.lerobot_v3 import list_episodes
+    from backend.library.lerobot import list_episodes
 
     lib, eps = filled
     out, ids = lib.export_lerobot(tmp_path / "exports/x", partition="library")

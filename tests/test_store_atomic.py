@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from backend.library.store import PAUSE_ENV, PAUSE_FILE_ENV, Library, LibraryConfig
+from backend.library import Library, LibraryConfig
+from backend.library.commit_log import PAUSE_ENV, PAUSE_FILE_ENV
 from library_fixtures import builder, cache_dir, cached_episode, variant
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # copies of the episode forever, printing each committed id.
 CHILD = textwrap.dedent("""
     import pickle, sys
-    from backend.library.store import Library, LibraryConfig
+    from backend.library import Library, LibraryConfig
     data_dir, job = sys.argv[1], sys.argv[2]
     with open(job, "rb") as f:
         job = pickle.load(f)

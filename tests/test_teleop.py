@@ -133,9 +133,8 @@ def test_step_towards_caps_translation_and_rotation():
 @pytest.fixture(scope="module")
 def library_dir(tmp_path_factory):
     """A data dir whose library can cut micro-demos (fitted statistics written as the server expects)."""
-    from backend.library.store import NORM_STATS_FILE, WORKSPACE_FILE
-    from backend.library.workspace import WorkspaceBounds
-    from models.text_actions import NormStats
+    from backend.library import NORM_STATS_FILE, WORKSPACE_FILE
+    from models.normalization import NormStats, WorkspaceBounds
 
     d = tmp_path_factory.mktemp("data")
     root = d / "library"
@@ -168,7 +167,7 @@ def wait_frames(session, n: int, timeout: float = 60.0) -> None:
 
 
 def test_session_records_segments_and_saves_to_the_library(session, library_dir):
-    from backend.library.store import Library, LibraryConfig
+    from backend.library import Library, LibraryConfig
     from backend.teleop_session import TeleopError
 
     before = session.refresh_library_count().result(timeout=60)[0]

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import sys
 
+from backend.library.partitions import LIBRARY, PARTITIONS
+from backend.library.schema import SOURCES
+
 
 def register(groups) -> None:
     p = groups.add_parser("data", help="record expert episodes into partitions; export LeRobot v3 datasets")
@@ -27,8 +30,9 @@ def register(groups) -> None:
                                  "(default: the library in --data-dir)")
     e.add_argument("--data-dir", help="library data dir (default: $ICIVLA_DATA_DIR or ./data)")
     e.add_argument("--task", help="library export: only this task")
-    e.add_argument("--source", choices=["expert", "teleop"], help="library export: only this source")
-    e.add_argument("--partition", default="library", help="which partition of a generated dir (default: library)")
+    e.add_argument("--source", choices=SOURCES, help="library export: only this source")
+    e.add_argument("--partition", default=LIBRARY, choices=PARTITIONS,
+                   help="which partition of a generated dir (default: library)")
     e.add_argument("--out", required=True)
     e.add_argument("--overwrite", action="store_true")
     e.add_argument("--json", action="store_true")
@@ -42,12 +46,13 @@ def cmd_generate(args) -> int:
     from tqdm import tqdm
 
     from app.commands.output import emit
-    from backend.library.generate import GenerateConfig, default_data_dir, generate
+    from backend.library.config import EPISODES_DIR, default_data_dir
+    from backend.library.generate import GenerateConfig, generate
 
     config = GenerateConfig.named(args.config)
     if args.tasks:
         config = replace(config, tasks=tuple(args.tasks))
-    out = Path(args.out) if args.out else default_data_dir() / "episodes" / config.name
+    out = Path(args.out) if args.out else default_data_dir() / EPISODES_DIR / config.name
     bar = tqdm(desc=f"data generate {config.name}", unit="ep", disable=args.json, total=0)
 
     def progress(p: dict) -> None:
@@ -99,7 +104,7 @@ def cmd_export(args) -> int:
 
     from app.commands.output import emit
     from backend.library.generate import MANIFEST
-    from backend.library.lerobot_v3 import is_dataset, iter_episodes, list_episodes, read_info, write_dataset
+    from backend.library.lerobot import is_dataset, iter_episodes, list_episodes, read_info, write_dataset
 
     src = Path(args.src)
     if not is_dataset(src) and (src / MANIFEST).is_file():
@@ -123,8 +128,8 @@ def cmd_export(args) -> int:
 
 def _export_library(args) -> int:
     from app.commands.output import emit
-    from backend.library.lerobot_v3 import read_info
-    from backend.library.store import Library, LibraryConfig, NotFound
+    from backend.library.lerobot import read_info
+    from backend.library import Library, LibraryConfig, NotFound
 
     lib = Library(LibraryConfig(data_dir=args.data_dir))
     rows, _ = lib.list_episodes(task=args.task, source=args.source, limit=1 << 31)

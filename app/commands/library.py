@@ -23,7 +23,7 @@ def register(groups) -> None:
 
 
 def _open(data_dir):
-    from backend.library.store import Library, LibraryConfig
+    from backend.library import Library, LibraryConfig
 
     return Library(LibraryConfig(data_dir=data_dir))
 

@@ -26,13 +26,13 @@ from app.viewer.library_view import (
     summary_markdown,
 )
 from backend.library.schema import SOURCES
-from backend.library.store import LibraryError
+from backend.library import LibraryError
+from sim.constants import CAMERA_KEYS
 
 log = logging.getLogger(__name__)
 
 PAGE = 50  # episodes in the dropdown at a time
 N_THUMBS = 8
-CAMERAS = ("overhead", "wrist_left", "wrist_right")
 
 
 def instruction_box_name(i: int | None) -> str:
@@ -67,7 +67,7 @@ class LibraryPanel:
             self.pager = gui.add_button_group("Page", ("Prev", "Next"))
             self.note = gui.add_markdown("")
             self.detail = gui.add_markdown("")
-            self.camera = gui.add_dropdown("Thumbnail camera", CAMERAS)
+            self.camera = gui.add_dropdown("Thumbnail camera", CAMERA_KEYS)
             self.thumbs = gui.add_image(contact_sheet([], []), label="Micro-demos", format="jpeg", visible=False)
             self.confirm = gui.add_checkbox("Confirm delete", False)
             self.delete_button = gui.add_button("Delete episode", color="red", icon=viser.Icon.TRASH)

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from backend.library.schema import SOURCES
-from backend.library.thumbnails import decode_image
+from backend.library.images import decode_image
 
 ALL = "All"
 NO_EPISODES = "(no episodes)"

@@ -14,22 +14,21 @@ import shutil
 from pathlib import Path
 from typing import Callable
 
-from backend.library.lerobot_v3 import iter_episodes, list_episodes
-from backend.library.store import NORM_STATS_FILE, WORKSPACE_FILE
-from backend.library.workspace import WorkspaceBounds
-from models.text_actions import NormStats
+from backend.library.lerobot import iter_episodes, list_episodes
+from backend.library.config import NORM_STATS_FILE, WORKSPACE_FILE, library_root
+from backend.library.partitions import LIBRARY, POLICY_TRAIN
+from models.normalization import NormStats, WorkspaceBounds
 
 DEFAULTS_DIR = Path(__file__).parent / "defaults"
-TRAIN_PARTITION = "policy_train"
 
 
 def fit_training_stats(episodes_dir: str | Path) -> tuple[NormStats, WorkspaceBounds]:
     """Min–max action/proprio statistics and gripper workspace bounds of the policy-train partition."""
-    part = Path(episodes_dir) / TRAIN_PARTITION
+    part = Path(episodes_dir) / POLICY_TRAIN
     if not (part / "meta" / "info.json").is_file():
-        raise FileNotFoundError(f"no {TRAIN_PARTITION} dataset under {episodes_dir} (run `icivla data generate`)")
+        raise FileNotFoundError(f"no {POLICY_TRAIN} dataset under {episodes_dir} (run `icivla data generate`)")
     eps = list(iter_episodes(part, images=False))
-    meta = {"fitted_on": str(part), "partition": TRAIN_PARTITION, "episodes": len(eps)}
+    meta = {"fitted_on": str(part), "partition": POLICY_TRAIN, "episodes": len(eps)}
     stats = NormStats.fit([e.actions for e in eps], [e.proprio for e in eps], meta)
     bounds = WorkspaceBounds.fit([e.gripper_pos for e in eps], meta=meta)
     return stats, bounds
@@ -38,7 +37,7 @@ def fit_training_stats(episodes_dir: str | Path) -> tuple[NormStats, WorkspaceBo
 def install_stats(data_dir: str | Path, stats: NormStats, bounds: WorkspaceBounds, overwrite: bool = False) -> Path:
     """Write the statistics the library cuts micro-demos with. Refuses to replace existing ones unless asked:
     micro-demos already in the library were normalised with them."""
-    root = Path(data_dir) / "library"
+    root = library_root(data_dir)
     root.mkdir(parents=True, exist_ok=True)
     if not overwrite and (root / NORM_STATS_FILE).exists():
         raise FileExistsError(f"{root / NORM_STATS_FILE} exists; pass overwrite=True to replace it")
@@ -49,7 +48,7 @@ def install_stats(data_dir: str | Path, stats: NormStats, bounds: WorkspaceBound
 
 def ensure_stats(data_dir: str | Path) -> bool:
     """Install the shipped default statistics if the library has none yet. Returns True if it installed them."""
-    root = Path(data_dir) / "library"
+    root = library_root(data_dir)
     if (root / NORM_STATS_FILE).exists() and (root / WORKSPACE_FILE).exists():
         return False
     root.mkdir(parents=True, exist_ok=True)
@@ -60,11 +59,11 @@ def ensure_stats(data_dir: str | Path) -> bool:
     return True
 
 
-def build_library(library, episodes_dir: str | Path, partition: str = "library",
+def build_library(library, episodes_dir: str | Path, partition: str = LIBRARY,
                   progress: Callable[[int, int], None] | None = None) -> dict:
     """Add every episode of ``partition`` (default: the library partition) not yet in ``library``."""
     part = Path(episodes_dir) / partition
-    if partition in ("evaluation", "validation", TRAIN_PARTITION, "retriever_train"):
+    if partition != LIBRARY:
         raise ValueError(f"only the library partition goes into the library, not {partition!r}")
     metas = list_episodes(part)
     added = demos = 0

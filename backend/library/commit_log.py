@@ -32,7 +32,7 @@ import lancedb
 import pyarrow as pa
 
 from backend.library import episode_files
-from backend.library.config import LibraryConfig
+from backend.library.config import LibraryConfig, library_root
 from backend.library.errors import LibraryError, NotFound
 from backend.library.table_schema import (
     DEMOS, EPISODES, EPISODES_SCHEMA, HISTORY, HISTORY_SCHEMA, demos_schema, now_utc, sql_str,
@@ -72,7 +72,7 @@ class CommitLog:
     def __init__(self, config: LibraryConfig | None = None):
         self.config = config or LibraryConfig()
         self.data_dir: Path = self.config.data_dir
-        self.root = self.data_dir / "library"
+        self.root = library_root(self.data_dir)
         self.frames_dir = self.root / "frames"
         self.root.mkdir(parents=True, exist_ok=True)
         self._db = lancedb.connect(str(self.root / "lance"), read_consistency_interval=timedelta(0))

@@ -1,4 +1,14 @@
-"""Where the library lives and how it stores micro-demos: ``LibraryConfig``."""
+"""Where generated data and the library live, and how the library stores micro-demos: ``LibraryConfig``.
+
+The data directory (``$ICIVLA_DATA_DIR`` or ``./data``) and the names inside it are spelled here once::
+
+    <data dir>/library/                 the LanceDB tables, kept frames, and the statistics micro-demos are cut with
+    <data dir>/library/norm_stats.json  action/proprio min–max bounds (``models.normalization.NormStats``)
+    <data dir>/library/workspace.json   the grippers' workspace box (``models.normalization.WorkspaceBounds``)
+    <data dir>/episodes/<config>/       generated partitions (``icivla data generate``)
+    <data dir>/exports/<name>/          LeRobot v3 exports of the library
+    <data dir>/recordings/              rerun ``.rrd`` files of expert runs and teleop sessions
+"""
 
 from __future__ import annotations
 
@@ -6,12 +16,22 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from backend.library.thumbnails import THUMB_MAX_SIDE
+from backend.library.images import THUMB_MAX_SIDE
+
+
+DATA_DIR_ENV = "ICIVLA_DATA_DIR"
+LIBRARY_DIR, EPISODES_DIR, EXPORTS_DIR, RECORDINGS_DIR = "library", "episodes", "exports", "recordings"
+NORM_STATS_FILE, WORKSPACE_FILE = "norm_stats.json", "workspace.json"
 
 
 def default_data_dir() -> Path:
     """``$ICIVLA_DATA_DIR`` or ``./data``."""
-    return Path(os.environ.get("ICIVLA_DATA_DIR") or "data")
+    return Path(os.environ.get(DATA_DIR_ENV) or "data")
+
+
+def library_root(data_dir: str | Path | None = None) -> Path:
+    """``<data_dir>/library`` (None: the default data dir)."""
+    return Path(data_dir if data_dir is not None else default_data_dir()) / LIBRARY_DIR
 
 
 @dataclass
@@ -44,4 +64,7 @@ class LibraryConfig:
             raise ValueError(f"compact_every must be >= 0, got {self.compact_every}")
 
 
-__all__ = ["LibraryConfig", "default_data_dir"]
+__all__ = [
+    "DATA_DIR_ENV", "EPISODES_DIR", "EXPORTS_DIR", "LIBRARY_DIR", "LibraryConfig", "NORM_STATS_FILE", "RECORDINGS_DIR",
+    "WORKSPACE_FILE", "default_data_dir", "library_root",
+]

@@ -6,21 +6,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
+from backend.library.config import NORM_STATS_FILE, WORKSPACE_FILE, library_root
 from backend.library.errors import BuilderUnavailable
 from backend.library.schema import EpisodeData, MicroDemo
-
-NORM_STATS_FILE, WORKSPACE_FILE = "norm_stats.json", "workspace.json"
 
 
 def default_to_microdemos(data_dir: str | Path) -> Callable[[EpisodeData], list[MicroDemo]]:
     """``MicroDemoBuilder.from_episode`` with the training split's action statistics and workspace bounds, read from
-    ``<data_dir>/library/norm_stats.json`` (``models.text_actions.NormStats``) and ``.../workspace.json``
-    (``backend.library.workspace.WorkspaceBounds``), with the default ``MicroDemoConfig``."""
+    ``<data_dir>/library/norm_stats.json`` (``models.normalization.NormStats``) and ``.../workspace.json``
+    (``models.normalization.WorkspaceBounds``), with the default ``MicroDemoConfig``."""
     from backend.library.microdemo import MicroDemoBuilder, MicroDemoConfig
-    from backend.library.workspace import WorkspaceBounds
-    from models.text_actions import NormStats
+    from models.normalization import NormStats, WorkspaceBounds
 
-    root = Path(data_dir) / "library"
+    root = library_root(data_dir)
     missing = [str(root / f) for f in (NORM_STATS_FILE, WORKSPACE_FILE) if not (root / f).is_file()]
     if missing:
         raise BuilderUnavailable(f"cannot cut micro-demos: missing {', '.join(missing)} (fit them on the "
@@ -30,4 +28,4 @@ def default_to_microdemos(data_dir: str | Path) -> Callable[[EpisodeData], list[
     return builder.from_episode
 
 
-__all__ = ["NORM_STATS_FILE", "WORKSPACE_FILE", "default_to_microdemos"]
+__all__ = ["default_to_microdemos"]

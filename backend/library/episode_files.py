@@ -2,7 +2,7 @@
 
 One compressed ``.npz`` per episode under ``<library>/frames/`` (lossless; arrays as in ``EpisodeData``, metadata as a
 JSON string). Episodes that already live in a LeRobot v3 dataset are not copied: the library stores a pointer
-(dataset path + episode index) and reads them back with ``backend.library.lerobot_v3``.
+(dataset path + episode index) and reads them back with ``backend.library.lerobot``.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def load(data_dir: Path, dataset_path: str, dataset_format: str, episode_index: 
     if dataset_format == NPZ:
         return load_npz(path)
     if dataset_format == LEROBOT:
-        from backend.library import lerobot_v3
+        from backend.library import lerobot
 
-        return lerobot_v3.read_episode(path, episode_index or 0)
+        return lerobot.read_episode(path, episode_index or 0)
     raise ValueError(f"unknown dataset format {dataset_format!r}")

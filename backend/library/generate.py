@@ -31,25 +31,12 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable
 
-from backend.library.lerobot_v3 import (
-    DatasetWriter,
-    EncodedEpisode,
-    dataset_bytes,
-    encode_episode,
-    move_into_place,
-    partial_dir,
-    remove_stale_partials,
-)
-from backend.library.lerobot_video import VideoConfig
-from backend.library.partitions import SEED_RANGES, check_disjoint, is_noisy, partition_seeds
-from backend.library.schema import PARTITIONS, EpisodeData
+from backend.library.atomic_dir import move_into_place, partial_dir, remove_stale_partials
+from backend.library.lerobot import DatasetWriter, EncodedEpisode, VideoConfig, dataset_bytes, encode_episode
+from backend.library.partitions import PARTITIONS, SEED_RANGES, check_disjoint, is_noisy, partition_seeds
+from backend.library.schema import EpisodeData
 
 MANIFEST = "manifest.json"
-
-
-def default_data_dir() -> Path:
-    """``$ICIVLA_DATA_DIR`` or ``./data``."""
-    return Path(os.environ.get("ICIVLA_DATA_DIR") or "data")
 
 
 @dataclass
@@ -356,5 +343,5 @@ def read_manifest(out_dir: str | Path) -> dict:
     return json.loads((Path(out_dir) / MANIFEST).read_text())
 
 
-__all__ = ["GenerateConfig", "MANIFEST", "RecordJob", "default_data_dir", "episode_id", "generate", "read_manifest",
+__all__ = ["GenerateConfig", "MANIFEST", "RecordJob", "episode_id", "generate", "read_manifest",
            "record_episode"]

@@ -16,12 +16,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
+from backend.library.images import encode_jpeg
 from backend.library.schema import EpisodeData, MicroDemo, SubtaskSpan
-from backend.library.workspace import WorkspaceBounds
-from models.text_actions import NormStats, TextActionCodec, TextActionConfig
+from models.normalization import NormStats, WorkspaceBounds
+from models.text_actions import TextActionCodec, TextActionConfig
+from sim.constants import CAMERA_KEYS
 
 
 @dataclass
@@ -36,7 +37,7 @@ class MicroDemoConfig:
 
     stride: int = 10
     text: TextActionConfig = field(default_factory=TextActionConfig)
-    cameras: tuple[str, ...] = ("overhead", "wrist_left", "wrist_right")
+    cameras: tuple[str, ...] = CAMERA_KEYS
     jpeg_quality: int = 85
 
     def __post_init__(self):
@@ -57,23 +58,6 @@ class MicroDemoConfig:
 def window_starts(span: SubtaskSpan, stride: int) -> list[int]:
     """Frames where windows start inside ``span``: ceil((end − start) / stride) of them."""
     return list(range(span.start, span.end, stride))
-
-
-def encode_jpeg(image: np.ndarray, quality: int = 85) -> bytes:
-    """(H, W, 3) uint8 RGB → JPEG bytes."""
-    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR),
-                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    if not ok:
-        raise ValueError("JPEG encoding failed")
-    return buf.tobytes()
-
-
-def decode_jpeg(data: bytes) -> np.ndarray:
-    """JPEG bytes → (H, W, 3) uint8 RGB."""
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError("not a JPEG image")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 class MicroDemoBuilder:
@@ -114,4 +98,4 @@ class MicroDemoBuilder:
         return out
 
 
-__all__ = ["MicroDemoBuilder", "MicroDemoConfig", "decode_jpeg", "encode_jpeg", "window_starts"]
+__all__ = ["MicroDemoBuilder", "MicroDemoConfig", "window_starts"]

@@ -13,14 +13,16 @@ from __future__ import annotations
 
 import math
 
-from backend.library.schema import PARTITIONS
+# The partitions, spelled once (the order fixes their seed ranges below: never reorder).
+POLICY_TRAIN, RETRIEVER_TRAIN, LIBRARY, VALIDATION, EVALUATION = PARTITIONS = (
+    "policy_train", "retriever_train", "library", "validation", "evaluation")
 
 SEED_BLOCK = 100_000  # seeds per partition; far more than any configuration records
 
 # partition → range of its seeds, [start, stop). Fixed forever: changing it would move seeds across partitions.
 SEED_RANGES: dict[str, range] = {p: range(i * SEED_BLOCK, (i + 1) * SEED_BLOCK) for i, p in enumerate(PARTITIONS)}
 
-TRAINING_PARTITIONS = ("policy_train", "retriever_train", "library")  # whatever a model learns from or retrieves
+TRAINING_PARTITIONS = (POLICY_TRAIN, RETRIEVER_TRAIN, LIBRARY)  # whatever a model learns from or retrieves
 
 
 class SeedOutOfRangeError(ValueError):
@@ -76,5 +78,8 @@ def check_disjoint(seeds_by_partition: dict[str, list[int] | set[int]]) -> None:
             seen[s] = p
 
 
-__all__ = ["SEED_BLOCK", "SEED_RANGES", "SeedOutOfRangeError", "TRAINING_PARTITIONS", "check_disjoint", "is_noisy",
-           "partition_of", "partition_seeds", "seed_range"]
+__all__ = [
+    "EVALUATION", "LIBRARY", "PARTITIONS", "POLICY_TRAIN", "RETRIEVER_TRAIN", "SEED_BLOCK", "SEED_RANGES",
+    "SeedOutOfRangeError", "TRAINING_PARTITIONS", "VALIDATION", "check_disjoint", "is_noisy", "partition_of",
+    "partition_seeds", "seed_range",
+]

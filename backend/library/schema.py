@@ -9,9 +9,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-PARTITIONS = ("policy_train", "retriever_train", "library", "validation", "evaluation")
-SOURCES = ("expert", "teleop")
-FPS = 50  # control rate of the simulation = frame rate of recorded episodes
+from backend.library.partitions import PARTITIONS
+from sim.constants import CONTROL_HZ
+
+EXPERT, TELEOP = SOURCES = ("expert", "teleop")  # who produced an episode
+FPS = CONTROL_HZ  # frame rate of recorded episodes = control rate of the simulation
 
 
 @dataclass
@@ -63,7 +65,7 @@ class EpisodeData:
         return len(self.actions)
 
     @classmethod
-    def from_record(cls, rec, episode_id: str, partition: str, source: str = "expert") -> "EpisodeData":
+    def from_record(cls, rec, episode_id: str, partition: str, source: str = EXPERT) -> "EpisodeData":
         """From ``sim.experts.runner.EpisodeRecord`` (recorded with ``record_images=True``)."""
         spans = [SubtaskSpan(s["name"], s["instruction"], s["start"], s["end"]) for s in rec.subtasks
                  if s["start"] is not None]

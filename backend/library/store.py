@@ -15,7 +15,7 @@ row, and a writer rolls back whatever a killed writer left past it. ``Library`` 
 Vectors: ``vector`` is a nullable ``fixed_size_list<float32>[vector_dim]`` (null until a retriever calls
 ``set_vectors``); LanceDB's vector search skips null rows, so there is no sentinel.
 
-Every public name of the library (errors, config, validation, the test hook's variables) is importable from here.
+The library's public names are importable from ``backend.library`` (its ``__init__``); this module holds ``Library``.
 """
 
 from __future__ import annotations
@@ -29,18 +29,17 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from backend.library import episode_files
-from backend.library.commit_log import PAUSE_ENV, PAUSE_FILE_ENV, CommitLog, Snapshot, pause_point
-from backend.library.config import LibraryConfig, default_data_dir
-from backend.library.default_builder import NORM_STATS_FILE, WORKSPACE_FILE, default_to_microdemos
-from backend.library.errors import BuilderUnavailable, DuplicateEpisode, InvalidEpisode, LibraryError, NotFound
+from backend.library.commit_log import CommitLog, pause_point
+from backend.library.default_builder import default_to_microdemos
+from backend.library.errors import DuplicateEpisode, InvalidEpisode, NotFound
 from backend.library.query import Filters, count_by, disk_usage, fetch_episode_row, page, select
-from backend.library.schema import PARTITIONS, SOURCES, EpisodeData, MicroDemo
+from backend.library.schema import EpisodeData, MicroDemo
 from backend.library.table_schema import (
     EPISODE_SUMMARY_COLUMNS, EPISODES_SCHEMA, SUMMARY_COLUMNS, demo_rows, demos_schema, episode_row, row_to_demo,
     rows_to_spans, spans_to_rows, sql_str,
 )
-from backend.library.thumbnails import thumbnails
-from backend.library.validation import EPISODE_ID_RE, validate_demos, validate_episode
+from backend.library.images import thumbnails
+from backend.library.validation import validate_demos, validate_episode
 
 
 @dataclass
@@ -306,8 +305,8 @@ class Library(CommitLog):
     def export_lerobot(self, out_dir: str | Path, *, episode_ids: list[str] | None = None,
                        partition: str | None = None, task: str | None = None,
                        overwrite: bool = False) -> tuple[Path, list[str]]:
-        """Write the chosen episodes (default: all) as one LeRobot v3 dataset with ``lerobot_v3.write_dataset``."""
-        from backend.library import lerobot_v3
+        """Write the chosen episodes (default: all) as one LeRobot v3 dataset with ``lerobot.write_dataset``."""
+        from backend.library import lerobot
 
         if episode_ids is None:
             rows, _ = self.list_episodes(partition=partition, task=task, limit=1 << 31)
@@ -320,11 +319,8 @@ class Library(CommitLog):
                 raise NotFound(f"episode {e!r}: its frames were not kept")
         out_dir = Path(out_dir)
         # a generator: one episode's frames in memory at a time; the writer renames the dataset into place at the end
-        lerobot_v3.write_dataset((self.load_episode(e) for e in episode_ids), out_dir, overwrite=overwrite)
+        lerobot.write_dataset((self.load_episode(e) for e in episode_ids), out_dir, overwrite=overwrite)
         return out_dir, episode_ids
 
-__all__ = [
-    "AddResult", "BuilderUnavailable", "DuplicateEpisode", "InvalidEpisode", "Library", "LibraryConfig", "LibraryError",
-    "NotFound", "Snapshot", "default_data_dir", "default_to_microdemos", "validate_episode", "PARTITIONS", "SOURCES",
-    "EPISODE_ID_RE", "NORM_STATS_FILE", "WORKSPACE_FILE", "PAUSE_ENV", "PAUSE_FILE_ENV",
-]
+
+__all__ = ["AddResult", "Library"]

@@ -7,18 +7,17 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from backend.library.config import RECORDINGS_DIR, default_data_dir
 from backend.recording.rrd_writer import RRD_SUFFIX
 
-DATA_DIR_ENV = "ICIVLA_DATA_DIR"
 
 
 def recordings_dir() -> Path:
     """``$ICIVLA_DATA_DIR/recordings``, or ``./data/recordings`` when the variable is unset."""
-    return Path(os.environ.get(DATA_DIR_ENV) or "data") / "recordings"
+    return default_data_dir() / RECORDINGS_DIR
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,8 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from backend.library.schema import EpisodeData, MicroDemo
-from backend.library.store import (
+from backend.library.config import EXPORTS_DIR
+from backend.library import (
     BuilderUnavailable, DuplicateEpisode, InvalidEpisode, Library, LibraryConfig, NotFound,
 )
 from backend.library_models import (
@@ -193,7 +194,7 @@ def create_router(get_library: Callable[[], Library],
     def export(req: ExportRequest) -> ExportResponse:
         lib = get_library()
         name = req.name or "library-" + datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
-        out = (lib.data_dir / "exports" / name).resolve()
+        out = (lib.data_dir / EXPORTS_DIR / name).resolve()
         if out.exists():
             raise HTTPException(status_code=409, detail=f"export {name!r} exists already ({out})")
         try:

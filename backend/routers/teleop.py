@@ -23,7 +23,7 @@ import numpy as np
 from fastapi import APIRouter, HTTPException, Response
 from pydantic import BaseModel, Field
 
-from backend.library.store import LibraryError
+from backend.library import LibraryError
 from backend.teleop import TeleopError, TeleopSession, TeleopSnapshot, quat_to_matrix
 
 TIMEOUT_S = 120.0  # an engage builds an env (seconds); a save cuts and writes micro-demos

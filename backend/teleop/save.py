@@ -18,7 +18,7 @@ def open_library(src, data_dir: str | Path | None):
     """``src`` (a ``backend.library.store.Library``), what the callable ``src`` returns, or, for None, a
     ``Library`` in ``data_dir`` (None: ``$ICIVLA_DATA_DIR`` or ./data)."""
     if src is None:
-        from backend.library.store import Library, LibraryConfig
+        from backend.library import Library, LibraryConfig
 
         return Library(LibraryConfig(data_dir=data_dir))
     return src() if callable(src) else src
