@@ -81,7 +81,7 @@ def test_stop_halts_the_run(page, workbench):
 
 
 def test_finished_run_is_listed_and_replays_in_rerun(page, workbench):
-    from backend.recording import list_recordings
+    from backend.runtime.recording import list_recordings
 
     directory = workbench.session.recordings_dir
     before = {r.name for r in list_recordings(directory)}

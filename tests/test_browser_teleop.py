@@ -82,10 +82,10 @@ def ui_library_demos(page) -> int:
 
 def project(client, box: dict, point) -> tuple[float, float]:
     """World point [m] → canvas pixel, with the client's camera (viser: P_world = R p_cam + t, OpenCV axes)."""
-    from app.viewer.teleop_panel import quat_to_matrix
+    import mink
 
     cam = client.camera
-    p = quat_to_matrix(cam.wxyz).T @ (np.asarray(point, float) - np.asarray(cam.position, float))
+    p = mink.SO3(np.asarray(cam.wxyz, float)).normalize().as_matrix().T @ (np.asarray(point, float) - np.asarray(cam.position, float))
     f = (box["height"] / 2) / np.tan(cam.fov / 2)
     return box["x"] + box["width"] / 2 + f * p[0] / p[2], box["y"] + box["height"] / 2 + f * p[1] / p[2]
 

@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from backend.expert_session import ExpertSession
-from sim import list_tasks
+from backend.runtime import ExpertSession
+from sim import UnknownTaskError, list_tasks
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +35,7 @@ def test_load_publishes_initial_state(session):
 def test_run_expert_advances_subtasks(session):
     task = list_tasks()[0]
     first = session.load(task, seed=0).result(timeout=120)
-    done = session.run_expert(task, seed=0).result(timeout=120)
+    done = session.run(task, seed=0).result(timeout=120)
     assert done.status == "done"
     assert done.step > 0 and done.subtask_index > 0
     assert done.frame > first.frame and done.episode_id > first.episode_id
@@ -43,16 +43,16 @@ def test_run_expert_advances_subtasks(session):
     assert not np.array_equal(done.images["overhead"], first.images["overhead"])
 
 
-def test_stop_expert_halts_a_run(session):
+def test_stop_run_halts_a_run(session):
     task = list_tasks()[0]
     session.load(task, seed=1).result(timeout=120)
     session.speed = 0.25
     try:
-        fut = session.run_expert(task, seed=1)
+        fut = session.run(task, seed=1)
         deadline = time.monotonic() + 30
         while session.snapshot().step < 3 and time.monotonic() < deadline:
             time.sleep(0.02)
-        session.stop_expert()
+        session.stop_run()
         snap = fut.result(timeout=30)
     finally:
         session.speed = None
@@ -62,7 +62,7 @@ def test_stop_expert_halts_a_run(session):
 
 def test_unknown_task_reports_an_error(session):
     fut = session.load("NoSuchTask", seed=0)
-    with pytest.raises(Exception):
+    with pytest.raises(UnknownTaskError, match="NoSuchTask"):
         fut.result(timeout=30)
     snap = session.snapshot()
     assert snap.status == "error" and "NoSuchTask" in snap.error

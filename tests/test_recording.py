@@ -16,11 +16,11 @@ from fastapi.testclient import TestClient
 from rerun.chunk import RrdReader
 
 from backend.api import create_app
-from backend.expert_session import ExpertSession
-from backend.recording import (
+from backend.runtime import ExpertSession
+from backend.runtime.recording import (
     ReplayViewer, RunRecorder, find_recording, list_recordings, read_summary, read_texts, recordings_dir,
 )
-from backend.recording.rrd_writer import camera_entity, gripper_entity, joint_entity
+from backend.runtime.recording.rrd_writer import camera_entity, gripper_entity, joint_entity
 from sim.constants import ARMS
 
 CAMERAS = {"overhead": (96, 128), "wrist_left": (72, 96), "wrist_right": (72, 96)}
@@ -93,7 +93,7 @@ def test_a_crashed_writer_leaves_only_a_tmp_file(tmp_path):
         import os, sys
         import numpy as np
         sys.path.insert(0, {str(REPO)!r})
-        from backend.recording import RunRecorder
+        from backend.runtime.recording import RunRecorder
         rec = RunRecorder.create({str(tmp_path)!r}, "test", "Crash", 0)
         rec.log_step(0, images={{"overhead": np.zeros((8, 8, 3), np.uint8)}}, proprio=np.zeros(14))
         os._exit(3)
@@ -131,7 +131,7 @@ def test_every_expert_run_is_recorded(tmp_path):
     try:
         session.load(task, seed=0).result(timeout=120)
         assert list_recordings(tmp_path) == []  # a reset alone records nothing
-        done = session.run_expert(task, seed=0).result(timeout=120)
+        done = session.run(task, seed=0).result(timeout=120)
     finally:
         session.stop()
     assert done.status == "done"

@@ -12,8 +12,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from backend.api import create_app
-from backend.recording import ReplayViewer, RunRecorder, viewer_url
-from backend.recording.replay_viewer import rerun_binary
+from backend.runtime.recording import ReplayViewer, RunRecorder, viewer_url
+from backend.runtime.recording.replay_viewer import rerun_binary
 
 pytestmark = pytest.mark.skipif(not rerun_binary().is_file(), reason="the rerun-sdk wheel has no viewer binary")
 

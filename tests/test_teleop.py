@@ -147,7 +147,7 @@ def library_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def session(library_dir):
-    from backend.teleop_session import TeleopSession
+    from backend.runtime import TeleopSession
 
     small = {"overhead": (64, 48), "wrist_left": (48, 36), "wrist_right": (48, 36)}
     s = TeleopSession(EnvConfig(camera_sizes=small), speed=None, recordings_dir=library_dir / "recordings",
@@ -168,7 +168,7 @@ def wait_frames(session, n: int, timeout: float = 60.0) -> None:
 
 def test_session_records_segments_and_saves_to_the_library(session, library_dir):
     from backend.library import Library, LibraryConfig
-    from backend.teleop_session import TeleopError
+    from backend.runtime import TeleopError
 
     before = session.refresh_library_count().result(timeout=60)[0]
     session.start_recording().result(timeout=30)
@@ -207,7 +207,7 @@ def test_session_records_segments_and_saves_to_the_library(session, library_dir)
 
 
 def test_session_discard_and_too_short(session, library_dir):
-    from backend.teleop_session import TeleopError
+    from backend.runtime import TeleopError
 
     session.start_recording().result(timeout=30)
     wait_frames(session, 12)
@@ -228,7 +228,7 @@ def test_session_discard_and_too_short(session, library_dir):
 def test_panel_text_shows_clamp_recording_and_proposal():
     from app.viewer.teleop_panel import proposal_markdown, teleop_markdown
     from backend.library.schema import SubtaskSpan
-    from backend.teleop_session import ArmView, TeleopSnapshot
+    from backend.runtime.teleop import ArmView, TeleopSnapshot
 
     arm = lambda clamped, d: ArmView(np.zeros(3), np.eye(3), np.zeros(3), np.eye(3), 0.0, clamped, d)  # noqa: E731
     s = TeleopSnapshot(engaged=True, recording=True, frames=12, ticks_per_s=48.0, library_demos=7,

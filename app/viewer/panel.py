@@ -6,8 +6,7 @@ import cv2
 import numpy as np
 import viser
 
-from backend.expert_session import ExpertSession
-from backend.snapshot import Snapshot
+from backend.runtime import ExpertSession, Snapshot
 
 CAMERA_LABELS = {"overhead": "Overhead camera", "wrist_left": "Left wrist camera", "wrist_right": "Right wrist camera"}
 DISPLAY_WIDTH = {"overhead": 336, "wrist_left": 192, "wrist_right": 192}  # [px] shown width per camera
@@ -38,8 +37,8 @@ def status_line(s: Snapshot) -> str:
     parts = [s.status]
     if s.max_steps:
         parts.append(f"step {s.step}/{s.max_steps}")
-    if s.status in ("running", "done", "stopped") and s.steps_per_s:
-        parts.append(f"{s.steps_per_s:.0f} steps/s")
+    if s.status in ("running", "done", "stopped") and s.ticks_per_s:
+        parts.append(f"{s.ticks_per_s:.0f} steps/s")
     if s.success:
         parts.append("success")
     elif s.failure:
@@ -57,7 +56,8 @@ def status_markdown(s: Snapshot) -> str:
 
 
 class ControlPanel:
-    """GUI controls bound to an ``ExpertSession``; ``refresh(snapshot)`` redraws the status and images."""
+    """GUI controls bound to an ``ExpertSession``; ``refresh(snapshot)`` redraws the status and images of whichever
+    session is live. Run expert claims the sim (its owner ends teleop)."""
 
     def __init__(self, server: viser.ViserServer, session: ExpertSession, tasks: list[str], task: str, seed: int = 0):
         self.session = session
@@ -75,14 +75,15 @@ class ControlPanel:
         self._shown_frame = -1
         self._shown_text = ""
 
-        self.run_button.on_click(lambda _: self.session.run_expert(self.task.value, self._seed()))
-        self.stop_button.on_click(lambda _: self.session.stop_expert())
-        self.task.on_update(lambda _: self.session.load(self.task.value, self._seed()))
+        self.run_button.on_click(lambda _: self.session.run(*self.selection()))
+        self.stop_button.on_click(lambda _: self.session.stop_run())
+        self.task.on_update(lambda _: self.session.load(*self.selection()))
         self.seed.on_update(lambda _: None if self.session.snapshot().active else self.session.load(
-            self.task.value, self._seed()))
+            *self.selection()))
 
-    def _seed(self) -> int:
-        return max(0, int(self.seed.value))
+    def selection(self) -> tuple[str, int]:
+        """The task and seed chosen in the panel (what Run expert, and Start teleop, load)."""
+        return self.task.value, max(0, int(self.seed.value))
 
     def refresh(self, s: Snapshot) -> None:
         text = status_markdown(s)

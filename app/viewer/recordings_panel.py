@@ -9,7 +9,7 @@ from pathlib import Path
 
 import viser
 
-from backend.recording import ReplayViewer, find_recording, list_recordings
+from backend.runtime.recording import ReplayViewer, find_recording, list_recordings
 
 log = logging.getLogger(__name__)
 

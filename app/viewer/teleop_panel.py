@@ -1,8 +1,9 @@
 """The "Teleoperate" GUI folder: drive both grippers with transform gizmos, record a demonstration, label its
 subtasks and save it to the library.
 
-Flow: "Start teleop" engages the ``TeleopSession`` with the main panel's task and seed (the 3D scene and the camera
-images then show the teleop env); a gizmo at each gripper site sets that arm's target on every client drag
+Flow: "Start teleop" engages the ``TeleopSession`` with the main panel's task and seed; engaging claims the sim from
+the session's owner (an expert run stops; the 3D scene and the camera images then show the teleop env, and "Run
+expert" later claims it back); a gizmo at each gripper site sets that arm's target on every client drag
 (``on_update``; positions the server sets never fire it); "Open/Close left/right" command the grippers. "Start
 recording" resets to the seed and records; "Stop recording" shows the segmenter's proposal as a table with one text
 box per subtask (its label, editable); "Save to library" adds the episode and its micro-demos and the library count
@@ -19,7 +20,8 @@ import logging
 import numpy as np
 import viser
 
-from backend.teleop import ARMS, TeleopError, TeleopSession, TeleopSnapshot, quat_to_matrix
+from backend.runtime import SessionError, TeleopSession, TeleopSnapshot
+from sim.constants import ARMS
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +91,7 @@ class TeleopPanel:
     """Args:
     server: the viser server.
     session: the teleop runtime (the panel never steps MuJoCo itself).
-    main: the main ``ControlPanel``: its task dropdown and seed pick what teleop loads; "Run expert" ends teleop.
+    main: the main ``ControlPanel``: its ``selection()`` picks what teleop loads; a new task re-engages teleop.
     """
 
     def __init__(self, server: viser.ViserServer, session: TeleopSession, main=None):
@@ -126,30 +128,23 @@ class TeleopPanel:
         self.stop_button.on_click(lambda _: self._call(self.session.stop_recording))
         self.discard_button.on_click(lambda _: self._call(self.session.discard))
         if main is not None:
-            main.run_button.on_click(lambda _: self._end_if_engaged())
             main.task.on_update(lambda _: self._reengage())
 
     # --- actions -----------------------------------------------------------------------------------------------
     def _task_seed(self) -> tuple[str, int]:
         if self.main is not None:
-            return self.main.task.value, self.main._seed()
+            return self.main.selection()
         s = self.session.snapshot()
         return s.task, s.seed or 0
 
     def _engage(self) -> None:
         task, seed = self._task_seed()
         if task:
-            if self.main is not None:
-                self.main.session.stop_expert()  # one simulation at a time on a small machine
             self._call(self.session.engage, task, seed)
 
     def _reengage(self) -> None:
         if self.session.snapshot().engaged:
             self._engage()
-
-    def _end_if_engaged(self) -> None:
-        if self.session.snapshot().engaged:
-            self._call(self.session.disengage)
 
     def _grip(self, arm: str, opening: float) -> None:
         try:
@@ -161,14 +156,14 @@ class TeleopPanel:
         """Send a command; refusals and errors show up in the status line (the session publishes them)."""
         try:
             fn(*args)
-        except (TeleopError, RuntimeError) as e:
+        except RuntimeError as e:  # a SessionError (refused now), or the session is not started
             log.warning("teleop: %s", e)
 
     def _save(self) -> None:
         labels = [box.value for box in self.label_boxes]
         try:
             self.session.save(labels)
-        except TeleopError as e:
+        except SessionError as e:
             log.warning("teleop: %s", e)
 
     # --- gizmos ------------------------------------------------------------------------------------------------
@@ -190,7 +185,9 @@ class TeleopPanel:
                 self.gizmos[arm].visible = True
 
     def _on_gizmo(self, arm: str, handle) -> None:
-        rot = quat_to_matrix(handle.wxyz) @ self._base_rot[arm]
+        import mink  # here, not at the top: mink imports mujoco, which must come after sim sets MUJOCO_GL
+
+        rot = mink.SO3(np.asarray(handle.wxyz, float)).normalize().as_matrix() @ self._base_rot[arm]
         try:
             self.session.set_target(arm, np.asarray(handle.position, float), rot)
         except ValueError:

@@ -1,4 +1,5 @@
-"""Viewer: a viser server showing one ExpertSession — 3D scene, controls, camera images — refreshed by a thread."""
+"""Viewer: a viser server showing the live session of a ``SessionOwner`` — 3D scene, controls, camera images —
+refreshed by a thread. Which session is live is the owner's answer (``owner.live``), never the viewer's."""
 
 from __future__ import annotations
 
@@ -12,28 +13,31 @@ from app.viewer.panel import ControlPanel
 from app.viewer.recordings_panel import RecordingsPanel
 from app.viewer.scene import MjSceneView
 from app.viewer.teleop_panel import TeleopPanel
-from backend.expert_session import ExpertSession
+from backend.runtime import SessionOwner
 
 log = logging.getLogger(__name__)
 
 
 class Viewer:
     """Args:
-    session: the runtime to show and drive (the viewer never steps MuJoCo itself).
+    owner: the sessions to show and drive (the viewer never steps MuJoCo itself): ``owner.sessions["expert"]``
+        (an ``ExpertSession``) backs the main panel; a ``"teleop"`` session adds the "Teleoperate" folder. The scene
+        and the camera images show ``owner.live``.
     tasks / task / seed: the task choices and the initial selection.
     host / port: where viser serves (port 0: a free port).
     pose_hz / panel_hz: how often body poses and the panel (status text, camera images) are refreshed.
-    teleop: a ``backend.teleop_session.TeleopSession``: adds the "Teleoperate" folder; while it is engaged the
-        scene and the camera images show its env instead of ``session``'s.
-    replay: a ``backend.recording.ReplayViewer``: adds the "Recordings" folder for ``session.recordings_dir``.
-    library: a ``backend.library.store.Library`` (or a callable returning one): adds the "Library" folder, which
+    replay: a ``backend.runtime.recording.ReplayViewer``: adds the "Recordings" folder for the expert's
+        ``recordings_dir``.
+    library: a ``backend.library.Library`` (or a callable returning one): adds the "Library" folder, which
         reloads within ~2 s of any commit to it (a teleop Save, an API edit).
     """
 
-    def __init__(self, session: ExpertSession, tasks: list[str], task: str, seed: int = 0,
+    def __init__(self, owner: SessionOwner, tasks: list[str], task: str, seed: int = 0,
                  host: str = "127.0.0.1", port: int = 0, pose_hz: float = 20.0, panel_hz: float = 5.0,
-                 replay=None, teleop=None, library=None):
-        self.session = session
+                 replay=None, library=None):
+        self.owner = owner
+        self.session = session = owner.sessions["expert"]
+        teleop = owner.sessions.get("teleop")
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
         # The default HDRI environment map stalls software-WebGL browsers; light the scene with plain lights.
@@ -84,17 +88,14 @@ class Viewer:
             tick += 1
 
     def refresh(self, panel: bool = True) -> None:
-        """Bring the scene (and, with ``panel``, the GUI) up to the session's latest snapshot."""
-        teleop = self.teleop.snapshot() if self.teleop is not None else None
-        shown = self.teleop if teleop is not None and teleop.engaged else self.session
-        s = teleop if shown is self.teleop else self.session.snapshot()
-        key = (id(shown), s.model_id)  # two sessions, two envs: their model ids are counted apart
-        if s.model is not None and key != self._model_id:
+        """Bring the scene (and, with ``panel``, the GUI) up to the live session's latest snapshot."""
+        s = self.owner.live.snapshot()
+        if s.model is not None and s.model_id != self._model_id:  # model ids are unique across sessions
             if self.scene is not None:
                 self.scene.remove()
             self.scene = MjSceneView(self.server, s.model)
-            self._model_id, self._episode_id, self._frame = key, -1, -1
-        if self.scene is not None and key == self._model_id:
+            self._model_id, self._episode_id, self._frame = s.model_id, -1, -1
+        if self.scene is not None and s.model_id == self._model_id:
             if s.episode_id != self._episode_id and s.geom_rgba is not None:
                 self.scene.set_colors(s.geom_rgba)
                 self._episode_id = s.episode_id
@@ -104,7 +105,7 @@ class Viewer:
         if panel:
             self.panel.refresh(s)
             if self.teleop_panel is not None:
-                self.teleop_panel.refresh(teleop)
+                self.teleop_panel.refresh()
             if self.recordings is not None:
                 self.recordings.refresh()
             if self.library_panel is not None:

@@ -8,7 +8,7 @@ import threading
 
 import numpy as np
 
-from backend.teleop.snapshot import ARMS
+from sim.constants import ARMS
 
 
 class OperatorInputs:

@@ -3,7 +3,7 @@
 Frame t is the observation before action t (camera images, proprio, gripper positions) and action t. The buffer
 turns into an ``EpisodeData(source="teleop", partition="library")`` (``episode``) and, at Stop, into the
 segmenter's proposed ``SubtaskSpan``s over the task's subtask templates (``propose``). Alongside, each frame is
-logged to a ``backend.recording.RunRecorder`` (``open_recorder``), whose failures never stop the demonstration.
+logged to a ``backend.runtime.recording.RunRecorder`` (``open_recorder``), whose failures never stop the demonstration.
 """
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ from typing import Callable
 
 import numpy as np
 
-from backend.library.schema import EpisodeData, SubtaskSpan
-from backend.recording import RunRecorder
+from backend.library.partitions import LIBRARY
+from backend.library.schema import TELEOP, EpisodeData, SubtaskSpan
+from backend.runtime.recording import RunRecorder
 
 log = logging.getLogger(__name__)
 
@@ -24,9 +25,9 @@ def open_recorder(directory: Path, env, seed: int) -> RunRecorder | None:
     """A ``<directory>/<time>_teleop_<task>_seed<seed>.rrd`` recorder with ``env``'s episode logged (None: it could
     not start; logged, since a recording problem must not stop the demonstration)."""
     try:
-        rec = RunRecorder.create(directory, "teleop", env.task.name, seed)
+        rec = RunRecorder.create(directory, TELEOP, env.task.name, seed)
         rec.log_episode(env.instruction, [s.instruction for s in env.episode.subtasks], task=env.task.name,
-                        seed=seed, source="teleop")
+                        seed=seed, source=TELEOP)
         return rec
     except Exception:
         log.exception("teleop session: could not start a recording in %s", directory)
@@ -104,7 +105,7 @@ class RecordingBuffer:
     def episode(self, episode_id: str, spans: list[SubtaskSpan], images: bool = True) -> EpisodeData:
         """The recording as an episode (``images=False``: without camera frames, e.g. for the segmenter)."""
         return EpisodeData(
-            episode_id=episode_id, task=self.task, source="teleop", partition="library", instruction=self.instruction,
+            episode_id=episode_id, task=self.task, source=TELEOP, partition=LIBRARY, instruction=self.instruction,
             subtasks=spans, actions=np.stack(self.actions), proprio=np.stack(self.proprio),
             gripper_pos=np.stack(self.gripper_pos),
             images={k: np.stack(v) for k, v in self.images.items()} if images else {},

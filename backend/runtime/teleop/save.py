@@ -5,23 +5,12 @@ from __future__ import annotations
 
 import time
 import uuid
-from pathlib import Path
 from typing import Callable
 
 from backend.library.schema import SubtaskSpan
-from backend.teleop.buffer import RecordingBuffer
-from backend.teleop.exceptions import TeleopError
-from backend.teleop.snapshot import SaveResult
-
-
-def open_library(src, data_dir: str | Path | None):
-    """``src`` (a ``backend.library.store.Library``), what the callable ``src`` returns, or, for None, a
-    ``Library`` in ``data_dir`` (None: ``$ICIVLA_DATA_DIR`` or ./data)."""
-    if src is None:
-        from backend.library import Library, LibraryConfig
-
-        return Library(LibraryConfig(data_dir=data_dir))
-    return src() if callable(src) else src
+from backend.runtime.teleop.buffer import RecordingBuffer
+from backend.runtime.teleop.errors import TeleopError
+from backend.runtime.teleop.snapshot import SaveResult
 
 
 def relabel(spans: list[SubtaskSpan], labels: list[str] | dict[int, str] | None) -> list[SubtaskSpan]:
@@ -50,4 +39,4 @@ def save_recording(rec: RecordingBuffer, spans: list[SubtaskSpan], labels, libra
     return SaveResult(res.episode_id, ep.length, res.n_demos, demos), episodes
 
 
-__all__ = ["open_library", "relabel", "save_recording"]
+__all__ = ["relabel", "save_recording"]

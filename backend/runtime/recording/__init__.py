@@ -1,10 +1,10 @@
 """Recording episodes to rerun ``.rrd`` files and replaying them in the bundled rerun web viewer (loopback only)."""
 
-from backend.recording.replay_viewer import ReplayViewer, ReplayViewerError, viewer_url
-from backend.recording.rrd_reader import (
+from backend.runtime.recording.replay_viewer import ReplayViewer, ReplayViewerError, viewer_url
+from backend.runtime.recording.rrd_reader import (
     RecordingInfo, RecordingSummary, find_recording, list_recordings, read_summary, read_texts, recordings_dir,
 )
-from backend.recording.rrd_writer import RunRecorder, recording_name
+from backend.runtime.recording.rrd_writer import RunRecorder, recording_name
 
 __all__ = [
     "RecordingInfo", "RecordingSummary", "ReplayViewer", "ReplayViewerError", "RunRecorder", "find_recording",

@@ -7,9 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from backend.snapshot import Snapshot
-
-ARMS = ("left", "right")
+from backend.runtime.snapshot import Snapshot
+from sim.constants import ARMS
 
 
 @dataclass(frozen=True)
@@ -54,7 +53,6 @@ class TeleopSnapshot(Snapshot):
     recording: bool = False
     frames: int = 0
     max_frames: int = 0
-    ticks_per_s: float = 0.0
     arms: dict = field(default_factory=dict)
     proposal: tuple = ()
     proposal_id: int = 0
@@ -69,10 +67,8 @@ class TeleopSnapshot(Snapshot):
         return bool(self.proposal)
 
 
-def scene_state(env, ctl, obs, info: dict) -> dict:
-    """The snapshot fields of one tick: progress from ``info``, ``obs``'s camera images, the body poses and an
-    ``ArmView`` per arm from the env and the ``sim.teleop.TeleopController`` ``ctl``."""
-    d = env.data
+def arm_views(env, ctl) -> dict[str, ArmView]:
+    """arm → ``ArmView`` from the env and the ``sim.teleop.TeleopController`` ``ctl``."""
     arms = {}
     for arm in ARMS:
         st = ctl.status[arm]
@@ -80,11 +76,7 @@ def scene_state(env, ctl, obs, info: dict) -> dict:
         gp = env.state.gripper_pos(arm)
         arms[arm] = ArmView(tp.copy(), tr.copy(), gp, env.state.gripper_mat(arm), ctl.grip[arm], st.clamped,
                             float(np.linalg.norm(gp - tp)))
-    return {
-        "step": info["step"], "subtask_index": info["subtask_index"], "success": bool(info["success"]),
-        "failure": info["failure"], "images": dict(obs.images), "body_pos": d.xpos.copy(),
-        "body_quat": d.xquat.copy(), "arms": arms,
-    }
+    return arms
 
 
-__all__ = ["ARMS", "ArmView", "SaveResult", "TeleopSnapshot", "scene_state"]
+__all__ = ["ArmView", "SaveResult", "TeleopSnapshot", "arm_views"]

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from backend.library.config import RECORDINGS_DIR, default_data_dir
-from backend.recording.rrd_writer import RRD_SUFFIX
+from backend.runtime.recording.rrd_writer import RRD_SUFFIX
 
 
 
