@@ -1,4 +1,5 @@
-"""The workbench process: FastAPI (uvicorn, in a thread) + the viser UI + one ExpertSession + one TeleopSession.
+"""The workbench process: FastAPI (uvicorn, in a thread) + the viser UI + a ``SessionOwner`` holding one
+ExpertSession and one TeleopSession (one of them live at a time) + one library, shared.
 
     wb = Workbench(api_port=0, viser_port=0).start()   # 0: a free port
     print(wb.api_url, wb.viser_url)
@@ -17,9 +18,9 @@ import time
 import uvicorn
 
 from backend.api import create_app
-from backend.expert_session import ExpertSession
-from backend.recording import ReplayViewer
-from backend.teleop_session import TeleopSession
+from backend.library import LibraryProvider
+from backend.runtime import ExpertSession, SessionOwner, TeleopSession
+from backend.runtime.recording import ReplayViewer
 
 
 class Workbench:
@@ -41,10 +42,12 @@ class Workbench:
         self.task = task or self.tasks[0]
         self.seed = seed
         self.data_dir = data_dir
+        self.library = LibraryProvider(data_dir=data_dir)  # one library for teleop Save, the API and the UI
         self.session = ExpertSession(env_config, speed=speed, recordings_dir=recordings_dir)
         # Teleop drives its own env on its own thread; its recordings go next to the expert runs.
         self.teleop = TeleopSession(env_config, speed=speed, recordings_dir=self.session.recordings_dir,
-                                    data_dir=data_dir)
+                                    library=self.library)
+        self.owner = SessionOwner(expert=self.session, teleop=self.teleop)  # one of them drives the robot
         self.replay = ReplayViewer()  # the rerun web viewer for recordings, on 127.0.0.1 (always loopback)
         self.viewer = None
         self._uvicorn: uvicorn.Server | None = None
@@ -61,17 +64,16 @@ class Workbench:
 
     def start(self, load_timeout: float = 120.0) -> "Workbench":
         from app.viewer import Viewer
-        from backend.library.build import ensure_stats
         from backend.library import LibraryConfig
+        from backend.library.build import ensure_stats
 
         # A fresh data dir gets the shipped statistics, so teleop Save can cut micro-demos before any data exists.
         ensure_stats(LibraryConfig(data_dir=self.data_dir).data_dir)
-        self.session.start()
-        self.teleop.start()
+        self.owner.start()
         loading = self.session.load(self.task, self.seed)
-        self.viewer = Viewer(self.session, self.tasks, self.task, self.seed, host=self.host, port=self._viser_port,
-                             replay=self.replay, teleop=self.teleop, library=self.teleop.library)
-        self._start_api(create_app(viser_url=self.viewer.url, data_dir=self.data_dir, teleop=self.teleop,
+        self.viewer = Viewer(self.owner, self.tasks, self.task, self.seed, host=self.host, port=self._viser_port,
+                             replay=self.replay, library=self.library)
+        self._start_api(create_app(viser_url=self.viewer.url, library=self.library, teleop=self.teleop,
                                    recordings_dir=self.session.recordings_dir, replay=self.replay))
         loading.result(timeout=load_timeout)
         self.viewer.refresh()
@@ -95,7 +97,7 @@ class Workbench:
             raise RuntimeError(f"the API server did not start on {self.host}:{self._api_port}")
 
     def stop(self) -> None:
-        """Stop the API server, the viewer, the rerun replay and the session (each only if started)."""
+        """Stop the API server, the viewer, the rerun replay and the sessions (each only if started)."""
         if self._uvicorn is not None:
             self._uvicorn.should_exit = True
             self._api_thread.join(10.0)
@@ -106,8 +108,7 @@ class Workbench:
             self.viewer.stop()
             self.viewer = None
         self.replay.close()
-        self.session.stop()
-        self.teleop.stop()
+        self.owner.stop()
 
     def __enter__(self) -> "Workbench":
         return self.start()

@@ -1,4 +1,4 @@
-"""Library HTTP API (``backend/routers/library.py``) with FastAPI's TestClient on real expert episodes."""
+"""Library HTTP API (``backend/api/routers/library.py``) with FastAPI's TestClient on real expert episodes."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from PIL import Image
 
 from backend.api import create_app
 from backend.library import Library, LibraryConfig, lerobot
-from backend.library_models import EpisodeIn
+from backend.api.schemas.library import EpisodeIn
 from library_fixtures import builder, cache_dir, cached_episode, variant, write_builder_files
 
 BASE = "/api/library"

@@ -1,5 +1,5 @@
 """Checks an episode and its micro-demos pass before the library writes anything (``InvalidEpisode`` names what is
-wrong). ``span_error`` is shared with the API's ``EpisodeIn`` (``backend/library_models.py``)."""
+wrong). ``span_error`` is shared with the API's ``EpisodeIn`` (``backend/api/schemas/library.py``)."""
 
 from __future__ import annotations
 

@@ -20,46 +20,21 @@ Demo ids contain slashes (``<episode>/<subtask>/<start>``); they may be sent as 
 from __future__ import annotations
 
 import base64
-import threading
 from datetime import datetime, timezone
-from pathlib import Path
 from typing import Callable
 
-from fastapi import APIRouter, FastAPI, HTTPException, Query, Request, Response
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi import APIRouter, HTTPException, Query, Response
 
-from backend.library.schema import EpisodeData, MicroDemo
-from backend.library.config import EXPORTS_DIR
-from backend.library import (
-    BuilderUnavailable, DuplicateEpisode, InvalidEpisode, Library, LibraryConfig, NotFound,
-)
-from backend.library_models import (
+from backend.api.schemas.library import (
     AddEpisodeResponse, DeleteResponse, DemoDetail, DemoPage, DemoSummary, EpisodeIn, EpisodeInfo, EpisodePage,
     ExportRequest, ExportResponse, HistoryEntry, HistoryList, LibraryStats, Partition, RelabelRequest, Source,
 )
+from backend.library import BuilderUnavailable, DuplicateEpisode, InvalidEpisode, Library, NotFound
+from backend.library.config import EXPORTS_DIR
+from backend.library.schema import EpisodeData, MicroDemo
 
 PREFIX = "/api/library"
 MAX_LIMIT = 500
-
-
-class LibraryProvider:
-    """Opens the library on first use (so an app that never touches it creates nothing on disk).
-
-    Args:
-        library: an open ``Library`` to serve; None: open ``Library(LibraryConfig(data_dir=data_dir))`` lazily.
-        data_dir: None: ``$ICIVLA_DATA_DIR`` or ./data.
-    """
-
-    def __init__(self, library: Library | None = None, data_dir: str | Path | None = None):
-        self._library, self._data_dir = library, data_dir
-        self._lock = threading.Lock()
-
-    def __call__(self) -> Library:
-        with self._lock:
-            if self._library is None:
-                self._library = Library(LibraryConfig(data_dir=self._data_dir))
-            return self._library
 
 
 def _b64(data: bytes) -> str:
@@ -70,38 +45,11 @@ def _episode_info(row: dict) -> EpisodeInfo:
     return EpisodeInfo(**{k: v for k, v in row.items() if k in EpisodeInfo.model_fields})
 
 
-def _validation_message(errors) -> str:
-    parts = []
-    for e in errors:
-        msg = str(e.get("msg", "")).removeprefix("Value error, ")
-        loc = [str(x) for x in e.get("loc", ()) if x != "body"]
-        if loc and not msg.startswith(loc[-1]):
-            msg = f"{'.'.join(loc)}: {msg}"
-        parts.append(msg)
-    return "; ".join(parts)
-
-
-async def validation_error_handler(request: Request, exc: RequestValidationError) -> JSONResponse:
-    """FastAPI's 422 body plus a one-line ``message``; offending inputs longer than 200 characters are elided (a
-    payload of camera frames is not echoed back)."""
-    errors = []
-    for e in exc.errors():
-        e = {k: v for k, v in e.items() if k != "ctx" or all(isinstance(x, (str, int, float)) for x in v.values())}
-        if "input" in e and len(repr(e["input"])) > 200:
-            e["input"] = "<elided>"
-        errors.append(e)
-    return JSONResponse(status_code=422, content={"detail": errors, "message": _validation_message(errors)})
-
-
-def install_error_handlers(app: FastAPI) -> None:
-    app.add_exception_handler(RequestValidationError, validation_error_handler)
-
-
 def create_router(get_library: Callable[[], Library],
                   to_microdemos: Callable[[EpisodeData], list[MicroDemo]] | None = None) -> APIRouter:
     """Args:
-    get_library: returns the ``Library`` to serve (e.g. a ``LibraryProvider``).
-    to_microdemos: cuts an added episode into micro-demos; None: ``store.default_to_microdemos`` (the
+    get_library: returns the ``Library`` to serve (e.g. a ``backend.library.LibraryProvider``).
+    to_microdemos: cuts an added episode into micro-demos; None: ``backend.library.default_to_microdemos`` (the
         ``MicroDemoBuilder`` with the training split's statistics from the library's data directory).
     """
     router = APIRouter(prefix=PREFIX, tags=["library"])
@@ -201,8 +149,6 @@ def create_router(get_library: Callable[[], Library],
             path, ids = lib.export_lerobot(out, episode_ids=req.episode_ids, partition=req.partition, task=req.task)
         except NotFound as e:
             raise not_found(e) from e
-        except ImportError as e:  # pragma: no cover - backend/library/lerobot_v3.py is part of the package
-            raise HTTPException(status_code=501, detail=f"LeRobot v3 writer unavailable: {e}") from e
         return ExportResponse(path=str(path), n_episodes=len(ids), episode_ids=ids)
 
     @router.get("/stats", response_model=LibraryStats)
@@ -216,4 +162,4 @@ def create_router(get_library: Callable[[], Library],
     return router
 
 
-__all__ = ["LibraryProvider", "create_router", "install_error_handlers", "validation_error_handler"]
+__all__ = ["create_router"]

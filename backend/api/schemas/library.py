@@ -1,4 +1,4 @@
-"""Pydantic request/response models of the library API (``backend/routers/library.py``).
+"""Pydantic request/response models of the library API (``backend/api/routers/library.py``).
 
 ``EpisodeIn`` mirrors ``backend.library.schema.EpisodeData`` with arrays as nested lists and camera frames as base64
 JPEG/PNG strings; it checks shapes, frame counts and subtask spans at the edge, so a malformed payload is a 422 that
@@ -16,12 +16,15 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
-from backend.library.schema import FPS, EpisodeData, SubtaskSpan
+from backend.api.schemas.span import SubtaskSpan
 from backend.library.images import decode_image
+from backend.library.partitions import LIBRARY, PARTITIONS
+from backend.library.schema import FPS, SOURCES, TELEOP, EpisodeData
 from backend.library.validation import EPISODE_ID_RE, span_error
+from sim.constants import ACTION_DIM, PROPRIO_DIM
 
-Partition = Literal["policy_train", "retriever_train", "library", "validation", "evaluation"]
-Source = Literal["expert", "teleop"]
+Partition = Literal[PARTITIONS]
+Source = Literal[SOURCES]
 MAX_FRAMES = 20_000  # 400 s at 50 Hz
 CAMERA_RE = r"^[a-z][a-z0-9_]{0,63}$"
 
@@ -44,13 +47,6 @@ def _array(value, name: str, shape: tuple) -> np.ndarray:
     return arr
 
 
-class SubtaskSpanModel(BaseModel):
-    name: str = Field(min_length=1, max_length=200)
-    instruction: str = Field(min_length=1, max_length=2000)
-    start: int = Field(ge=0, description="first frame (inclusive)")
-    end: int = Field(ge=1, description="last frame (exclusive)")
-
-
 class EpisodeIn(BaseModel):
     """A recorded episode (e.g. teleoperated), as ``POST /api/library/episodes`` takes it."""
 
@@ -59,10 +55,10 @@ class EpisodeIn(BaseModel):
     episode_id: str | None = Field(None, pattern=EPISODE_ID_RE.pattern,
                                    description="unique id; None: the server assigns 'teleop-<hex>'")
     task: str = Field(min_length=1, max_length=200, description="a registered task name")
-    source: Source = "teleop"
-    partition: Partition = "library"
+    source: Source = TELEOP
+    partition: Partition = LIBRARY
     instruction: str = Field(min_length=1, max_length=2000)
-    subtasks: list[SubtaskSpanModel] = Field(description="ordered, non-overlapping spans inside [0, T)")
+    subtasks: list[SubtaskSpan] = Field(description="ordered, non-overlapping spans inside [0, T)")
     actions: list[list[float]] = Field(description="(T, 14) operator/expert labels")
     proprio: list[list[float]] = Field(description="(T, 14) before each action")
     gripper_pos: list[list[list[float]]] = Field(description="(T, 2, 3) [m], robot base frame (left, right)")
@@ -85,11 +81,17 @@ class EpisodeIn(BaseModel):
             raise ValueError(f"task: unknown task {v!r}; known: {sorted(REGISTRY)}")
         return v
 
-    @field_validator("actions", "proprio", "executed")
+    @field_validator("actions", "executed")
     @classmethod
-    def _t_by_14(cls, v, info):
+    def _t_by_action_dim(cls, v, info):
         if v is not None:
-            _array(v, info.field_name, (None, 14))
+            _array(v, info.field_name, (None, ACTION_DIM))
+        return v
+
+    @field_validator("proprio")
+    @classmethod
+    def _t_by_proprio_dim(cls, v):
+        _array(v, "proprio", (None, PROPRIO_DIM))
         return v
 
     @field_validator("gripper_pos")
@@ -115,7 +117,7 @@ class EpisodeIn(BaseModel):
             v = getattr(self, name)
             if v is not None and len(v) != t:
                 raise ValueError(f"{name}: {len(v)} frames, actions have T = {t}")
-        err = span_error(self.subtasks, t)  # start >= 0 is already checked by SubtaskSpanModel
+        err = span_error(self.subtasks, t)  # start >= 0 is already checked by SubtaskSpan
         if err:
             raise ValueError(err)
         self._frames = {cam: self._decode(cam, frames, t) for cam, frames in (self.images or {}).items()}
@@ -147,7 +149,7 @@ class EpisodeIn(BaseModel):
         return EpisodeData(
             episode_id=self.episode_id or f"teleop-{uuid.uuid4().hex[:12]}", task=self.task, source=self.source,
             partition=self.partition, instruction=self.instruction,
-            subtasks=[SubtaskSpan(s.name, s.instruction, s.start, s.end) for s in self.subtasks],
+            subtasks=[s.to_record() for s in self.subtasks],
             actions=np.asarray(self.actions, np.float32), proprio=np.asarray(self.proprio, np.float32),
             gripper_pos=np.asarray(self.gripper_pos, np.float32), images=dict(self._frames),
             executed=None if self.executed is None else np.asarray(self.executed, np.float32), seed=self.seed,
@@ -168,7 +170,7 @@ class EpisodeIn(BaseModel):
 
         return cls(
             episode_id=ep.episode_id, task=ep.task, source=ep.source, partition=ep.partition,
-            instruction=ep.instruction, subtasks=[SubtaskSpanModel(**vars(s)) for s in ep.subtasks],
+            instruction=ep.instruction, subtasks=[SubtaskSpan.of(s) for s in ep.subtasks],
             actions=ep.actions.tolist(), proprio=ep.proprio.tolist(), gripper_pos=ep.gripper_pos.tolist(),
             executed=None if ep.executed is None else ep.executed.tolist(),
             images={cam: [b64(f) for f in frames] for cam, frames in ep.images.items()}, seed=ep.seed,
@@ -258,20 +260,13 @@ class DemoDetail(DemoSummary):
     images: dict[str, str] | None = Field(None, description="camera → base64 JPEG at the window start (?images=true)")
 
 
-class SubtaskSpanOut(BaseModel):
-    name: str
-    instruction: str
-    start: int
-    end: int
-
-
 class EpisodeInfo(BaseModel):
     episode_id: str
     task: str
     source: str
     partition: str
     instruction: str
-    subtasks: list[SubtaskSpanOut]
+    subtasks: list[SubtaskSpan]
     length: int = Field(description="frames")
     n_demos: int
     success: bool

@@ -11,26 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from fastapi import APIRouter, HTTPException
-from pydantic import BaseModel, Field
 
-from backend.recording import ReplayViewer, ReplayViewerError, find_recording, list_recordings
-
-
-class Recording(BaseModel):
-    name: str = Field(description="file name, the id used by the replay endpoint")
-    size_bytes: int
-    modified: float = Field(description="modification time [s since the epoch]")
-
-
-class RecordingList(BaseModel):
-    directory: str
-    recordings: list[Recording]
-
-
-class ReplayStatus(BaseModel):
-    running: bool
-    name: str | None = Field(None, description="the recording being served")
-    url: str | None = Field(None, description="the rerun web viewer page, on 127.0.0.1")
+from backend.api.schemas.recordings import Recording, RecordingList, ReplayStatus
+from backend.runtime.recording import ReplayViewer, ReplayViewerError, find_recording, list_recordings
 
 
 def replay_status(replay: ReplayViewer) -> ReplayStatus:
@@ -74,3 +57,6 @@ def create_router(directory: str | Path, replay: ReplayViewer) -> APIRouter:
         return replay_status(replay)
 
     return router
+
+
+__all__ = ["create_router", "replay_status"]

@@ -1,4 +1,4 @@
-"""Pydantic response models of the HTTP API."""
+"""Pydantic response models of the health and tasks APIs."""
 
 from __future__ import annotations
 
@@ -23,3 +23,6 @@ class TaskInfo(BaseModel):
 
 class TaskList(BaseModel):
     tasks: list[TaskInfo]
+
+
+__all__ = ["Health", "TaskInfo", "TaskList"]
