@@ -8,8 +8,9 @@
     ids = ActionVocab(codec.config).encode(text)     # token ids for a policy (one token per number)
 
 Each dimension is min–max normalised with statistics of the *training* split (``models.normalization.NormStats``,
-saved as JSON) and quantised to ``bins`` integer levels 0..bins-1; decoding maps a level back to its exact grid value, so the round-trip
-error of an in-range value is at most half a bin width, (max - min) / (2 (bins - 1)) per dimension.
+saved as JSON) and quantised to ``bins`` integer levels 0..bins-1; decoding maps a level back to its exact grid
+value, so the round-trip error of an in-range value is at most half a bin width, (max - min) / (2 (bins - 1)) per
+dimension.
 
 Decoding is tolerant of what a language model may generate: too few numbers → the last complete action is repeated,
 too many → cut at k steps, out-of-range levels → clipped. Text that is not a sequence of integers, or that holds no
@@ -19,8 +20,8 @@ complete action, gives ``DecodeResult(ok=False, error=...)`` (``decode_actions_o
 Decision (where this codec lives): the text-action format is a *shared data format*, not the policy's private
 concern. The library writes every micro-demo's ``action_text`` with it, the retriever and the policy read the same
 text, and a client that only replays or inspects chunks needs it without a model. So this module is a leaf: numpy
-only, no torch and no ``backend`` import (it reads the robot's layout from the pure-Python ``sim.constants`` and the
-bounds from ``models.normalization``), importable from every layer; ``tests/test_layering.py`` keeps it so. Its
+only, no torch and no ``backend`` import (it reads the robot's layout from the pure-Python ``sim.constants`` and
+the bounds from ``models.normalization``), importable from every layer; ``tests/test_layering.py`` keeps it so. Its
 public names — ``TextActionCodec``, ``TextActionConfig``, ``ActionVocab``, ``DecodeResult`` — are imported from here.
 """
 

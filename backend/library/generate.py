@@ -33,8 +33,11 @@ from typing import Callable
 
 from backend.library.atomic_dir import move_into_place, partial_dir, remove_stale_partials
 from backend.library.lerobot import DatasetWriter, EncodedEpisode, VideoConfig, dataset_bytes, encode_episode
-from backend.library.partitions import PARTITIONS, SEED_RANGES, check_disjoint, is_noisy, partition_seeds
-from backend.library.schema import EpisodeData
+from backend.library.partitions import (
+    EVALUATION, LIBRARY, PARTITIONS, POLICY_TRAIN, RETRIEVER_TRAIN, SEED_RANGES, VALIDATION, check_disjoint, is_noisy,
+    partition_seeds,
+)
+from backend.library.schema import EXPERT, EpisodeData
 
 MANIFEST = "manifest.json"
 
@@ -58,10 +61,10 @@ class GenerateConfig:
     name: str = "full"
     tasks: tuple[str, ...] = ()
     episodes: dict[str, int] = field(default_factory=lambda: {
-        "policy_train": 120, "retriever_train": 60, "library": 60, "validation": 20, "evaluation": 40})
+        POLICY_TRAIN: 120, RETRIEVER_TRAIN: 60, LIBRARY: 60, VALIDATION: 20, EVALUATION: 40})
     joint_std: float = 0.02
     noise_fraction: float = 0.5
-    noisy_partitions: tuple[str, ...] = ("policy_train", "retriever_train")
+    noisy_partitions: tuple[str, ...] = (POLICY_TRAIN, RETRIEVER_TRAIN)
     max_tries_per_episode: float = 3.0
     camera_sizes: dict[str, tuple[int, int]] | None = None
     video: VideoConfig = field(default_factory=VideoConfig)
@@ -72,7 +75,7 @@ class GenerateConfig:
             raise ValueError(f"unknown partitions {sorted(unknown)}; known: {PARTITIONS}")
         if any(n < 0 for n in self.episodes.values()):
             raise ValueError(f"episode counts must be >= 0, got {self.episodes}")
-        if "evaluation" in self.noisy_partitions:
+        if EVALUATION in self.noisy_partitions:
             raise ValueError("evaluation episodes always run clean; remove it from noisy_partitions")
         if set(self.noisy_partitions) - set(PARTITIONS):
             raise ValueError(f"unknown noisy partitions {self.noisy_partitions}")
@@ -92,7 +95,7 @@ class GenerateConfig:
     @classmethod
     def bench(cls) -> "GenerateConfig":
         """2 episodes per task (one noisy policy_train, one clean evaluation) over every task: the throughput run."""
-        return cls(name="bench", episodes={"policy_train": 1, "evaluation": 1})
+        return cls(name="bench", episodes={POLICY_TRAIN: 1, EVALUATION: 1})
 
     @classmethod
     def tiny(cls) -> "GenerateConfig":
@@ -126,7 +129,7 @@ class GenerateConfig:
         return d
 
 
-def episode_id(task: str, seed: int, source: str = "expert") -> str:
+def episode_id(task: str, seed: int, source: str = EXPERT) -> str:
     return f"{task}-{source}-{seed:06d}"
 
 
