@@ -64,11 +64,11 @@ class Workbench:
 
     def start(self, load_timeout: float = 120.0) -> "Workbench":
         from app.viewer import Viewer
-        from backend.library import LibraryConfig
+        from backend.library import default_data_dir
         from backend.library.build import ensure_stats
 
         # A fresh data dir gets the shipped statistics, so teleop Save can cut micro-demos before any data exists.
-        ensure_stats(LibraryConfig(data_dir=self.data_dir).data_dir)
+        ensure_stats(self.data_dir if self.data_dir is not None else default_data_dir())
         self.owner.start()
         loading = self.session.load(self.task, self.seed)
         self.viewer = Viewer(self.owner, self.tasks, self.task, self.seed, host=self.host, port=self._viser_port,

@@ -40,6 +40,7 @@ from backend.library.table_schema import (
 )
 from backend.library.images import thumbnails
 from backend.library.validation import validate_demos, validate_episode
+from sim.constants import ACTION_DIM
 
 
 @dataclass
@@ -207,7 +208,7 @@ class Library(CommitLog):
         r = rows[0]
         k = r["horizon"]
         r["proprio"] = np.asarray(r["proprio"], np.float32)
-        r["actions"] = np.asarray(r["actions"], np.float32).reshape(k, 14)
+        r["actions"] = np.asarray(r["actions"], np.float32).reshape(k, ACTION_DIM)
         r["waypoints"] = np.asarray(r["waypoints"], np.float32).reshape(k, 2, 3)
         r["thumbnails"] = {im["camera"]: im["jpeg"] for im in r["thumbnails"] or []}
         if images:

@@ -10,6 +10,7 @@ import numpy as np
 
 from backend.library.errors import InvalidEpisode
 from backend.library.schema import EpisodeData, MicroDemo
+from sim.constants import ACTION_DIM, ARMS, PROPRIO_DIM
 
 EPISODE_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 
@@ -34,8 +35,9 @@ def validate_episode(ep: EpisodeData) -> None:
         raise InvalidEpisode(f"episode_id {ep.episode_id!r}: expected 1-128 characters [A-Za-z0-9._-], "
                              "starting with a letter or digit")
     t = ep.length
-    for name, arr, shape in (("actions", ep.actions, (t, 14)), ("proprio", ep.proprio, (t, 14)),
-                             ("gripper_pos", ep.gripper_pos, (t, 2, 3)), ("executed", ep.executed, (t, 14))):
+    for name, arr, shape in (("actions", ep.actions, (t, ACTION_DIM)), ("proprio", ep.proprio, (t, PROPRIO_DIM)),
+                             ("gripper_pos", ep.gripper_pos, (t, len(ARMS), 3)),
+                             ("executed", ep.executed, (t, ACTION_DIM))):
         if arr is not None and tuple(np.shape(arr)) != shape:
             raise InvalidEpisode(f"{name}: expected shape {_shape_text(shape)}, got {tuple(np.shape(arr))}")
     err = span_error(ep.subtasks, t)
@@ -60,7 +62,8 @@ def validate_demos(ep: EpisodeData, demos: list[MicroDemo]) -> None:
         if not 0 <= d.subtask_index < len(ep.subtasks):
             raise InvalidEpisode(f"micro-demo {d.demo_id!r}: subtask_index {d.subtask_index} out of range")
         k = len(d.actions)
-        if np.shape(d.actions) != (k, 14) or np.shape(d.waypoints) != (k, 2, 3) or np.shape(d.proprio) != (14,):
+        if (np.shape(d.actions) != (k, ACTION_DIM) or np.shape(d.waypoints) != (k, len(ARMS), 3)
+                or np.shape(d.proprio) != (PROPRIO_DIM,)):
             raise InvalidEpisode(f"micro-demo {d.demo_id!r}: expected actions (k, 14), waypoints (k, 2, 3), proprio "
                                  f"(14,); got {np.shape(d.actions)}, {np.shape(d.waypoints)}, {np.shape(d.proprio)}")
 
