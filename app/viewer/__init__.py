@@ -1,4 +1,5 @@
-"""The viser UI: scene meshes from a MjModel, the control panel, and the viewer that ties them to a session."""
+"""The viser UI: scene meshes from a MjModel, the panels (expert, teleop, library, recordings), and the viewer that
+shows the live session of a ``backend.runtime.SessionOwner``."""
 
 from app.viewer.viewer import Viewer
 
