@@ -20,6 +20,7 @@ from collections import defaultdict
 import numpy as np
 
 from app.commands.provenance import write_result
+from backend.library.partitions import VALIDATION
 from backend.library.schema import EpisodeData
 from backend.library.segmenter import (
     SegmenterConfig,
@@ -67,7 +68,7 @@ def evaluate(tasks, seeds, noises, tolerance: int, workers: int, config: Segment
             skipped.append({"task": task, "seed": seed, "noise": noise, "failure": rec.failure})
             continue
         episodes += 1
-        ep = EpisodeData.from_record(rec, f"{task}-{seed}-{noise}", "validation")
+        ep = EpisodeData.from_record(rec, f"{task}-{seed}-{noise}", VALIDATION)
         seg = segment_detailed(ep, templates, cfg)
         true = [s.start for s in ep.subtasks[1:]]
         pred = seg.boundaries
