@@ -21,8 +21,9 @@ Decision (where this codec lives): the text-action format is a *shared data form
 concern. The library writes every micro-demo's ``action_text`` with it, the retriever and the policy read the same
 text, and a client that only replays or inspects chunks needs it without a model. So this module is a leaf: numpy
 only, no torch and no ``backend`` import (it reads the robot's layout from the pure-Python ``sim.constants`` and
-the bounds from ``models.normalization``), importable from every layer; ``tests/test_layering.py`` keeps it so. Its
-public names — ``TextActionCodec``, ``TextActionConfig``, ``ActionVocab``, ``DecodeResult`` — are imported from here.
+the bounds from ``models.normalization``), importable from every layer; ``tests/test_layering.py`` keeps it so.
+Its public names — ``TextActionCodec``, ``TextActionConfig``, ``ActionVocab``, ``DecodeResult`` — are imported from
+here.
 """
 
 from __future__ import annotations

@@ -85,7 +85,8 @@ def project(client, box: dict, point) -> tuple[float, float]:
     import mink
 
     cam = client.camera
-    p = mink.SO3(np.asarray(cam.wxyz, float)).normalize().as_matrix().T @ (np.asarray(point, float) - np.asarray(cam.position, float))
+    rot = mink.SO3(np.asarray(cam.wxyz, float)).normalize().as_matrix()
+    p = rot.T @ (np.asarray(point, float) - np.asarray(cam.position, float))
     f = (box["height"] / 2) / np.tan(cam.fov / 2)
     return box["x"] + box["width"] / 2 + f * p[0] / p[2], box["y"] + box["height"] / 2 + f * p[1] / p[2]
 

@@ -122,8 +122,8 @@ def arrow_error(src: str, dst: str) -> str | None:
     if s is None:
         return f"{src} belongs to no layer"
     if d > s:
-        return f"{LAYER_NAMES[s]} ({src}) must not import {LAYER_NAMES[d]} ({dst}): against sim → library → models → " \
-               "runtime → api → app"
+        return (f"{LAYER_NAMES[s]} ({src}) must not import {LAYER_NAMES[d]} ({dst}): against "
+                "sim → library → models → runtime → api → app")
     return None
 
 
