@@ -1,4 +1,5 @@
-"""Recording episodes to rerun ``.rrd`` files and replaying them in the bundled rerun web viewer (loopback only)."""
+"""Recording episodes to rerun ``.rrd`` files and replaying them in the bundled rerun web viewer (loopback only): a
+runtime-level service the sessions write with, and the API and the UI list and replay from."""
 
 from backend.runtime.recording.replay_viewer import ReplayViewer, ReplayViewerError, viewer_url
 from backend.runtime.recording.rrd_reader import (
