@@ -1,0 +1,131 @@
+"""``PolicyConfig``: the text-action policy's image tower, transformer, prompt and Target Action Masking settings.
+
+    cfg = PolicyConfig()            # default: trains on 2 CPU cores in <= 45 min (see train.TrainConfig.default)
+    cfg = PolicyConfig.baby()       # tiny: trains in seconds, for tests
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from models.text_actions import TextActionConfig
+
+CAMERAS = ("overhead", "wrist_left", "wrist_right")
+
+
+@dataclass
+class PolicyConfig:
+    """Args:
+    text: how a chunk is written (k steps, chunk rate r, bins). k=8, r=5, 256 bins: one chunk is 112 number tokens,
+        each one token of the word-level vocabulary. Must use the library's chunk rate; k may be shorter than the
+        library's windows (the first k steps are used).
+    cameras: image keys, in the order their visual tokens appear in each window (main camera first).
+    image_sizes: camera -> (width, height) [px] the tower reads; frames are resized (area filter) once, in the
+        training cache and at inference. The overhead camera keeps 128x96 of its 160x120 so a 4 cm cube stays
+        ~5 px wide (NOTES: resolution and framing mattered more than model size); wrists 64x48.
+    vision_channels: conv widths of each camera's CNN (stride 2, 2, 1, ...).
+    tokens_per_image: visual tokens per camera image. Each is a linear map of a group of spatial-softmax keypoints,
+        so the model reads *where* features are (NOTES: 2 keypoint tokens per image lifted a pick from 2/20 to 9/20).
+    keypoints_per_token: spatial-softmax keypoints per visual token (each keypoint gives x, y and its peak height).
+    n_layer, n_head, n_embd: decoder-only transformer size (NOTES: d128 x 4 layers ~16-22k tok/s training on 2 cores).
+    block_size: longest sequence [tokens]; 5 demos + query of the default prompt is ~800 tokens.
+    dropout: residual/attention dropout during training.
+    max_context: the most retrieved demos a prompt may hold (inference accepts 0..max_context).
+    mask_ratio_max: Target Action Masking: per sample the masked share of the query's target action tokens is drawn
+        uniformly from [0, mask_ratio_max] ...
+    p_unmasked: ... except that this fraction of samples is not masked at all. 0.4 / 0.1 are VLA-0's values
+        (configs/vla0.yaml ``action_mask_aug_per: 0.4``; 10% unmasked in its model code): the corruption is strong
+        enough that a target token cannot be predicted by continuing the exact target prefix (the shortcut that lets
+        a model copy a demo's numbers or its own previous step), while 10% clean samples and >= 60% intact
+        prefix tokens keep training close to inference, where nothing is masked.
+    mask_targets: False switches masking off (the naive-ICL and no-context variants).
+    proprio_noise: std of Gaussian noise on the query's proprio input during training [rad for joints, opening for
+        grippers / 4]. NOTES: +-0.04 rad stopped the model from following the proprio path while ignoring images.
+    """
+
+    text: TextActionConfig = field(default_factory=TextActionConfig)
+    cameras: tuple[str, ...] = CAMERAS
+    image_sizes: dict[str, tuple[int, int]] = field(default_factory=lambda: {
+        "overhead": (128, 96), "wrist_left": (64, 48), "wrist_right": (64, 48)})
+    vision_channels: tuple[int, ...] = (16, 32, 32)
+    tokens_per_image: int = 2
+    keypoints_per_token: int = 8
+    n_layer: int = 4
+    n_head: int = 4
+    n_embd: int = 128
+    block_size: int = 1024
+    dropout: float = 0.0
+    max_context: int = 5
+    mask_ratio_max: float = 0.4
+    p_unmasked: float = 0.1
+    mask_targets: bool = True
+    proprio_noise: float = 0.04
+
+    def __post_init__(self):
+        if isinstance(self.text, dict):
+            self.text = TextActionConfig(**self.text)
+        self.cameras = tuple(self.cameras)
+        self.vision_channels = tuple(self.vision_channels)
+        self.image_sizes = {k: tuple(v) for k, v in self.image_sizes.items()}
+        if not self.cameras:
+            raise ValueError("cameras must name at least one camera")
+        missing = [c for c in self.cameras if c not in self.image_sizes]
+        if missing:
+            raise ValueError(f"image_sizes has no size for cameras {missing}")
+        for cam, (w, h) in self.image_sizes.items():
+            if w < 8 or h < 8:
+                raise ValueError(f"image_sizes[{cam!r}] = {(w, h)}: at least 8x8 px")
+        if not self.vision_channels:
+            raise ValueError("vision_channels must not be empty")
+        if self.tokens_per_image < 1 or self.keypoints_per_token < 1:
+            raise ValueError("tokens_per_image and keypoints_per_token must be >= 1")
+        if self.n_embd % self.n_head:
+            raise ValueError(f"n_embd ({self.n_embd}) must be divisible by n_head ({self.n_head})")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        if not 0 <= self.max_context <= 16:
+            raise ValueError(f"max_context must be in 0..16, got {self.max_context}")
+        if not 0.0 <= self.mask_ratio_max < 1.0:
+            raise ValueError(f"mask_ratio_max must be in [0, 1), got {self.mask_ratio_max}")
+        if not 0.0 <= self.p_unmasked <= 1.0:
+            raise ValueError(f"p_unmasked must be in [0, 1], got {self.p_unmasked}")
+        if self.proprio_noise < 0:
+            raise ValueError(f"proprio_noise must be >= 0, got {self.proprio_noise}")
+        if self.block_size < self.text.numbers_per_chunk + 64:
+            raise ValueError(f"block_size {self.block_size} cannot hold one chunk "
+                             f"({self.text.numbers_per_chunk} numbers) and a query")
+
+    @property
+    def visual_tokens_per_window(self) -> int:
+        return len(self.cameras) * self.tokens_per_image
+
+    @classmethod
+    def baby(cls) -> "PolicyConfig":
+        """A model that trains in seconds on one core: 2-step chunks of 32 bins, tiny images and a d32 transformer."""
+        return cls(text=TextActionConfig(bins=32, chunk_len=2, chunk_rate=5), image_sizes={
+            "overhead": (32, 24), "wrist_left": (16, 12), "wrist_right": (16, 12)}, vision_channels=(8, 8),
+            tokens_per_image=1, keypoints_per_token=4, n_layer=2, n_head=2, n_embd=32, block_size=384,
+            max_context=3)
+
+    @classmethod
+    def named(cls, name: str) -> "PolicyConfig":
+        makers = {"baby": cls.baby, "default": cls}
+        if name not in makers:
+            raise ValueError(f"policy config must be one of {sorted(makers)}, got {name!r}")
+        return makers[name]()
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["image_sizes"] = {k: list(v) for k, v in self.image_sizes.items()}
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PolicyConfig":
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown PolicyConfig fields {unknown}")
+        return cls(**d)
+
+
+__all__ = ["CAMERAS", "PolicyConfig"]

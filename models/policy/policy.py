@@ -1,0 +1,133 @@
+"""``TextActionPolicy``: the infer/reset contract (openpi's ``BasePolicy``) around a ``TextActionVLM``.
+
+    policy = TextActionPolicy.from_checkpoint("runs/full/checkpoint")
+    policy.reset()                                                   # a new episode
+    out = policy.infer({"images": {"overhead": img, "wrist_left": ..., "wrist_right": ...},
+                        "proprio": q,                                # (14,) joint units
+                        "instruction": "pick up the red cube",       # the task's global instruction
+                        "subtask_instruction": "grasp the red cube with the right gripper"},
+                       demos)                                        # 0..max_context retrieved micro-demos
+    out["actions"]     # (k, 14) float32 joint targets [rad; grippers 0..1], every r-th 50 Hz step
+    out["text"]        # the generated k×14 integers, as ``TextActionCodec`` writes them
+    out["confidence"]  # mean p(chosen token); also confidence_min / confidence_near (see decoding.py)
+
+``demos`` may be ``MicroDemo`` records, ``Library.get_demo(id, images=True)`` dicts or ``prompt.Window``s; images
+may be raw arrays or JPEG bytes. Inputs are only what a real robot has: camera images, proprio, instructions and
+retrieved demos — never object poses. Parameters never change at inference and masking is off.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Mapping, Sequence
+
+import numpy as np
+import torch
+
+from models.policy import checkpoint as ckpt
+from models.policy.configuration_policy import PolicyConfig
+from models.policy.data import demo_images
+from models.policy.decoding import generate_numbers
+from models.policy.modeling_policy import TextActionVLM
+from models.policy.modeling_vision import prepare_image
+from models.policy.prompt import PromptBuilder, PromptVocab, Window
+from models.text_actions import NormStats, TextActionCodec
+
+OBS_IMAGES, OBS_PROPRIO, OBS_INSTRUCTION, OBS_SUBTASK = "images", "proprio", "instruction", "subtask_instruction"
+
+
+class TextActionPolicy:
+    def __init__(self, model: TextActionVLM, cfg: PolicyConfig, vocab: PromptVocab, stats: NormStats,
+                 device: str = "cpu"):
+        self.model, self.cfg, self.vocab, self.stats = model.to(device).eval(), cfg, vocab, stats
+        self.device = device
+        self.codec = TextActionCodec(cfg.text, stats)
+        self.builder = PromptBuilder(vocab, self.codec, cfg.visual_tokens_per_window, cfg.block_size,
+                                     cfg.max_context)
+        self.n_numbers = cfg.text.numbers_per_chunk
+        self.steps = 0
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def create(cls, cfg: PolicyConfig, stats: NormStats, instructions, seed: int = 0) -> "TextActionPolicy":
+        """A freshly initialised policy whose vocabulary holds the words of ``instructions``."""
+        vocab = PromptVocab.from_instructions(cfg.text, instructions)
+        torch.manual_seed(seed)
+        return cls(TextActionVLM(cfg, len(vocab), vocab.img_id), cfg, vocab, stats)
+
+    def config_json(self) -> dict:
+        return {"policy_config": self.cfg.to_dict(), "vocab_words": self.vocab.word_list,
+                "vocab_size": len(self.vocab), "norm_stats": self.stats.to_json()}
+
+    def save(self, path, prov: dict | None = None, train_state: dict | None = None):
+        return ckpt.save(path, self.model, self.config_json(), prov or ckpt.provenance(), train_state)
+
+    @classmethod
+    def from_checkpoint(cls, path, device: str = "cpu") -> "TextActionPolicy":
+        meta = ckpt.read_config(path)
+        try:
+            cfg = PolicyConfig.from_dict(meta["policy_config"])
+            vocab = PromptVocab(cfg.text, meta["vocab_words"])
+            stats = NormStats.from_json(meta["norm_stats"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ckpt.CheckpointError(f"{path}/config.json: invalid policy config ({type(e).__name__}: {e})") from None
+        if len(vocab) != meta.get("vocab_size"):
+            raise ckpt.CheckpointError(f"{path}/config.json: vocabulary rebuilds to {len(vocab)} tokens, "
+                                       f"the checkpoint has {meta.get('vocab_size')}")
+        model = TextActionVLM(cfg, len(vocab), vocab.img_id)
+        ckpt.load_weights(path, model, meta)
+        return cls(model, cfg, vocab, stats, device)
+
+    # ------------------------------------------------------------------ the contract
+    def reset(self) -> None:
+        """Start a new episode (the policy keeps no state between chunks besides a step counter)."""
+        self.steps = 0
+
+    def window_from_demo(self, demo) -> Window:
+        if isinstance(demo, Window):
+            return demo
+        get = (lambda k: demo[k]) if isinstance(demo, Mapping) else (lambda k: getattr(demo, k))
+        return Window(get("subtask_instruction"), np.asarray(get("proprio"), np.float64), demo_images(demo, self.cfg),
+                      np.asarray(get("actions"), np.float32))
+
+    def query_window(self, observation: Mapping) -> Window:
+        missing = [k for k in (OBS_IMAGES, OBS_PROPRIO, OBS_INSTRUCTION, OBS_SUBTASK) if k not in observation]
+        if missing:
+            raise ValueError(f"observation lacks {missing}")
+        imgs = observation[OBS_IMAGES]
+        absent = [c for c in self.cfg.cameras if c not in imgs]
+        if absent:
+            raise ValueError(f"observation images lack cameras {absent} (has {sorted(imgs)})")
+        proprio = np.asarray(observation[OBS_PROPRIO], np.float64)
+        if proprio.shape != (self.cfg.text.dims,) or not np.all(np.isfinite(proprio)):
+            raise ValueError(f"proprio must be {self.cfg.text.dims} finite numbers, got shape {proprio.shape}")
+        images = {c: prepare_image(imgs[c], self.cfg.image_sizes[c]) for c in self.cfg.cameras}
+        return Window(str(observation[OBS_SUBTASK]), proprio, images)
+
+    def prompt_tensors(self, observation: Mapping, demos: Sequence = ()):
+        q = self.query_window(observation)
+        windows = [self.window_from_demo(d) for d in demos]
+        prompt = self.builder.build(str(observation[OBS_INSTRUCTION]), q, windows, with_target=False)
+        ids = torch.from_numpy(prompt.ids)[None].to(self.device)
+        images = {c: torch.from_numpy(np.ascontiguousarray(
+            np.stack([w.images[c] for w in prompt.windows]).transpose(0, 3, 1, 2)))[None].to(self.device)
+            for c in self.cfg.cameras}
+        return ids, images
+
+    def infer(self, observation: Mapping, demos: Sequence = ()) -> dict:
+        t0 = time.perf_counter()
+        ids, images = self.prompt_tensors(observation, demos)
+        out = generate_numbers(self.model, ids, images, self.n_numbers, self.vocab.number_offset, self.cfg.text.bins)
+        text = " ".join(map(str, out.levels))
+        res = self.codec.decode_actions(text)
+        if not res.exact:  # cannot happen with the constrained decoder; never hand out a silently wrong chunk
+            raise RuntimeError(f"constrained decoding produced an inexact chunk: {res}")
+        self.steps += 1
+        return {"actions": res.actions, "text": text, "confidence": out.confidence,
+                "confidence_min": out.confidence_min, "confidence_near": out.confidence_near,
+                "n_context": len(demos), "prompt_tokens": int(ids.shape[1]),
+                "timing": {"prefill_s": out.prefill_s, "decode_s": out.decode_s,
+                           "total_s": time.perf_counter() - t0}}
+
+
+__all__ = ["OBS_IMAGES", "OBS_INSTRUCTION", "OBS_PROPRIO", "OBS_SUBTASK", "TextActionPolicy"]

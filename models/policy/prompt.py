@@ -1,0 +1,146 @@
+"""The policy's one vocabulary and its prompt: what the transformer reads and writes.
+
+Vocabulary (``PromptVocab``): ``ActionVocab``'s specials and its number tokens "0".."bins-1" (one token per number,
+so a chunk of k steps is exactly k × 14 tokens), then the prompt's own markers (``<mask>``, ``<img>``, ``<demo>``,
+``<query>``, ``<task>``, ``<sub>``, ``<state>``, ``<act>``), then instruction words (lower-cased ``[a-z]+`` words of
+the training instructions and the task templates; any other word is ``<unk>``).
+
+A prompt with N_e demos (0..max_context) ::
+
+    <bos> write the query action chunk as numbers
+    <demo> <sub> {subtask words} <img>×V <state> {14 proprio numbers} <act> {k×14 action numbers} <sep>   (N_e times)
+    <query> <task> {global words} <sub> {subtask words} <img>×V <state> {14 proprio numbers} <act>
+    {k×14 target numbers}                                                                 (training only; generated)
+
+``<img>`` placeholders are where the image tower's V = n_cam × tokens_per_image visual tokens of that window go,
+windows in prompt order (demos, then the query).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from models.text_actions import ActionVocab, TextActionCodec, TextActionConfig
+
+MARKERS = ("<mask>", "<img>", "<demo>", "<query>", "<task>", "<sub>", "<state>", "<act>")
+HEADER = "write the query action chunk as numbers"
+_WORD = re.compile(r"[a-z]+")
+
+
+def words(text: str) -> list[str]:
+    """Lower-cased alphabetic words of an instruction ("Grasp the red cube." → ["grasp", "the", "red", "cube"])."""
+    return _WORD.findall(text.lower())
+
+
+class PromptVocab(ActionVocab):
+    """``ActionVocab`` + prompt markers + instruction words. ``word_list`` is saved with a checkpoint."""
+
+    def __init__(self, config: TextActionConfig, word_list=()):
+        base = set(map(str, range(config.bins)))
+        wl = sorted({w for w in (*words(HEADER), *word_list) if w not in base and w not in MARKERS})
+        super().__init__(config, extra=(*MARKERS, *wl))
+        self.word_list = wl  # sorted: the same list rebuilds the same ids
+        self.mask_id, self.img_id, self.demo_id, self.query_id, self.task_id, self.sub_id, self.state_id, \
+            self.act_id = (self.ids[m] for m in MARKERS)
+        self.bins = config.bins
+
+    @classmethod
+    def from_instructions(cls, config: TextActionConfig, instructions) -> "PromptVocab":
+        return cls(config, sorted({w for s in instructions for w in words(s)}))
+
+    def word_ids(self, text: str) -> list[int]:
+        return [self.ids.get(w, self.unk_id) for w in words(text)]
+
+    def number_ids(self, levels) -> list[int]:
+        levels = np.asarray(levels, np.int64).ravel()
+        if levels.size and (levels.min() < 0 or levels.max() >= self.bins):
+            raise ValueError(f"levels must be in 0..{self.bins - 1}")
+        return (levels + self.number_offset).tolist()
+
+    def levels(self, ids) -> np.ndarray:
+        """Number-token ids → levels (raises on any non-number id)."""
+        a = np.asarray(ids, np.int64) - self.number_offset
+        if a.size and (a.min() < 0 or a.max() >= self.bins):
+            raise ValueError("ids hold a token that is not a number")
+        return a
+
+
+@dataclass
+class Window:
+    """One window of a prompt (a demo, or the query) in model units.
+
+    Args:
+        subtask_instruction: the fine-grained instruction.
+        proprio: (14,) proprio at the window start [joint units].
+        images: camera → (h, w, 3) uint8 at the tower's size (``modeling_vision.prepare_image``).
+        actions: (k, 14) the chunk [joint units]; None for the query at inference.
+    """
+
+    subtask_instruction: str
+    proprio: np.ndarray
+    images: dict[str, np.ndarray]
+    actions: np.ndarray | None = None
+
+
+@dataclass
+class Prompt:
+    """Token ids of one prompt. ``target_start``: index of the first target token (== len(ids) at inference)."""
+
+    ids: np.ndarray  # (T,) int64
+    target_start: int
+    n_windows: int
+    n_targets: int = 0
+    windows: list[Window] = field(default_factory=list, repr=False)
+
+
+class PromptBuilder:
+    """Windows → token ids, with one codec (binning) and one vocabulary."""
+
+    def __init__(self, vocab: PromptVocab, codec: TextActionCodec, visual_tokens_per_window: int,
+                 block_size: int, max_context: int):
+        self.vocab, self.codec = vocab, codec
+        self.v = visual_tokens_per_window
+        self.block_size, self.max_context = block_size, max_context
+        self.k = codec.config.chunk_len
+        self._header = [vocab.bos_id] + vocab.word_ids(HEADER)
+
+    def _window_ids(self, w: Window) -> list[int]:
+        vc = self.vocab
+        return ([vc.sub_id] + vc.word_ids(w.subtask_instruction) + [vc.img_id] * self.v
+                + [vc.state_id] + vc.number_ids(self.codec.to_bins(w.proprio, "proprio")) + [vc.act_id])
+
+    def action_ids(self, actions: np.ndarray) -> list[int]:
+        a = np.asarray(actions)
+        if a.shape[0] < self.k or a.shape[1:] != (self.codec.config.dims,):
+            raise ValueError(f"actions must be (>= {self.k}, {self.codec.config.dims}), got {a.shape}")
+        return self.vocab.number_ids(self.codec.to_bins(a[: self.k]))
+
+    def build(self, global_instruction: str, query: Window, demos: list[Window], with_target: bool) -> Prompt:
+        """Token ids for ``demos`` (in order) then ``query``; ``with_target`` appends the query's chunk (training)."""
+        if len(demos) > self.max_context:
+            raise ValueError(f"{len(demos)} demos; this policy takes at most {self.max_context}")
+        vc = self.vocab
+        ids = list(self._header)
+        for d in demos:
+            if d.actions is None:
+                raise ValueError("a demo window needs its actions")
+            ids += [vc.demo_id] + self._window_ids(d) + self.action_ids(d.actions) + [vc.sep_id]
+        ids += [vc.query_id, vc.task_id] + vc.word_ids(global_instruction) + self._window_ids(query)
+        target_start = len(ids)
+        n_targets = 0
+        if with_target:
+            if query.actions is None:
+                raise ValueError("with_target needs the query's actions")
+            ids += self.action_ids(query.actions)
+            n_targets = self.k * self.codec.config.dims
+        total = len(ids) + (0 if with_target else self.k * self.codec.config.dims)
+        if total > self.block_size:
+            raise ValueError(f"prompt of {total} tokens (with its chunk) exceeds block_size {self.block_size}; "
+                             f"use fewer demos or shorter instructions")
+        return Prompt(np.asarray(ids, np.int64), target_start, len(demos) + 1, n_targets, [*demos, query])
+
+
+__all__ = ["HEADER", "MARKERS", "Prompt", "PromptBuilder", "PromptVocab", "Window", "words"]

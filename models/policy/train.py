@@ -1,0 +1,339 @@
+"""Train the text-action policy: ``icivla policy train --variant V`` (or ``python -m models.policy.train``).
+
+    run = train(TrainConfig.default("full"), PolicyConfig(), train_cache, pool_cache, val_cache, out_dir)
+
+Variants (same backbone, data, partitions and optimisation; only context and masking differ):
+
+    full          context from the provider + Target Action Masking
+    naive-icl     context, no masking (the paper's "VLA-0 w/ Naive ICL")
+    no-context    no demos (VLA-0 style; VLA-0 itself masks its targets, so masking stays on)
+    no-dtw        full with the retriever's "without DTW" contexts       (needs the RD-Encoder)
+    no-semantic   full with the retriever's "without semantic filter"    (needs the RD-Encoder)
+
+Until the RD-Encoder lands, ``full`` and ``naive-icl`` take their contexts from ``phase-nn`` (same-subtask nearest
+neighbours by phase from other episodes, ``contexts.py``); ``--context`` picks another provider.
+
+Optimisation: AdamW (weight decay 0.01 on matrices, none on biases, norms and embeddings of positions), linear
+warm-up, cosine decay to ``min_lr_ratio``. Batches are drawn from an RNG seeded by (seed, step), so a run killed
+at any point and started again with the same arguments continues from its last checkpoint on the same data stream
+(``<out>/checkpoint``, written atomically every ``ckpt_every`` steps with the optimizer state).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from models.policy import checkpoint as ckpt
+from models.policy.batching import make_batch
+from models.policy.configuration_policy import PolicyConfig
+from models.policy.contexts import make_provider
+from models.policy.data import WindowCache
+from models.policy.masking import mask_targets
+from models.policy.policy import TextActionPolicy
+from models.policy.variants import VARIANTS, add_arguments
+from models.text_actions import NormStats
+
+@dataclass
+class TrainConfig:
+    """Args:
+    variant: one of VARIANTS.
+    context: context provider name (None: the variant's default).
+    context_sizes: N_e is drawn per batch from these (uniformly). Mostly 3 (the paper's default), with 0..5 mixed
+        in so the fixed policy accepts any 0..max_context demos at inference. no-context forces (0,).
+    steps, batch_size: optimisation length; one step = one batch of query windows.
+    lr, min_lr_ratio, warmup: peak learning rate, the cosine floor (× lr), linear warm-up steps.
+    weight_decay: AdamW decay of weight matrices (the paper: 0.01).
+    grad_clip: global gradient-norm clip (0: off).
+    seed: parameters, data stream and masks all derive from it.
+    ckpt_every, eval_every, eval_batches: checkpoint / validation cadence [steps] and validation size [batches].
+    threads: torch intra-op threads (NOTES: under load from other processes 2 threads slowed 3-10x).
+    """
+
+    variant: str = "full"
+    context: str | None = None
+    context_sizes: tuple[int, ...] = (0, 1, 2, 3, 3, 3, 3, 4, 5)
+    steps: int = 2400
+    batch_size: int = 16
+    lr: float = 1e-3
+    min_lr_ratio: float = 0.1
+    warmup: int = 100
+    weight_decay: float = 0.01
+    grad_clip: float = 1.0
+    seed: int = 0
+    ckpt_every: int = 100
+    eval_every: int = 200
+    eval_batches: int = 4
+    threads: int = 2
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {sorted(VARIANTS)}, got {self.variant!r}")
+        self.context_sizes = tuple(int(n) for n in self.context_sizes)
+        if VARIANTS[self.variant]["context"] is None:
+            self.context_sizes = (0,)
+        if not self.context_sizes or min(self.context_sizes) < 0:
+            raise ValueError(f"context_sizes must be non-empty and >= 0, got {self.context_sizes}")
+        if self.steps < 1 or self.batch_size < 1:
+            raise ValueError("steps and batch_size must be >= 1")
+        if not 0 < self.lr < 1 or not 0 <= self.min_lr_ratio <= 1 or self.warmup < 0:
+            raise ValueError("need 0 < lr < 1, 0 <= min_lr_ratio <= 1, warmup >= 0")
+        if self.ckpt_every < 1 or self.eval_every < 1 or self.eval_batches < 0 or self.threads < 1:
+            raise ValueError("ckpt_every, eval_every, threads must be >= 1 and eval_batches >= 0")
+
+    @property
+    def context_name(self) -> str | None:
+        return self.context if self.context is not None else VARIANTS[self.variant]["context"]
+
+    @property
+    def mask(self) -> bool:
+        return VARIANTS[self.variant]["mask"]
+
+    @classmethod
+    def baby(cls, variant: str = "full") -> "TrainConfig":
+        return cls(variant=variant, context_sizes=(0, 1, 2, 2, 3), steps=300, batch_size=8, lr=3e-3, warmup=20,
+                   ckpt_every=50, eval_every=100, eval_batches=2, threads=1)
+
+    @classmethod
+    def default(cls, variant: str = "full") -> "TrainConfig":
+        return cls(variant=variant)
+
+    @classmethod
+    def named(cls, name: str, variant: str) -> "TrainConfig":
+        makers = {"baby": cls.baby, "default": cls.default}
+        if name not in makers:
+            raise ValueError(f"train config must be one of {sorted(makers)}, got {name!r}")
+        return makers[name](variant)
+
+
+def lr_at(step: int, tc: TrainConfig) -> float:
+    if step < tc.warmup:
+        return tc.lr * (step + 1) / tc.warmup
+    t = (step - tc.warmup) / max(1, tc.steps - tc.warmup)
+    return tc.lr * (tc.min_lr_ratio + (1 - tc.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(t, 1.0))))
+
+
+def make_optimizer(model: torch.nn.Module, tc: TrainConfig) -> torch.optim.AdamW:
+    decay, no_decay = [], []
+    for name, p in model.named_parameters():
+        (decay if p.dim() >= 2 and "wpe" not in name else no_decay).append(p)
+    return torch.optim.AdamW([{"params": decay, "weight_decay": tc.weight_decay},
+                              {"params": no_decay, "weight_decay": 0.0}], lr=tc.lr, betas=(0.9, 0.95))
+
+
+@dataclass
+class Run:
+    """What a finished (or resumed-and-finished) run reports."""
+
+    out_dir: Path
+    steps: int
+    resumed_from: int
+    train_loss: list[tuple[int, float]] = field(default_factory=list)
+    val: list[dict] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+def _fingerprint(tc: TrainConfig, cfg: PolicyConfig, data: dict) -> dict:
+    return {"train_config": asdict(tc) | {"threads": None}, "policy_config": cfg.to_dict(), "data": data}
+
+
+@torch.no_grad()
+def evaluate(policy: TextActionPolicy, queries: WindowCache, pool: WindowCache | None, provider, tc: TrainConfig,
+             n_context: int) -> dict:
+    """Teacher-forced validation: loss on the target tokens (no masking), and the mean |error| of the argmax
+    level at each target position in joint units (a cheap proxy for the decoded chunk's error)."""
+    model, cfg = policy.model, policy.cfg
+    model.eval()
+    losses, errs = [], []
+    rng = np.random.default_rng([tc.seed, 99])
+    off, bins = policy.vocab.number_offset, cfg.text.bins
+    for _ in range(tc.eval_batches):
+        idx = rng.choice(len(queries), size=min(tc.batch_size, len(queries)), replace=False)
+        b = make_batch(queries, pool, provider, idx, n_context if provider is not None else 0, policy.builder, cfg)
+        inputs, targets, _ = mask_targets(b.ids, b.target_start, b.n_targets, policy.vocab.mask_id, None)
+        logits, loss = model(inputs, b.images, targets)
+        losses.append(float(loss))
+        for j in range(len(idx)):
+            s, n = b.target_start[j], b.n_targets[j]
+            pred = logits[j, s - 1: s - 1 + n, off: off + bins].argmax(-1).numpy().reshape(cfg.text.chunk_len, -1)
+            true = b.ids[j, s: s + n].numpy().reshape(cfg.text.chunk_len, -1) - off
+            errs.append(np.abs(policy.codec.from_bins(pred) - policy.codec.from_bins(true)).mean(0))
+    model.train()
+    e = np.mean(errs, 0) if errs else np.zeros(cfg.text.dims)
+    return {"val_loss": float(np.mean(losses)) if losses else float("nan"), "tf_action_mae": float(e.mean()),
+            "tf_action_mae_per_dim": e.tolist()}
+
+
+def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: WindowCache | None,
+          val_cache: WindowCache | None, stats: NormStats, out_dir, data_meta: dict | None = None,
+          progress: bool = True, stop_after: int | None = None) -> Run:
+    """Train (or resume) into ``out_dir``. ``pool``: the context windows (None for no-context).
+    ``stop_after``: return after this many steps of this call (tests)."""
+    from tqdm import tqdm
+
+    torch.set_num_threads(tc.threads)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    train_cache.check_fits(cfg)
+    cfg = replace(cfg, mask_targets=tc.mask)
+    ctx_name = tc.context_name
+    if ctx_name is not None and pool is None:
+        raise ValueError(f"variant {tc.variant!r} needs a context pool")
+    if max(tc.context_sizes) > cfg.max_context:
+        raise ValueError(f"context_sizes {tc.context_sizes} exceed the policy's max_context {cfg.max_context}")
+    provider = make_provider(ctx_name, pool, train_cache) if ctx_name else None
+    val_provider = make_provider(ctx_name, pool, val_cache) if ctx_name and val_cache is not None else None
+    data_meta = dict(data_meta or {}) | {"n_train_windows": len(train_cache),
+                                         "n_pool_windows": len(pool) if pool is not None else 0,
+                                         "n_val_windows": len(val_cache) if val_cache is not None else 0}
+    fp = _fingerprint(tc, cfg, data_meta)
+    ck_dir = out_dir / "checkpoint"
+    start = 0
+    instructions = train_cache.instructions() + (pool.instructions() if pool is not None else [])
+    run = Run(out_dir, tc.steps, 0)
+    if (ck_dir / ckpt.TRAIN_STATE).is_file():
+        policy = TextActionPolicy.from_checkpoint(ck_dir)
+        state = ckpt.load_train_state(ck_dir)
+        if state.get("fingerprint") != json.loads(json.dumps(fp)):
+            raise ckpt.CheckpointError(f"{ck_dir}: was trained with other settings or data; use another --out "
+                                       "(or delete it) to start afresh")
+        start = int(state["step"])
+        run.train_loss, run.val = state.get("train_loss", []), state.get("val", [])
+    else:
+        policy = TextActionPolicy.create(cfg, stats, instructions, seed=tc.seed)
+        state = None
+    policy.model.train()
+    opt = make_optimizer(policy.model, tc)
+    if state is not None:
+        opt.load_state_dict(state["optimizer"])
+    run.resumed_from = start
+    vocab, model = policy.vocab, policy.model
+    t0 = time.perf_counter()
+    bar = tqdm(total=tc.steps, initial=start, desc=f"policy train {tc.variant}", unit="step", disable=not progress)
+    end = tc.steps if stop_after is None else min(tc.steps, start + stop_after)
+
+    def save(step: int):
+        st = {"step": step, "optimizer": opt.state_dict(), "fingerprint": json.loads(json.dumps(fp)),
+              "train_loss": run.train_loss, "val": run.val}
+        metrics = {"step": step, "train_loss": run.train_loss[-1][1] if run.train_loss else None,
+                   **(run.val[-1] if run.val else {})}
+        prov = ckpt.provenance(data=data_meta, seeds={"seed": tc.seed},
+                               metrics=metrics | {"train_config": asdict(tc)})
+        policy.save(ck_dir, prov, st)
+
+    for step in range(start, end):
+        rng = np.random.default_rng([tc.seed, step])
+        torch.manual_seed(tc.seed * 1_000_003 + step)
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step, tc)
+        n_ctx = int(rng.choice(tc.context_sizes)) if provider is not None else 0
+        idx = rng.choice(len(train_cache), size=tc.batch_size, replace=len(train_cache) < tc.batch_size)
+        b = make_batch(train_cache, pool, provider, idx, n_ctx, policy.builder, cfg, rng, cfg.proprio_noise)
+        inputs, targets, _ = mask_targets(b.ids, b.target_start, b.n_targets, vocab.mask_id,
+                                          rng if cfg.mask_targets else None, cfg.mask_ratio_max, cfg.p_unmasked)
+        _, loss = model(inputs, b.images, targets)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if tc.grad_clip:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+        opt.step()
+        run.train_loss.append((step + 1, loss.item()))
+        bar.update(1)
+        bar.set_postfix(loss=f"{run.train_loss[-1][1]:.3f}", lr=f"{lr_at(step, tc):.1e}", ctx=n_ctx)
+        done = step + 1
+        if val_cache is not None and tc.eval_batches and (done % tc.eval_every == 0 or done == tc.steps):
+            ev = evaluate(policy, val_cache, pool, val_provider, tc, 3 if provider is not None else 0)
+            run.val.append({"step": done, **{k: v for k, v in ev.items() if k != "tf_action_mae_per_dim"}})
+            bar.write(f"step {done}: val_loss {ev['val_loss']:.3f}  tf_action_mae {ev['tf_action_mae']:.4f}")
+        if done % tc.ckpt_every == 0 or done == tc.steps:
+            save(done)
+    bar.close()
+    run.wall_s = time.perf_counter() - t0
+    run.steps = end
+    (out_dir / "log.json").write_text(json.dumps({"resumed_from": start, "steps": end, "wall_s": run.wall_s,
+                                                  "train_loss": run.train_loss, "val": run.val}) + "\n")
+    return run
+
+
+# ---------------------------------------------------------------------------------------------------------- CLI
+def load_caches(args, cfg: PolicyConfig, data_dir: Path):
+    """(train, pool, val, stats, data_meta) from saved caches or from the library + a generated dir."""
+    from models.policy.data import cache_key, cached, demos_from_episodes
+
+    if args.train_cache:
+        train_c = WindowCache.load(args.train_cache)
+        pool_c = WindowCache.load(args.pool_cache) if args.pool_cache else None
+        val_c = WindowCache.load(args.val_cache) if args.val_cache else None
+        stats = NormStats.from_json(train_c.meta["norm_stats"])
+        return train_c, pool_c, val_c, stats, {"train_cache": args.train_cache, "pool_cache": args.pool_cache,
+                                               "val_cache": args.val_cache}
+    from backend.library.store import NORM_STATS_FILE, Library, LibraryConfig
+
+    if not args.episodes:
+        raise ValueError("give --episodes (a generated dir) or --train-cache")
+    lib = Library(LibraryConfig(data_dir=data_dir))
+    stats = NormStats.load(lib.root / NORM_STATS_FILE)
+    sizes = {c: cfg.image_sizes[c] for c in cfg.cameras}
+    meta = {"norm_stats": stats.to_json()}
+    root = data_dir / "cache" / "policy"
+    version = lib.snapshot().seq
+    pool_c = cached(root / f"library-{cache_key(str(lib.root), version, sizes)}",
+                    lambda: WindowCache.from_demos(lib.demos(partition="library"), cfg, meta | {"source": "library"}))
+    out = {}
+    for part in ("policy_train", "validation"):
+        key = cache_key(str(Path(args.episodes).resolve()), part, sizes, stats.to_json())
+        out[part] = cached(root / f"{part}-{key}", lambda part=part: WindowCache.from_demos(
+            demos_from_episodes(args.episodes, part, data_dir), cfg, meta | {"source": f"{args.episodes}:{part}"}))
+    return out["policy_train"], pool_c, out["validation"], stats, {
+        "episodes": str(args.episodes), "library": str(lib.root), "library_version": version}
+
+
+def run_cli(args) -> int:
+    import os
+    import sys
+
+    cfg = PolicyConfig.named(args.config)
+    tc = TrainConfig.named(args.config, args.variant)
+    over = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "seed", "threads", "ckpt_every", "context")
+            if getattr(args, k) is not None}
+    try:
+        tc = replace(tc, **over)
+        data_dir = Path(args.data_dir or os.environ.get("ICIVLA_DATA_DIR") or "data")
+        out = Path(args.out) if args.out else data_dir / "runs" / f"policy-{args.variant}"
+        train_c, pool_c, val_c, stats, meta = load_caches(args, cfg, data_dir)
+        run = train(tc, cfg, train_c, pool_c if tc.context_name else None, val_c, stats, out, meta,
+                    progress=not args.json)
+    except (ValueError, FileNotFoundError, NotImplementedError, ckpt.CheckpointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    res = {"out": str(out), "checkpoint": str(out / "checkpoint"), "variant": tc.variant, "steps": run.steps,
+           "resumed_from": run.resumed_from, "wall_s": run.wall_s,
+           "train_loss_first": run.train_loss[0][1] if run.train_loss else None,
+           "train_loss_last": run.train_loss[-1][1] if run.train_loss else None, "val": run.val[-1:] or None}
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"trained {tc.variant} to step {run.steps} (resumed from {run.resumed_from}) in {run.wall_s:.0f} s; "
+              f"checkpoint {res['checkpoint']}")
+    return 0
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m models.policy.train", description=__doc__.split("\n")[0])
+    add_arguments(p)
+    return run_cli(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
+
+__all__ = ["Run", "TrainConfig", "VARIANTS", "add_arguments", "evaluate", "lr_at", "make_optimizer", "train"]

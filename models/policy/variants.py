@@ -1,0 +1,33 @@
+"""The training variants and the ``icivla policy train`` arguments, torch-free so the CLI starts without torch."""
+
+from __future__ import annotations
+
+VARIANTS = {
+    "full": {"mask": True, "context": "phase-nn"},
+    "naive-icl": {"mask": False, "context": "phase-nn"},
+    "no-context": {"mask": True, "context": None},
+    "no-dtw": {"mask": True, "context": "retriever-no-dtw"},
+    "no-semantic": {"mask": True, "context": "retriever-no-semantic"},
+}
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--variant", default="full", choices=sorted(VARIANTS))
+    p.add_argument("--config", default="default", choices=["baby", "default"], help="model + schedule preset")
+    p.add_argument("--train-cache", help="a saved WindowCache of query windows (skips reading the data)")
+    p.add_argument("--pool-cache", help="a saved WindowCache of context windows")
+    p.add_argument("--val-cache", help="a saved WindowCache of validation windows")
+    p.add_argument("--episodes", help="a generated dir (`icivla data generate`): policy_train / validation windows")
+    p.add_argument("--data-dir", help="library data dir (default: $ICIVLA_DATA_DIR or ./data)")
+    p.add_argument("--out", help="run directory (default: <data dir>/runs/policy-<variant>)")
+    p.add_argument("--context", help="context provider (default: the variant's)")
+    p.add_argument("--steps", type=int)
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--threads", type=int)
+    p.add_argument("--ckpt-every", type=int)
+    p.add_argument("--json", action="store_true")
+
+
+__all__ = ["VARIANTS", "add_arguments"]

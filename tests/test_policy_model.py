@@ -1,0 +1,171 @@
+"""The policy's parts on a tiny config: prompt layout, Target Action Masking, KV cache, constrained decoding."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from models.policy.configuration_policy import PolicyConfig
+from models.policy.masking import IGNORE, mask_targets
+from models.policy.modeling_transformer import Transformer
+from models.policy.policy import TextActionPolicy
+from models.policy.prompt import PromptVocab, Window
+from models.text_actions import NormStats, TextActionConfig
+
+torch.set_num_threads(1)
+CFG = PolicyConfig.baby()
+
+
+def _stats(seed=0):
+    rng = np.random.default_rng(seed)
+    return NormStats.fit([rng.uniform(-1, 1, (64, 14))], [rng.uniform(-1, 1, (64, 14))])
+
+
+def _window(rng, cfg=CFG, actions=True, sub="grasp the red cube with the right gripper"):
+    imgs = {c: rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for c, (w, h) in cfg.image_sizes.items()}
+    return Window(sub, rng.uniform(-1, 1, 14), imgs, rng.uniform(-1, 1, (8, 14)) if actions else None)
+
+
+def _policy(seed=0, cfg=CFG):
+    return TextActionPolicy.create(cfg, _stats(), ["pick up the red cube", "grasp the red cube with the right gripper"],
+                                   seed=seed)
+
+
+def test_config_rejects_bad_combinations():
+    with pytest.raises(ValueError, match="divisible"):
+        PolicyConfig(n_embd=130, n_head=4)
+    with pytest.raises(ValueError, match="image_sizes"):
+        PolicyConfig(cameras=("overhead", "side"))
+    with pytest.raises(ValueError, match="mask_ratio_max"):
+        PolicyConfig(mask_ratio_max=1.5)
+    with pytest.raises(ValueError, match="block_size"):
+        PolicyConfig(block_size=100)
+    assert PolicyConfig.from_dict(PolicyConfig.baby().to_dict()) == PolicyConfig.baby()
+
+
+def test_prompt_layout_places_images_and_targets():
+    pol = _policy()
+    rng = np.random.default_rng(0)
+    demos = [_window(rng) for _ in range(3)]
+    q = _window(rng)
+    p = pol.builder.build("pick up the red cube", q, demos, with_target=True)
+    v = pol.vocab
+    ids = p.ids
+    assert ids[0] == v.bos_id
+    assert (ids == v.demo_id).sum() == 3 and (ids == v.query_id).sum() == 1
+    assert (ids == v.img_id).sum() == 4 * CFG.visual_tokens_per_window
+    n = CFG.text.numbers_per_chunk
+    assert p.n_targets == n and p.target_start + n == len(ids)
+    assert ids[p.target_start - 1] == v.act_id
+    # the target is the query's chunk in the codec's bins, one token per number
+    np.testing.assert_array_equal(v.levels(ids[p.target_start:]),
+                                  pol.codec.to_bins(q.actions[: CFG.text.chunk_len]).ravel())
+    assert v.unk_id not in ids.tolist()  # every instruction word is in the vocabulary
+    with pytest.raises(ValueError, match="at most"):
+        pol.builder.build("x", q, [_window(rng) for _ in range(CFG.max_context + 1)], with_target=False)
+
+
+def test_vocab_rebuilds_from_its_word_list():
+    v = PromptVocab.from_instructions(CFG.text, ["Open the drawer!", "put the cube inside"])
+    again = PromptVocab(CFG.text, v.word_list)
+    assert again.tokens == v.tokens
+    assert v.word_ids("open the DRAWER") == [v.ids["open"], v.ids["the"], v.ids["drawer"]]
+    assert v.word_ids("open the fridge")[-1] == v.unk_id
+
+
+def test_masking_touches_only_target_positions_and_loss_ignores_them():
+    pol = _policy()
+    rng = np.random.default_rng(1)
+    prompts = [pol.builder.build("pick up the red cube", _window(rng), [_window(rng) for _ in range(2)], True)
+               for _ in range(6)]
+    from models.policy.batching import collate
+
+    ids, images = collate(prompts, pol.vocab.pad_id, CFG.cameras)
+    ts, nt = [p.target_start for p in prompts], [p.n_targets for p in prompts]
+    mrng = np.random.default_rng(0)
+    n_masked = 0
+    for trial in range(20):
+        inputs, targets, masked = mask_targets(ids, ts, nt, pol.vocab.mask_id, mrng, ratio_max=0.4, p_unmasked=0.1)
+        for b in range(len(prompts)):
+            tpos = np.arange(ts[b], ts[b] + nt[b])
+            outside = np.setdiff1d(np.arange(ids.shape[1]), tpos)
+            assert not masked[b, outside].any()  # nothing outside the query's target is masked
+            assert torch.equal(inputs[b, outside], ids[b, outside])
+            m = torch.nonzero(masked[b]).ravel()
+            assert torch.all(inputs[b, m] == pol.vocab.mask_id)
+            assert len(m) <= round(0.4 * nt[b])
+            n_masked += len(m)
+            # loss only on unmasked targets: target[t] = ids[t+1] exactly for unmasked target positions t+1
+            has = torch.nonzero(targets[b] != IGNORE).ravel() + 1
+            np.testing.assert_array_equal(has.numpy(), np.setdiff1d(tpos, m.numpy()))
+            assert torch.equal(targets[b, has - 1], ids[b, has])
+    assert n_masked > 0
+    # the loss does not depend on what the model predicts at masked positions
+    inputs, targets, masked = mask_targets(ids, ts, nt, pol.vocab.mask_id, np.random.default_rng(3), 0.4, 0.0)
+    logits, loss = pol.model(inputs, images, targets)
+    shifted = torch.zeros_like(masked)
+    shifted[:, :-1] = masked[:, 1:]  # logits at t predict position t + 1
+    logits2 = logits.detach().clone()
+    logits2[shifted] = torch.randn_like(logits2[shifted]) * 50
+    l2 = torch.nn.functional.cross_entropy(logits2.view(-1, logits2.size(-1)), targets.view(-1), ignore_index=IGNORE)
+    assert torch.allclose(loss.detach(), l2)
+    none_in, none_t, none_m = mask_targets(ids, ts, nt, pol.vocab.mask_id, None)
+    assert not none_m.any() and torch.equal(none_in, ids)
+
+
+def test_kv_cache_matches_full_forward():
+    torch.manual_seed(0)
+    net = Transformer(vocab_size=50, block_size=64, n_layer=2, n_head=2, n_embd=16).eval()
+    idx = torch.randint(0, 50, (1, 20))
+    with torch.no_grad():
+        full, _ = net(idx)
+        cache = net.new_cache(1)
+        pre, _ = net(idx[:, :12], cache=cache)
+        steps = [net(idx[:, t:t + 1], cache=cache)[0] for t in range(12, 20)]
+    torch.testing.assert_close(pre, full[:, :12], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(torch.cat(steps, 1), full[:, 12:], atol=1e-5, rtol=1e-4)
+    with pytest.raises(ValueError, match="block_size"):
+        net(torch.zeros(1, 65, dtype=torch.long))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_constrained_decoding_always_parses_with_random_weights(seed):
+    pol = _policy(seed)
+    rng = np.random.default_rng(seed)
+    obs = {"images": {c: rng.integers(0, 256, (120, 160, 3), dtype=np.uint8) for c in CFG.cameras},
+           "proprio": rng.uniform(-1, 1, 14), "instruction": "pick up the red cube",
+           "subtask_instruction": "grasp the red cube with the right gripper"}
+    for n in range(CFG.max_context + 1):  # 0..max_context demos, images of any size are resized
+        out = pol.infer(obs, [_window(rng) for _ in range(n)])
+        res = pol.codec.decode_actions(out["text"])
+        assert res.exact, res
+        assert out["actions"].shape == (CFG.text.chunk_len, 14)
+        np.testing.assert_allclose(out["actions"], res.actions)
+        assert 0 < out["confidence_min"] <= out["confidence"] <= out["confidence_near"] <= 1
+        assert out["n_context"] == n
+
+
+def test_infer_rejects_bad_observations():
+    pol = _policy()
+    rng = np.random.default_rng(0)
+    obs = {"images": {c: rng.integers(0, 256, (24, 32, 3), dtype=np.uint8) for c in CFG.cameras},
+           "proprio": np.zeros(14), "instruction": "a", "subtask_instruction": "b"}
+    with pytest.raises(ValueError, match="proprio"):
+        pol.infer({**obs, "proprio": np.zeros(7)})
+    with pytest.raises(ValueError, match="lack cameras"):
+        pol.infer({**obs, "images": {"overhead": obs["images"]["overhead"]}})
+    with pytest.raises(ValueError, match="lacks"):
+        pol.infer({"images": obs["images"]})
+    with pytest.raises(ValueError, match="uint8"):
+        pol.infer({**obs, "images": {c: np.zeros((24, 32, 3), np.float32) for c in CFG.cameras}})
+
+
+def test_default_config_sizes():
+    cfg = PolicyConfig()
+    assert cfg.text == TextActionConfig()  # the library's k=8, r=5, 256 bins
+    pol = TextActionPolicy.create(cfg, _stats(), ["pick up the red cube"])
+    assert 0.5e6 < pol.model.num_params() < 3e6
+    rng = np.random.default_rng(0)
+    p = pol.builder.build("pick up the red cube", _window(rng, cfg), [_window(rng, cfg) for _ in range(5)], False)
+    assert len(p.ids) + cfg.text.numbers_per_chunk <= cfg.block_size

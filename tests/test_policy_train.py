@@ -1,0 +1,182 @@
+"""Training the baby policy on windows of real expert episodes: it learns, it memorises, checkpoints round-trip,
+bad checkpoints fail clearly, and a run killed with SIGKILL resumes from its last checkpoint."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from library_fixtures import cache_dir as _cache_dir
+from models.policy import checkpoint as ckpt
+from models.policy.configuration_policy import PolicyConfig
+from models.policy.contexts import make_provider
+from models.policy.policy import TextActionPolicy
+from models.policy.train import TrainConfig, lr_at, train
+from policy_fixtures import window_caches
+
+torch.set_num_threads(1)
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def caches(pytestconfig, tmp_path_factory):
+    (c0, c1), stats = window_caches(_cache_dir(pytestconfig, tmp_path_factory))
+    return c0, c1, stats
+
+
+@pytest.fixture(scope="module")
+def memorised(caches, tmp_path_factory):
+    """Baby policy trained on 4 windows of episode 0 with contexts from episode 1."""
+    c0, c1, stats = caches
+    q = c0.subset([0, 5, 10, 15])
+    cfg = replace(PolicyConfig.baby(), proprio_noise=0.0)
+    out = tmp_path_factory.mktemp("mem")
+    run = train(replace(TrainConfig.baby("full"), steps=240, eval_every=240), cfg, q, c1, c0, stats, out,
+                progress=False)
+    return run, q, c1, out
+
+
+def _obs(cache, i):
+    w = cache.window(i)
+    return {"images": w.images, "proprio": w.proprio, "instruction": cache.global_instruction[i],
+            "subtask_instruction": w.subtask_instruction}
+
+
+def test_lr_schedule_warms_up_then_decays():
+    tc = TrainConfig(steps=100, warmup=10, lr=1e-3, min_lr_ratio=0.1)
+    lrs = [lr_at(s, tc) for s in range(100)]
+    assert lrs[0] < lrs[5] < lrs[9] == pytest.approx(1e-3)
+    assert all(a >= b for a, b in zip(lrs[10:], lrs[11:]))
+    assert lrs[-1] == pytest.approx(1e-4, rel=0.05)
+
+
+def test_variants():
+    assert TrainConfig(variant="no-context").context_sizes == (0,)
+    assert not TrainConfig(variant="naive-icl").mask and TrainConfig(variant="full").mask
+    with pytest.raises(ValueError, match="variant"):
+        TrainConfig(variant="bogus")
+
+
+def test_baby_learns_and_reproduces_a_memorised_window(memorised):
+    run, q, pool, out = memorised
+    first = np.mean([l for _, l in run.train_loss[:5]])
+    last = np.mean([l for _, l in run.train_loss[-20:]])
+    assert last < 0.25 * first, (first, last)
+    pol = TextActionPolicy.from_checkpoint(out / "checkpoint")
+    prov = make_provider("phase-nn", pool, q)
+    exact = []
+    for i in range(len(q)):
+        out_ = pol.infer(_obs(q, i), [pool.window(j) for j in prov(i, 2)])
+        pred = np.array(out_["text"].split(), int)
+        true = pol.codec.to_bins(q.actions[i][: pol.cfg.text.chunk_len]).ravel()
+        exact.append((pred == true).mean())
+        assert np.abs(pred - true).max() <= 1
+    assert np.mean(exact) >= 0.95, exact
+    prov_json = json.loads((out / "checkpoint" / "provenance.json").read_text())
+    assert {"command", "commit", "data", "seeds", "metrics"} <= set(prov_json)
+    assert prov_json["metrics"]["step"] == 240 and prov_json["seeds"]["seed"] == 0
+
+
+def test_save_load_gives_identical_outputs(memorised, tmp_path):
+    _, q, pool, out = memorised
+    a = TextActionPolicy.from_checkpoint(out / "checkpoint")
+    a.save(tmp_path / "copy")
+    b = TextActionPolicy.from_checkpoint(tmp_path / "copy")
+    demos = [pool.window(j) for j in (0, 3)]
+    ra, rb = a.infer(_obs(q, 1), demos), b.infer(_obs(q, 1), demos)
+    assert ra["text"] == rb["text"] and ra["confidence"] == rb["confidence"]
+    np.testing.assert_array_equal(ra["actions"], rb["actions"])
+    for (ka, va), (kb, vb) in zip(a.model.state_dict().items(), b.model.state_dict().items()):
+        assert ka == kb and torch.equal(va, vb)
+
+
+def test_corrupt_or_mismatched_checkpoint_gives_a_clear_error(memorised, tmp_path):
+    import shutil
+
+    _, _, _, out = memorised
+    src = out / "checkpoint"
+
+    def copy(name):
+        d = tmp_path / name
+        shutil.copytree(src, d)
+        return d
+
+    d = copy("flipped")
+    w = d / "model.safetensors"
+    data = bytearray(w.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    w.write_bytes(bytes(data))
+    with pytest.raises(ckpt.CheckpointError, match="corrupt"):
+        TextActionPolicy.from_checkpoint(d)
+
+    d = copy("torn-json")
+    (d / "config.json").write_text((d / "config.json").read_text()[:50])
+    with pytest.raises(ckpt.CheckpointError, match="corrupt JSON"):
+        TextActionPolicy.from_checkpoint(d)
+
+    d = copy("wider")
+    meta = json.loads((d / "config.json").read_text())
+    meta["policy_config"]["n_embd"] = 64
+    (d / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(ckpt.CheckpointError, match="does not match"):
+        TextActionPolicy.from_checkpoint(d)
+
+    d = copy("words")
+    meta = json.loads((d / "config.json").read_text())
+    assert "cube" in meta["vocab_words"]
+    meta["vocab_words"] = [w for w in meta["vocab_words"] if w != "cube"]
+    (d / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(ckpt.CheckpointError, match="vocabulary"):
+        TextActionPolicy.from_checkpoint(d)
+
+    with pytest.raises(ckpt.CheckpointError, match="no checkpoint"):
+        TextActionPolicy.from_checkpoint(tmp_path / "nothing")
+    d = copy("no-weights")
+    (d / "model.safetensors").unlink()
+    with pytest.raises(ckpt.CheckpointError, match="missing"):
+        TextActionPolicy.from_checkpoint(d)
+
+
+def test_training_resumes_after_sigkill(caches, tmp_path):
+    c0, c1, _ = caches
+    c0.save(tmp_path / "train")
+    c1.save(tmp_path / "pool")
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "models.policy.train", "--config", "baby", "--variant", "full",
+           "--train-cache", str(tmp_path / "train"), "--pool-cache", str(tmp_path / "pool"), "--out", str(out),
+           "--steps", "120", "--ckpt-every", "10", "--json"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    state = out / "checkpoint" / "train_state.pt"
+    deadline = time.time() + 120
+    while not state.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert state.exists(), proc.stderr.read().decode()[-2000:] if proc.poll() is not None else "no checkpoint"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    saved = ckpt.load_train_state(out / "checkpoint")["step"]
+    assert 10 <= saved < 120
+    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    res = json.loads(done.stdout.strip().splitlines()[-1])
+    assert res["resumed_from"] >= saved and res["steps"] == 120
+    final = ckpt.load_train_state(out / "checkpoint")
+    assert final["step"] == 120
+    steps = [s for s, _ in final["train_loss"]]
+    assert steps == list(range(1, 121))  # the killed run's losses are kept, nothing repeats or is skipped
+    again = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert json.loads(again.stdout.strip().splitlines()[-1])["resumed_from"] == 120  # finished: nothing to do
+    other = subprocess.run([*cmd[:-3], "--steps", "121", "--json"], cwd=ROOT, env=env, capture_output=True,
+                           text=True, timeout=120)
+    assert other.returncode == 2 and "other settings" in other.stderr
