@@ -40,7 +40,7 @@ def demo_images(demo, cfg: PolicyConfig) -> dict[str, np.ndarray]:
     """A micro-demo's (MicroDemo or ``Library.get_demo(images=True)`` dict) images at the tower's sizes."""
     from backend.library.microdemo import decode_jpeg
 
-    imgs = _get(demo, "images") or {}
+    imgs = (demo.get("images") if isinstance(demo, dict) else getattr(demo, "images", None)) or {}
     out = {}
     for cam in cfg.cameras:
         if cam not in imgs:

@@ -45,7 +45,7 @@ class DecodeOutput:
         return float(self.near.mean()) if len(self.near) else 0.0
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def generate_numbers(model, ids: torch.Tensor, images: dict, n: int, number_offset: int, bins: int,
                      near: int = 2) -> DecodeOutput:
     """Greedy-decode ``n`` number tokens after the prompt ``ids`` (1, T) with ``model`` (a ``TextActionVLM``).

@@ -57,8 +57,9 @@ class CausalSelfAttention(nn.Module):
             cache.k[layer, :B, :, p:p + T] = k
             cache.v[layer, :B, :, p:p + T] = v
             k_all, v_all = cache.k[layer, :B, :, :p + T], cache.v[layer, :B, :, :p + T]
-            if T == 1:  # one new token sees every cached position
-                y = F.scaled_dot_product_attention(q, k_all, v_all)
+            if T == 1:  # one new token sees every cached position; plain matmuls beat the fused kernel here
+                att = (q @ k_all.transpose(-2, -1)) * (1.0 / math.sqrt(k.size(-1)))
+                y = F.softmax(att, dim=-1) @ v_all
             else:  # a chunk after p cached tokens: causal within the chunk, full view of the past
                 mask = torch.ones(T, p + T, dtype=torch.bool, device=x.device).tril(diagonal=p)
                 y = F.scaled_dot_product_attention(q, k_all, v_all, attn_mask=mask)
@@ -74,7 +75,7 @@ class MLP(nn.Module):
         self.dropout = nn.Dropout(dropout)
 
     def forward(self, x):
-        return self.dropout(self.c_proj(F.gelu(self.c_fc(x))))
+        return self.dropout(self.c_proj(F.gelu(self.c_fc(x), approximate="tanh")))  # GPT-2's gelu
 
 
 class Block(nn.Module):
