@@ -1,6 +1,7 @@
 """``PolicyConfig``: the text-action policy's image tower, transformer, prompt and Target Action Masking settings.
 
-    cfg = PolicyConfig()            # default: trains on 2 CPU cores in <= 45 min (see train.TrainConfig.default)
+    cfg = PolicyConfig()            # default: ~1.0 M parameters, meant for <= 45 min on 2 cores (see train.TrainConfig;
+                                    # measured 4.8 s/step at batch 16 on a loaded machine, load ~5: not yet within budget)
     cfg = PolicyConfig.baby()       # tiny: trains in seconds, for tests
 """
 
