@@ -36,6 +36,31 @@ from models.text_actions import NormStats, TextActionCodec
 OBS_IMAGES, OBS_PROPRIO, OBS_INSTRUCTION, OBS_SUBTASK = "images", "proprio", "instruction", "subtask_instruction"
 
 
+def window_from_demo(demo, cfg: PolicyConfig) -> Window:
+    """A retrieved demo (``MicroDemo``, ``Library.get_demo(images=True)`` dict or ``Window``) → a prompt window."""
+    if isinstance(demo, Window):
+        return demo
+    get = (lambda k: demo[k]) if isinstance(demo, Mapping) else (lambda k: getattr(demo, k))
+    return Window(get("subtask_instruction"), np.asarray(get("proprio"), np.float64), demo_images(demo, cfg),
+                  np.asarray(get("actions"), np.float32))
+
+
+def query_window(observation: Mapping, cfg: PolicyConfig) -> Window:
+    """An observation (images, proprio, instruction, subtask_instruction) → the query window; bad input raises."""
+    missing = [k for k in (OBS_IMAGES, OBS_PROPRIO, OBS_INSTRUCTION, OBS_SUBTASK) if k not in observation]
+    if missing:
+        raise ValueError(f"observation lacks {missing}")
+    imgs = observation[OBS_IMAGES]
+    absent = [c for c in cfg.cameras if c not in imgs]
+    if absent:
+        raise ValueError(f"observation images lack cameras {absent} (has {sorted(imgs)})")
+    proprio = np.asarray(observation[OBS_PROPRIO], np.float64)
+    if proprio.shape != (cfg.text.dims,) or not np.all(np.isfinite(proprio)):
+        raise ValueError(f"proprio must be {cfg.text.dims} finite numbers, got shape {proprio.shape}")
+    images = {c: prepare_image(imgs[c], cfg.image_sizes[c]) for c in cfg.cameras}
+    return Window(str(observation[OBS_SUBTASK]), proprio, images)
+
+
 class TextActionPolicy:
     def __init__(self, model: TextActionVLM, cfg: PolicyConfig, vocab: PromptVocab, stats: NormStats,
                  device: str = "cpu"):
@@ -84,25 +109,10 @@ class TextActionPolicy:
         self.steps = 0
 
     def window_from_demo(self, demo) -> Window:
-        if isinstance(demo, Window):
-            return demo
-        get = (lambda k: demo[k]) if isinstance(demo, Mapping) else (lambda k: getattr(demo, k))
-        return Window(get("subtask_instruction"), np.asarray(get("proprio"), np.float64), demo_images(demo, self.cfg),
-                      np.asarray(get("actions"), np.float32))
+        return window_from_demo(demo, self.cfg)
 
     def query_window(self, observation: Mapping) -> Window:
-        missing = [k for k in (OBS_IMAGES, OBS_PROPRIO, OBS_INSTRUCTION, OBS_SUBTASK) if k not in observation]
-        if missing:
-            raise ValueError(f"observation lacks {missing}")
-        imgs = observation[OBS_IMAGES]
-        absent = [c for c in self.cfg.cameras if c not in imgs]
-        if absent:
-            raise ValueError(f"observation images lack cameras {absent} (has {sorted(imgs)})")
-        proprio = np.asarray(observation[OBS_PROPRIO], np.float64)
-        if proprio.shape != (self.cfg.text.dims,) or not np.all(np.isfinite(proprio)):
-            raise ValueError(f"proprio must be {self.cfg.text.dims} finite numbers, got shape {proprio.shape}")
-        images = {c: prepare_image(imgs[c], self.cfg.image_sizes[c]) for c in self.cfg.cameras}
-        return Window(str(observation[OBS_SUBTASK]), proprio, images)
+        return query_window(observation, self.cfg)
 
     def prompt_tensors(self, observation: Mapping, demos: Sequence = ()):
         q = self.query_window(observation)
@@ -130,4 +140,5 @@ class TextActionPolicy:
                            "total_s": time.perf_counter() - t0}}
 
 
-__all__ = ["OBS_IMAGES", "OBS_INSTRUCTION", "OBS_PROPRIO", "OBS_SUBTASK", "TextActionPolicy"]
+__all__ = ["OBS_IMAGES", "OBS_INSTRUCTION", "OBS_PROPRIO", "OBS_SUBTASK", "TextActionPolicy", "query_window",
+           "window_from_demo"]

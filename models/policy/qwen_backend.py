@@ -1,0 +1,553 @@
+"""The text-action policy backed by Hugging Face ``transformers`` ``Qwen3VLForConditionalGeneration``.
+
+Same contract as ``TextActionPolicy`` (``reset()``, ``infer(observation, demos) -> dict`` with ``actions`` (k, 14)
+in joint units, ``text``, ``confidence``), same prompt (``prompt.PromptBuilder``), same codec, same Target Action
+Masking (``masking.mask_targets``), same grammar-constrained greedy decoding and confidence (``decoding``):
+
+    backend = QwenBackendConfig(path="/models/Qwen3-VL-4B-Instruct", dtype="bfloat16", device="cuda")
+    policy = QwenTextActionPolicy.from_base(backend, PolicyConfig(), stats, instructions)  # base weights + our tokens
+    batch = policy.encode_batch(make_batch(queries, pool, provider, idx, 3, policy.builder, policy.cfg, rng))
+    policy.training_step(batch, optimizer, rng)                                            # one TAM step
+    policy.save("runs/qwen/checkpoint")
+    policy = QwenTextActionPolicy.from_checkpoint(QwenBackendConfig(path="runs/qwen/checkpoint", device="cuda"))
+    out = policy.infer(observation, demos)
+
+Tokens. The prompt is built in our vocabulary (``PromptVocab``: specials, one token per number, markers, words) and
+mapped token by token onto the checkpoint's tokenizer (``token_map``): numbers, markers and specials must be single
+tokens there (``from_base`` adds the missing ones to a base tokenizer and resizes the embeddings); a word becomes
+the tokenizer's own pieces of " word". ``build_tokenizer`` makes the offline tokenizer of a model built from a config:
+a ``tokenizers`` WordLevel over exactly our vocabulary + Qwen's vision specials, wrapped as a
+``PreTrainedTokenizerFast`` and saved with the checkpoint.
+
+Images. Each ``<img>`` slot of the prompt (one per camera of a window, windows in prompt order) becomes
+``<|vision_start|> <|image_pad|>×n <|vision_end|>`` with n = the image's patches / merge_size², and the images go
+through Qwen3-VL's own image processor class, ``Qwen2VLImageProcessorPil`` (what transformers' auto mapping names
+for ``qwen3_vl`` without torchvision), built from parameters that match the vision tower (patch, temporal patch,
+merge size; mean/std 0.5 as Qwen3-VL ships), with its pixel bounds set so our already-resized frames
+(``PolicyConfig.image_sizes``) are only rounded to a multiple of patch × merge, never upscaled to Qwen's 256² minimum.
+``mm_token_type_ids`` (1 at image tokens) lets the model compute its 3-D M-RoPE positions. We do not use
+``Qwen3VLProcessor``: it tokenizes chat-template text (our prompt is token ids) and needs a video processor.
+
+Decoding. ``generate_numbers_hf``: one prefill (``logits_to_keep=1``), then one token at a time against the model's
+own KV cache (``DynamicCache``), each step the best *number* token, so a chunk is exactly k × 14 numbers and always
+parses with ``TextActionCodec``. ``generate_numbers_hf_generate`` does the same through ``model.generate`` with a
+``LogitsProcessor`` (a cross-check and a speed peer).
+
+``transformers`` is an optional extra (``pip install -e .[qwen]``); it is imported only when this backend is used.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from models.policy import checkpoint as ckpt
+from models.policy.configuration_policy import PolicyConfig
+from models.policy.configuration_qwen import QwenBackendConfig
+from models.policy.decoding import DecodeOutput
+from models.policy.masking import IGNORE, mask_targets
+from models.policy.policy import query_window, window_from_demo
+from models.policy.prompt import MARKERS, Prompt, PromptBuilder, PromptVocab
+from models.text_actions import SPECIAL_TOKENS, NormStats, TextActionCodec
+
+FORMAT = "icivla-qwen3vl-text-action-policy"
+VERSION = 1
+META = "icivla_policy.json"
+VISION_START, VISION_END, IMAGE_PAD, VIDEO_PAD = "<|vision_start|>", "<|vision_end|>", "<|image_pad|>", "<|video_pad|>"
+QWEN_SPECIALS = (VISION_START, VISION_END, IMAGE_PAD, VIDEO_PAD)
+QWEN_IMAGE_MEAN = QWEN_IMAGE_STD = (0.5, 0.5, 0.5)  # Qwen3-VL's preprocessor_config.json
+
+
+def _hf():
+    """The ``transformers`` module, or a clear ImportError saying how to get it."""
+    try:
+        import transformers
+    except ImportError as e:
+        raise ImportError("the Qwen3-VL backend needs transformers: pip install -e '.[qwen]' "
+                          f"(transformers==5.27.1) ({e})") from None
+    return transformers
+
+
+def _dtype(name: str) -> torch.dtype:
+    return {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}[name]
+
+
+# ---------------------------------------------------------------------------------------------- tokenizer, config
+def build_tokenizer(vocab: PromptVocab):
+    """Offline ``PreTrainedTokenizerFast``: WordLevel over ``vocab.tokens`` (same ids) + Qwen's vision specials."""
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers
+
+    hf = _hf()
+    ids = {t: i for i, t in enumerate((*vocab.tokens, *QWEN_SPECIALS))}
+    tok = Tokenizer(models.WordLevel(vocab=ids, unk_token="<unk>"))
+    tok.pre_tokenizer = pre_tokenizers.WhitespaceSplit()
+    tok.decoder = decoders.WordPiece(prefix="##", cleanup=False)  # joins tokens with spaces; no token has "##"
+    pad, unk, bos, eos, sep = SPECIAL_TOKENS
+    return hf.PreTrainedTokenizerFast(tokenizer_object=tok, pad_token=pad, unk_token=unk, bos_token=bos,
+                                      eos_token=eos, sep_token=sep, mask_token="<mask>",
+                                      extra_special_tokens={"image_token": IMAGE_PAD, "video_token": VIDEO_PAD,
+                                                            "vision_start_token": VISION_START,
+                                                            "vision_end_token": VISION_END})
+
+
+def tiny_config(tokenizer, hidden: int = 64, layers: int = 2, heads: int = 4, kv_heads: int = 2,
+                vision_hidden: int = 32, vision_depth: int = 2, patch: int = 8, max_positions: int = 4096):
+    """A tiny random Qwen3-VL architecture (tests, benchmarks) over ``tokenizer``'s vocabulary; no download.
+
+    M-RoPE splits each head's rotary half-dimensions into (temporal, height, width) sections, so ``mrope_section``
+    must sum to head_dim / 2 (here head_dim 16 → [4, 2, 2]; Qwen3-VL-4B: 128 → [24, 20, 20])."""
+    hf = _hf()
+    head_dim = hidden // heads
+    half = head_dim // 2
+    hw = half // 4
+    section = [half - 2 * hw, hw, hw]
+    tid = tokenizer.convert_tokens_to_ids
+    return hf.Qwen3VLConfig(
+        text_config=dict(vocab_size=len(tokenizer), hidden_size=hidden, intermediate_size=2 * hidden,
+                         num_hidden_layers=layers, num_attention_heads=heads, num_key_value_heads=kv_heads,
+                         head_dim=head_dim, max_position_embeddings=max_positions, pad_token_id=tokenizer.pad_token_id,
+                         rope_parameters={"rope_type": "default", "rope_theta": 10000.0, "mrope_section": section,
+                                          "mrope_interleaved": True}),
+        vision_config=dict(depth=vision_depth, hidden_size=vision_hidden, intermediate_size=2 * vision_hidden,
+                           num_heads=2, patch_size=patch, spatial_merge_size=2, temporal_patch_size=2,
+                           out_hidden_size=hidden, num_position_embeddings=64,
+                           deepstack_visual_indexes=[vision_depth - 1]),
+        image_token_id=tid(IMAGE_PAD), video_token_id=tid(VIDEO_PAD), vision_start_token_id=tid(VISION_START),
+        vision_end_token_id=tid(VISION_END), tie_word_embeddings=True)
+
+
+def make_image_processor(vision_config, image_sizes: Mapping[str, tuple[int, int]]):
+    """Qwen3-VL's image processor (PIL backend) matching ``vision_config``; bounds that keep our frame sizes."""
+    from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
+
+    _hf()
+    factor = vision_config.patch_size * vision_config.spatial_merge_size
+    largest = max(w * h for w, h in image_sizes.values())
+    return Qwen2VLImageProcessorPil(patch_size=vision_config.patch_size,
+                                    temporal_patch_size=vision_config.temporal_patch_size,
+                                    merge_size=vision_config.spatial_merge_size,
+                                    size={"shortest_edge": factor * factor, "longest_edge": 4 * largest + factor ** 4},
+                                    image_mean=list(QWEN_IMAGE_MEAN), image_std=list(QWEN_IMAGE_STD))
+
+
+def token_map(vocab: PromptVocab, tokenizer, add_missing: bool = False) -> list[list[int]]:
+    """Our id → the tokenizer's ids. Numbers, markers and specials must be one token each (``add_missing`` adds
+    the absent ones to ``tokenizer``); a word is the tokenizer's pieces of " word" (or its own added token when the
+    tokenizer has no pieces for it without ``<unk>``)."""
+    unk = tokenizer.unk_token_id
+    atomic = [t for t in vocab.tokens if t in SPECIAL_TOKENS or t in MARKERS or t.isdigit()]
+    word_tokens = [t for t in vocab.tokens if t not in set(atomic)]
+
+    def single(t):
+        i = tokenizer.convert_tokens_to_ids(t)
+        return None if i is None or (i == unk and t != tokenizer.unk_token) else i
+
+    def pieces(w):
+        ids = tokenizer(" " + w, add_special_tokens=False)["input_ids"]
+        return ids if ids and unk not in ids else None
+
+    if add_missing:
+        missing = [t for t in atomic if single(t) is None] + [w for w in word_tokens if pieces(w) is None
+                                                             and single(w) is None]
+        if missing:
+            tokenizer.add_tokens(missing, special_tokens=True)
+    out = []
+    for t in vocab.tokens:
+        if t in word_tokens:
+            ids = pieces(t) or ([single(t)] if single(t) is not None else None)
+        else:
+            ids = [single(t)] if single(t) is not None else None
+        if ids is None:
+            raise ValueError(f"token {t!r} of the policy vocabulary has no single token in the tokenizer")
+        out.append(ids)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- batches
+@dataclass
+class QwenBatch:
+    """Model inputs of B prompts (CPU tensors) and where each prompt's target action tokens are."""
+
+    input_ids: torch.Tensor  # (B, T) right-padded
+    attention_mask: torch.Tensor  # (B, T) 1 = real token
+    mm_token_type_ids: torch.Tensor  # (B, T) 1 = image token
+    pixel_values: torch.Tensor  # (n_patches_total, C * temporal_patch * patch²)
+    image_grid_thw: torch.Tensor  # (n_images, 3), images sample-major, then window, then camera
+    target_start: list[int]
+    n_targets: list[int]
+
+    def model_inputs(self, input_ids: torch.Tensor | None = None, device=None) -> dict:
+        d = {"input_ids": self.input_ids if input_ids is None else input_ids, "attention_mask": self.attention_mask,
+             "mm_token_type_ids": self.mm_token_type_ids, "pixel_values": self.pixel_values,
+             "image_grid_thw": self.image_grid_thw}
+        return {k: v.to(device) for k, v in d.items()}
+
+
+# ---------------------------------------------------------------------------------------------- decoding
+@torch.inference_mode()
+def generate_numbers_hf(model, inputs: dict, n: int, number_ids: torch.Tensor, near: int = 2) -> DecodeOutput:
+    """Greedy-decode ``n`` number tokens after one prompt (batch 1) with the model's own KV cache.
+
+    ``number_ids`` (bins,): the token id of each level. Confidence as in ``decoding``: p(chosen) under the full,
+    unconstrained softmax, its minimum, and the mass within ±``near`` levels."""
+    if inputs["input_ids"].shape[0] != 1:
+        raise ValueError("generate_numbers_hf decodes one prompt at a time (batch 1)")
+    was_training = model.training
+    model.eval()
+    number_ids = number_ids.to(inputs["input_ids"].device)
+    t0 = time.perf_counter()
+    out = model(**inputs, use_cache=True, logits_to_keep=1)
+    t1 = time.perf_counter()
+    cache = out.cache
+    levels, probs, nears = np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n, np.float32)
+    for j in range(n):
+        p = F.softmax(out.logits[0, -1].float(), dim=-1)
+        num = p[number_ids]
+        lvl = int(torch.argmax(num))
+        levels[j], probs[j] = lvl, float(num[lvl])
+        nears[j] = float(num[max(lvl - near, 0): lvl + near + 1].sum())
+        if j == n - 1:
+            break
+        out = model(input_ids=number_ids[lvl].view(1, 1), cache=cache, use_cache=True, logits_to_keep=1)
+        cache = out.cache
+    t2 = time.perf_counter()
+    model.train(was_training)
+    return DecodeOutput(levels, probs, nears, prefill_s=t1 - t0, decode_s=t2 - t1)
+
+
+@torch.inference_mode()
+def generate_numbers_hf_generate(model, inputs: dict, n: int, number_ids: torch.Tensor, pad_id: int) -> np.ndarray:
+    """The same greedy numbers-only chunk through ``model.generate`` and a ``LogitsProcessor`` → levels (n,)."""
+    hf = _hf()
+    allowed = torch.full((model.config.text_config.vocab_size,), float("-inf"))
+    allowed[number_ids] = 0.0
+
+    class NumbersOnly(hf.LogitsProcessor):
+        def __call__(self, input_ids, scores):
+            return scores + allowed.to(scores.device, scores.dtype)
+
+    seq = model.generate(**inputs, max_new_tokens=n, min_new_tokens=n, do_sample=False, num_beams=1,
+                         logits_processor=hf.LogitsProcessorList([NumbersOnly()]), pad_token_id=pad_id,
+                         eos_token_id=None)
+    gen = seq[0, inputs["input_ids"].shape[1]:].cpu()
+    lut = {int(t): i for i, t in enumerate(number_ids.tolist())}
+    return np.array([lut[int(t)] for t in gen], np.int64)
+
+
+# ---------------------------------------------------------------------------------------------- the policy
+class QwenTextActionPolicy:
+    """``TextActionPolicy``'s contract over a ``Qwen3VLForConditionalGeneration``."""
+
+    def __init__(self, model, tokenizer, image_processor, cfg: PolicyConfig, vocab: PromptVocab, stats: NormStats,
+                 backend: QwenBackendConfig | None = None):
+        self.backend = backend or QwenBackendConfig()
+        if self.backend.threads:
+            torch.set_num_threads(self.backend.threads)
+        self.device = self.backend.device
+        self.model = model.to(self.device).eval()
+        self.tokenizer, self.image_processor = tokenizer, image_processor
+        self.cfg, self.vocab, self.stats = cfg, vocab, stats
+        self.codec = TextActionCodec(cfg.text, stats)
+        hc = model.config
+        self.max_positions = hc.text_config.max_position_embeddings
+        # one <img> slot per camera image; each slot is expanded to that camera's vision tokens
+        self.builder = PromptBuilder(vocab, self.codec, len(cfg.cameras), self.max_positions, cfg.max_context)
+        self.map = token_map(vocab, tokenizer)
+        if len(tokenizer) > hc.text_config.vocab_size:
+            raise ValueError(f"tokenizer has {len(tokenizer)} tokens, the model's embedding {hc.text_config.vocab_size}")
+        for name, tok in (("image_token_id", IMAGE_PAD), ("vision_start_token_id", VISION_START),
+                          ("vision_end_token_id", VISION_END)):
+            if tokenizer.convert_tokens_to_ids(tok) != getattr(hc, name):
+                raise ValueError(f"tokenizer id of {tok} ({tokenizer.convert_tokens_to_ids(tok)}) is not the "
+                                 f"model's {name} ({getattr(hc, name)})")
+        self.number_ids = torch.tensor([self.map[vocab.number_offset + lvl][0] for lvl in range(cfg.text.bins)])
+        self.mask_id, self.pad_id = self.map[vocab.mask_id][0], self.map[vocab.pad_id][0]
+        merge = hc.vision_config.spatial_merge_size
+        self.image_tokens = {c: image_processor.get_number_of_image_patches(h, w, {}) // merge ** 2
+                             for c, (w, h) in cfg.image_sizes.items()}
+        self.n_numbers = cfg.text.numbers_per_chunk
+        self.steps = 0
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def create(cls, cfg: PolicyConfig, stats: NormStats, instructions, seed: int = 0,
+               backend: QwenBackendConfig | None = None, **arch) -> "QwenTextActionPolicy":
+        """A randomly initialised tiny Qwen3-VL (``tiny_config(**arch)``) with our offline tokenizer."""
+        hf = _hf()
+        backend = backend or QwenBackendConfig()
+        vocab = PromptVocab.from_instructions(cfg.text, instructions)
+        tokenizer = build_tokenizer(vocab)
+        config = tiny_config(tokenizer, **arch)
+        torch.manual_seed(seed)
+        model = hf.Qwen3VLForConditionalGeneration(config).to(_dtype(backend.dtype))
+        return cls(model, tokenizer, make_image_processor(config.vision_config, cfg.image_sizes), cfg, vocab, stats,
+                   backend)
+
+    @classmethod
+    def from_base(cls, backend: QwenBackendConfig, cfg: PolicyConfig, stats: NormStats,
+                  instructions) -> "QwenTextActionPolicy":
+        """A base Qwen3-VL checkpoint (e.g. Qwen3-VL-4B-Instruct, a local directory) as the start of fine-tuning:
+        its tokenizer gains our number/marker tokens (new embedding rows: the mean of the old ones), its image
+        processor gets our pixel bounds."""
+        path = _local_dir(backend)
+        hf = _hf()
+        config = _read_hf_config(path)
+        try:
+            tokenizer = hf.AutoTokenizer.from_pretrained(path, local_files_only=True)
+        except Exception as e:  # noqa: BLE001 - transformers raises many kinds on a bad tokenizer
+            raise ckpt.CheckpointError(f"{path}: cannot load its tokenizer ({type(e).__name__}: {e})") from None
+        vocab = PromptVocab.from_instructions(cfg.text, instructions)
+        token_map(vocab, tokenizer, add_missing=True)
+        model = _load_model(path, backend, config)
+        if len(tokenizer) > model.config.text_config.vocab_size:
+            model.resize_token_embeddings(len(tokenizer), mean_resizing=True)
+        return cls(model, tokenizer, make_image_processor(config.vision_config, cfg.image_sizes), cfg, vocab, stats,
+                   backend)
+
+    @classmethod
+    def from_checkpoint(cls, backend: QwenBackendConfig | str) -> "QwenTextActionPolicy":
+        """A policy this backend saved. Missing, corrupt or mismatched files raise ``CheckpointError``."""
+        if not isinstance(backend, QwenBackendConfig):
+            backend = QwenBackendConfig(path=backend)
+        path = _local_dir(backend)
+        hf = _hf()
+        f = path / META
+        if not f.is_file():
+            raise ckpt.CheckpointError(f"{f}: missing (not a saved Qwen3-VL text-action policy; a base Qwen3-VL "
+                                       "checkpoint is opened with QwenTextActionPolicy.from_base)")
+        try:
+            meta = json.loads(f.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ckpt.CheckpointError(f"{f}: corrupt JSON ({e})") from None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != VERSION:
+            raise ckpt.CheckpointError(f"{f}: not a {FORMAT} v{VERSION} checkpoint")
+        try:
+            cfg = PolicyConfig.from_dict(meta["policy_config"])
+            vocab = PromptVocab(cfg.text, meta["vocab_words"])
+            stats = NormStats.from_json(meta["norm_stats"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ckpt.CheckpointError(f"{f}: invalid policy config ({type(e).__name__}: {e})") from None
+        if backend.verify_weights:
+            _verify_weights(path, meta.get("weights_sha256") or {})
+        config = _read_hf_config(path)
+        try:
+            tokenizer = hf.AutoTokenizer.from_pretrained(path, local_files_only=True)
+            image_processor = hf.AutoImageProcessor.from_pretrained(path, local_files_only=True, backend="pil")
+        except Exception as e:  # noqa: BLE001
+            raise ckpt.CheckpointError(f"{path}: cannot load its tokenizer or image processor "
+                                       f"({type(e).__name__}: {e})") from None
+        if len(tokenizer) != meta.get("tokenizer_size"):
+            raise ckpt.CheckpointError(f"{path}: tokenizer has {len(tokenizer)} tokens, {META} says "
+                                       f"{meta.get('tokenizer_size')}")
+        model = _load_model(path, backend, config)
+        try:
+            return cls(model, tokenizer, image_processor, cfg, vocab, stats, backend)
+        except ValueError as e:
+            raise ckpt.CheckpointError(f"{path}: tokenizer, vocabulary and model do not fit ({e})") from None
+
+    def save(self, path, prov: dict | None = None) -> Path:
+        """Hugging Face files (config, safetensors, tokenizer, image processor) + ``icivla_policy.json`` +
+        ``provenance.json``, written beside ``path`` and renamed into place."""
+        path = Path(path)
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        self.model.save_pretrained(tmp)
+        self.tokenizer.save_pretrained(tmp)
+        self.image_processor.save_pretrained(tmp)
+        meta = {"format": FORMAT, "version": VERSION, "policy_config": self.cfg.to_dict(),
+                "vocab_words": self.vocab.word_list, "norm_stats": self.stats.to_json(),
+                "tokenizer_size": len(self.tokenizer),
+                "weights_sha256": {f.name: ckpt._sha256(f) for f in sorted(tmp.glob("*.safetensors"))},
+                "n_params": int(sum(p.numel() for p in self.model.parameters()))}
+        (tmp / META).write_text(json.dumps(meta, indent=1) + "\n")
+        (tmp / ckpt.PROVENANCE).write_text(json.dumps(prov or ckpt.provenance(), indent=1, default=float) + "\n")
+        old = path.with_name(f".{path.name}.old-{os.getpid()}")
+        if path.exists():
+            path.rename(old)
+        tmp.rename(path)
+        shutil.rmtree(old, ignore_errors=True)
+        return path
+
+    # ------------------------------------------------------------------ prompts → model inputs
+    def _expand(self, ids: np.ndarray, target_start: int) -> tuple[list[int], list[int], int]:
+        """Our prompt ids → (model ids, mm_token_type_ids, new target_start)."""
+        hc = self.model.config
+        img, cams = self.vocab.img_id, self.cfg.cameras
+        out, mm, slot, new_start = [], [], 0, None
+        for pos, t in enumerate(ids.tolist()):
+            if pos == target_start:
+                new_start = len(out)
+            if t == img:
+                n = self.image_tokens[cams[slot % len(cams)]]
+                out += [hc.vision_start_token_id] + [hc.image_token_id] * n + [hc.vision_end_token_id]
+                mm += [0] + [1] * n + [0]
+                slot += 1
+            else:
+                piece = self.map[t]
+                out += piece
+                mm += [0] * len(piece)
+        return out, mm, len(out) if new_start is None else new_start
+
+    def encode(self, ids_list, target_starts, n_targets, images_list, extra: int = 0) -> QwenBatch:
+        """B prompts (our ids, target start, images in slot order as (h, w, 3) uint8) → a padded ``QwenBatch``.
+        ``extra``: tokens still to be generated (the length check)."""
+        rows, mms, starts = [], [], []
+        for ids, ts in zip(ids_list, target_starts):
+            r, m, s = self._expand(np.asarray(ids), ts)
+            if len(r) + extra > self.max_positions:
+                raise ValueError(f"prompt of {len(r) + extra} tokens exceeds the model's "
+                                 f"{self.max_positions} positions; use fewer demos")
+            rows.append(r), mms.append(m), starts.append(s)
+        T = max(map(len, rows))
+        B = len(rows)
+        input_ids = torch.full((B, T), self.pad_id, dtype=torch.long)
+        attn = torch.zeros(B, T, dtype=torch.long)
+        mm_t = torch.zeros(B, T, dtype=torch.long)
+        for b, (r, m) in enumerate(zip(rows, mms)):
+            input_ids[b, : len(r)] = torch.tensor(r)
+            attn[b, : len(r)] = 1
+            mm_t[b, : len(m)] = torch.tensor(m)
+        images = [im for ims in images_list for im in ims]
+        px = self.image_processor(images=images, return_tensors="pt", input_data_format="channels_last")
+        return QwenBatch(input_ids, attn, mm_t, px["pixel_values"], px["image_grid_thw"], starts, list(n_targets))
+
+    def encode_prompts(self, prompts: Sequence[Prompt], extra: int = 0) -> QwenBatch:
+        return self.encode([p.ids for p in prompts], [p.target_start for p in prompts],
+                           [p.n_targets for p in prompts],
+                           [[w.images[c] for w in p.windows for c in self.cfg.cameras] for p in prompts], extra)
+
+    def encode_batch(self, batch) -> QwenBatch:
+        """A ``batching.Batch`` (``make_batch`` with ``self.builder``) → a ``QwenBatch``."""
+        B = batch.ids.shape[0]
+        ims = []
+        for b in range(B):
+            W = batch.images[self.cfg.cameras[0]].shape[1]
+            ims.append([batch.images[c][b, w].permute(1, 2, 0).numpy() for w in range(W) for c in self.cfg.cameras])
+        lens = [s + n for s, n in zip(batch.target_start, batch.n_targets)]
+        return self.encode([batch.ids[b, : lens[b]].numpy() for b in range(B)], batch.target_start, batch.n_targets,
+                           ims)
+
+    # ------------------------------------------------------------------ training
+    def forward(self, batch: QwenBatch, input_ids: torch.Tensor | None = None, targets: torch.Tensor | None = None):
+        """(logits (B, T, V), loss): mean cross-entropy (float32) of logits[t] against targets[t] != IGNORE."""
+        out = self.model(**batch.model_inputs(input_ids, self.device), use_cache=False)
+        logits, loss = out.logits, None
+        if targets is not None:
+            loss = F.cross_entropy(logits.float().reshape(-1, logits.size(-1)), targets.to(self.device).reshape(-1),
+                                   ignore_index=IGNORE)
+        return logits, loss
+
+    def mask(self, batch: QwenBatch, rng: np.random.Generator | None):
+        """Target Action Masking on the model's ids (``masking.mask_targets``): (inputs, targets, masked)."""
+        return mask_targets(batch.input_ids, batch.target_start, batch.n_targets, self.mask_id,
+                            rng if self.cfg.mask_targets else None, self.cfg.mask_ratio_max, self.cfg.p_unmasked)
+
+    def training_step(self, batch: QwenBatch, optimizer: torch.optim.Optimizer, rng: np.random.Generator | None,
+                      grad_clip: float = 1.0) -> dict:
+        """One optimisation step with Target Action Masking; returns the loss and how many targets were masked."""
+        self.model.train()
+        inputs, targets, masked = self.mask(batch, rng)
+        _, loss = self.forward(batch, inputs, targets)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if grad_clip:
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), grad_clip)
+        optimizer.step()
+        self.model.eval()
+        return {"loss": loss.item(), "n_masked": int(masked.sum()), "n_loss": int((targets != IGNORE).sum())}
+
+    # ------------------------------------------------------------------ the contract
+    def reset(self) -> None:
+        """Start a new episode (no state is kept between chunks besides a step counter)."""
+        self.steps = 0
+
+    def prompt_inputs(self, observation: Mapping, demos: Sequence = ()) -> QwenBatch:
+        q = query_window(observation, self.cfg)
+        windows = [window_from_demo(d, self.cfg) for d in demos]
+        prompt = self.builder.build(str(observation["instruction"]), q, windows, with_target=False)
+        return self.encode_prompts([prompt], extra=self.n_numbers)
+
+    def infer(self, observation: Mapping, demos: Sequence = ()) -> dict:
+        t0 = time.perf_counter()
+        batch = self.prompt_inputs(observation, demos)
+        inputs = batch.model_inputs(device=self.device)
+        inputs.pop("attention_mask")  # batch 1, no padding: the model's causal mask alone
+        out = generate_numbers_hf(self.model, inputs, self.n_numbers, self.number_ids)
+        text = " ".join(map(str, out.levels))
+        res = self.codec.decode_actions(text)
+        if not res.exact:  # cannot happen with the constrained decoder; never hand out a silently wrong chunk
+            raise RuntimeError(f"constrained decoding produced an inexact chunk: {res}")
+        self.steps += 1
+        return {"actions": res.actions, "text": text, "confidence": out.confidence,
+                "confidence_min": out.confidence_min, "confidence_near": out.confidence_near,
+                "n_context": len(demos), "prompt_tokens": int(batch.input_ids.shape[1]),
+                "timing": {"prefill_s": out.prefill_s, "decode_s": out.decode_s,
+                           "total_s": time.perf_counter() - t0}}
+
+
+# ---------------------------------------------------------------------------------------------- loading helpers
+def _local_dir(backend: QwenBackendConfig) -> Path:
+    if backend.path is None:
+        raise ckpt.CheckpointError("QwenBackendConfig.path is None: give the local checkpoint directory")
+    path = Path(backend.path)
+    if not path.is_dir():
+        raise ckpt.CheckpointError(f"{path}: no checkpoint directory (a local path; nothing is downloaded)")
+    return path
+
+
+def _read_hf_config(path: Path):
+    hf = _hf()
+    f = path / "config.json"
+    if not f.is_file():
+        raise ckpt.CheckpointError(f"{f}: missing (not a Hugging Face model directory)")
+    try:
+        config = hf.AutoConfig.from_pretrained(path, local_files_only=True)
+    except Exception as e:  # noqa: BLE001 - JSON errors, unknown model types, strict-dataclass errors
+        raise ckpt.CheckpointError(f"{f}: unreadable model config ({type(e).__name__}: {e})") from None
+    if getattr(config, "model_type", None) != "qwen3_vl":
+        raise ckpt.CheckpointError(f"{f}: model_type {getattr(config, 'model_type', None)!r}, expected 'qwen3_vl'")
+    return config
+
+
+def _verify_weights(path: Path, expected: dict) -> None:
+    files = sorted(f.name for f in path.glob("*.safetensors"))
+    if not files:
+        raise ckpt.CheckpointError(f"{path}: no *.safetensors weights")
+    if sorted(expected) != files:
+        raise ckpt.CheckpointError(f"{path}: weight files {files} are not the ones {META} lists {sorted(expected)}")
+    for name in files:
+        digest = ckpt._sha256(path / name)
+        if digest != expected[name]:
+            raise ckpt.CheckpointError(f"{path / name}: corrupt (sha256 {digest[:12]}… but {META} says "
+                                       f"{expected[name][:12]}…)")
+
+
+def _load_model(path: Path, backend: QwenBackendConfig, config):
+    hf = _hf()
+    if not list(path.glob("*.safetensors")):
+        raise ckpt.CheckpointError(f"{path}: no *.safetensors weights")
+    try:
+        model, info = hf.Qwen3VLForConditionalGeneration.from_pretrained(
+            path, config=config, dtype=_dtype(backend.dtype), attn_implementation=backend.attn_implementation,
+            local_files_only=True, output_loading_info=True)
+    except Exception as e:  # noqa: BLE001 - safetensors, OSError, size mismatches...
+        raise ckpt.CheckpointError(f"{path}: cannot load the weights ({type(e).__name__}: {e})") from None
+    bad = {k: v for k, v in info.items() if k in ("missing_keys", "unexpected_keys", "mismatched_keys") and v}
+    if bad:
+        raise ckpt.CheckpointError(f"{path}: weights do not match config.json: "
+                                   + "; ".join(f"{k} {sorted(map(str, v))[:5]}" for k, v in bad.items()))
+    return model
+
+
+__all__ = ["FORMAT", "QWEN_SPECIALS", "QwenBatch", "QwenTextActionPolicy", "build_tokenizer", "generate_numbers_hf",
+           "generate_numbers_hf_generate", "make_image_processor", "tiny_config", "token_map"]
