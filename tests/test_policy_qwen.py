@@ -75,7 +75,8 @@ def test_backend_config_rejects_bad_values():
 def test_tokenizer_and_prompt_expansion(policy):
     pol, v = policy, policy.vocab
     assert pol.tokenizer.convert_tokens_to_ids(v.tokens) == list(range(len(v)))  # WordLevel over our ids
-    assert pol.tokenizer("grasp the red cube", add_special_tokens=False)["input_ids"] == v.word_ids("grasp the red cube")
+    text = "grasp the red cube"
+    assert pol.tokenizer(text, add_special_tokens=False)["input_ids"] == v.word_ids(text)
     hc = pol.model.config
     assert hc.text_config.num_hidden_layers == 2 and hc.text_config.hidden_size == 64
     batch, prompts = _batch(pol)
@@ -92,6 +93,15 @@ def test_tokenizer_and_prompt_expansion(policy):
         np.testing.assert_array_equal(ids[s: s + n].numpy(), p.ids[p.target_start:])  # identity map of numbers
     assert batch.image_grid_thw.shape == (3 * 3 * len(CFG.cameras), 3)
     assert batch.pixel_values.shape[0] == int(batch.image_grid_thw.prod(-1).sum())
+    # a training batch of the shared pipeline (batching.collate / make_batch) encodes to the same inputs
+    from models.policy.batching import Batch, collate
+
+    ids, images = collate(prompts, v.pad_id, CFG.cameras)
+    again = pol.encode_batch(Batch(ids, images, [p.target_start for p in prompts], [p.n_targets for p in prompts],
+                                   [0, 1, 2], [[], [], []]))
+    for f in ("input_ids", "attention_mask", "mm_token_type_ids", "pixel_values", "image_grid_thw"):
+        assert torch.equal(getattr(again, f), getattr(batch, f)), f
+    assert again.target_start == batch.target_start
 
 
 def test_save_load_gives_identical_logits_and_chunks(policy, saved):
@@ -144,6 +154,7 @@ def test_target_action_masking_step(tmp_path):
     opt = torch.optim.AdamW(pol.model.parameters(), lr=1e-3)
     out = pol.training_step(batch, opt, np.random.default_rng(0))
     assert np.isfinite(out["loss"]) and out["n_masked"] == int(masked.sum()) and out["n_loss"] > 0
+    assert out["loss"] == pytest.approx(float(loss), rel=1e-5)  # the head-on-targets-only path: the same loss
     assert any(not torch.equal(a, b) for a, b in zip(before, pol.model.parameters()))
 
 
@@ -163,6 +174,10 @@ def test_constrained_generation_parses_and_matches_generate(policy):
     inputs.pop("attention_mask")
     levels = generate_numbers_hf_generate(policy.model, inputs, policy.n_numbers, policy.number_ids, policy.pad_id)
     assert " ".join(map(str, levels)) == out["text"]  # our KV-cache loop == transformers' generate
+    with pytest.raises(ValueError, match="proprio"):
+        policy.infer({**obs, "proprio": np.zeros(7)})
+    with pytest.raises(ValueError, match="at most"):
+        policy.infer(obs, [_window(rng) for _ in range(CFG.max_context + 1)])
 
 
 def test_tiny_qwen_learns_a_chunk():

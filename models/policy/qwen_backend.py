@@ -100,7 +100,8 @@ def build_tokenizer(vocab: PromptVocab):
 
 
 def tiny_config(tokenizer, hidden: int = 64, layers: int = 2, heads: int = 4, kv_heads: int = 2,
-                vision_hidden: int = 32, vision_depth: int = 2, patch: int = 8, max_positions: int = 4096):
+                vision_hidden: int = 32, vision_depth: int = 2, patch: int = 8, max_positions: int = 4096,
+                intermediate: int | None = None):
     """A tiny random Qwen3-VL architecture (tests, benchmarks) over ``tokenizer``'s vocabulary; no download.
 
     M-RoPE splits each head's rotary half-dimensions into (temporal, height, width) sections, so ``mrope_section``
@@ -112,7 +113,7 @@ def tiny_config(tokenizer, hidden: int = 64, layers: int = 2, heads: int = 4, kv
     section = [half - 2 * hw, hw, hw]
     tid = tokenizer.convert_tokens_to_ids
     return hf.Qwen3VLConfig(
-        text_config=dict(vocab_size=len(tokenizer), hidden_size=hidden, intermediate_size=2 * hidden,
+        text_config=dict(vocab_size=len(tokenizer), hidden_size=hidden, intermediate_size=intermediate or 2 * hidden,
                          num_hidden_layers=layers, num_attention_heads=heads, num_key_value_heads=kv_heads,
                          head_dim=head_dim, max_position_embeddings=max_positions, pad_token_id=tokenizer.pad_token_id,
                          rope_parameters={"rope_type": "default", "rope_theta": 10000.0, "mrope_section": section,
@@ -125,18 +126,21 @@ def tiny_config(tokenizer, hidden: int = 64, layers: int = 2, heads: int = 4, kv
         vision_end_token_id=tid(VISION_END), tie_word_embeddings=True)
 
 
-def make_image_processor(vision_config, image_sizes: Mapping[str, tuple[int, int]]):
-    """Qwen3-VL's image processor (PIL backend) matching ``vision_config``; bounds that keep our frame sizes."""
+def make_image_processor(vision_config, image_sizes: Mapping[str, tuple[int, int]],
+                         mean_std: tuple | None = None):
+    """Qwen3-VL's image processor (PIL backend) matching ``vision_config``; bounds that keep our frame sizes;
+    ``mean_std``: the base checkpoint's pixel normalisation (default Qwen3-VL's 0.5 / 0.5)."""
     from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
 
     _hf()
+    mean, std = mean_std or (QWEN_IMAGE_MEAN, QWEN_IMAGE_STD)
     factor = vision_config.patch_size * vision_config.spatial_merge_size
     largest = max(w * h for w, h in image_sizes.values())
     return Qwen2VLImageProcessorPil(patch_size=vision_config.patch_size,
                                     temporal_patch_size=vision_config.temporal_patch_size,
                                     merge_size=vision_config.spatial_merge_size,
                                     size={"shortest_edge": factor * factor, "longest_edge": 4 * largest + factor ** 4},
-                                    image_mean=list(QWEN_IMAGE_MEAN), image_std=list(QWEN_IMAGE_STD))
+                                    image_mean=list(mean), image_std=list(std))
 
 
 def token_map(vocab: PromptVocab, tokenizer, add_missing: bool = False) -> list[list[int]]:
@@ -263,7 +267,8 @@ class QwenTextActionPolicy:
         self.builder = PromptBuilder(vocab, self.codec, len(cfg.cameras), self.max_positions, cfg.max_context)
         self.map = token_map(vocab, tokenizer)
         if len(tokenizer) > hc.text_config.vocab_size:
-            raise ValueError(f"tokenizer has {len(tokenizer)} tokens, the model's embedding {hc.text_config.vocab_size}")
+            raise ValueError(f"tokenizer has {len(tokenizer)} tokens, the model's embedding "
+                             f"{hc.text_config.vocab_size}")
         for name, tok in (("image_token_id", IMAGE_PAD), ("vision_start_token_id", VISION_START),
                           ("vision_end_token_id", VISION_END)):
             if tokenizer.convert_tokens_to_ids(tok) != getattr(hc, name):
@@ -310,8 +315,8 @@ class QwenTextActionPolicy:
         model = _load_model(path, backend, config)
         if len(tokenizer) > model.config.text_config.vocab_size:
             model.resize_token_embeddings(len(tokenizer), mean_resizing=True)
-        return cls(model, tokenizer, make_image_processor(config.vision_config, cfg.image_sizes), cfg, vocab, stats,
-                   backend)
+        return cls(model, tokenizer, make_image_processor(config.vision_config, cfg.image_sizes,
+                                                          _base_normalisation(path)), cfg, vocab, stats, backend)
 
     @classmethod
     def from_checkpoint(cls, backend: QwenBackendConfig | str) -> "QwenTextActionPolicy":
@@ -438,13 +443,24 @@ class QwenTextActionPolicy:
                            ims)
 
     # ------------------------------------------------------------------ training
-    def forward(self, batch: QwenBatch, input_ids: torch.Tensor | None = None, targets: torch.Tensor | None = None):
-        """(logits (B, T, V), loss): mean cross-entropy (float32) of logits[t] against targets[t] != IGNORE."""
-        out = self.model(**batch.model_inputs(input_ids, self.device), use_cache=False)
-        logits, loss = out.logits, None
+    def forward(self, batch: QwenBatch, input_ids: torch.Tensor | None = None, targets: torch.Tensor | None = None,
+                all_logits: bool = True):
+        """(logits, loss): loss = mean cross-entropy (float32) of logits[t] against targets[t] != IGNORE.
+
+        ``all_logits=False`` applies the output head only at the positions that carry a loss and returns those
+        rows (n, V): with Qwen's ~152k-token vocabulary the full (B, T, V) logits are gigabytes."""
+        inputs = batch.model_inputs(input_ids, self.device)
+        if all_logits or targets is None:
+            logits = self.model(**inputs, use_cache=False).logits
+            flat, tgt = logits.reshape(-1, logits.size(-1)), None if targets is None else targets.reshape(-1)
+        else:
+            hidden = self.model.model(**inputs, use_cache=False).last_hidden_state  # (B, T, H)
+            keep = targets.to(self.device) != IGNORE
+            logits = flat = self.model.lm_head(hidden[keep])  # (n, V)
+            tgt = targets.to(self.device)[keep]
+        loss = None
         if targets is not None:
-            loss = F.cross_entropy(logits.float().reshape(-1, logits.size(-1)), targets.to(self.device).reshape(-1),
-                                   ignore_index=IGNORE)
+            loss = F.cross_entropy(flat.float(), tgt.to(self.device), ignore_index=IGNORE)
         return logits, loss
 
     def mask(self, batch: QwenBatch, rng: np.random.Generator | None):
@@ -457,7 +473,7 @@ class QwenTextActionPolicy:
         """One optimisation step with Target Action Masking; returns the loss and how many targets were masked."""
         self.model.train()
         inputs, targets, masked = self.mask(batch, rng)
-        _, loss = self.forward(batch, inputs, targets)
+        _, loss = self.forward(batch, inputs, targets, all_logits=False)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if grad_clip:
@@ -517,6 +533,15 @@ def _read_hf_config(path: Path):
     if getattr(config, "model_type", None) != "qwen3_vl":
         raise ckpt.CheckpointError(f"{f}: model_type {getattr(config, 'model_type', None)!r}, expected 'qwen3_vl'")
     return config
+
+
+def _base_normalisation(path: Path) -> tuple | None:
+    """(image_mean, image_std) of a base checkpoint's preprocessor_config.json, if it has one."""
+    try:
+        d = json.loads((path / "preprocessor_config.json").read_text())
+        return tuple(d["image_mean"]), tuple(d["image_std"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _verify_weights(path: Path, expected: dict) -> None:
