@@ -215,6 +215,8 @@ def test_from_base_adds_the_policy_tokens(tmp_path):
     assert len(pol.tokenizer) > n_base and pol.model.config.text_config.vocab_size == len(pol.tokenizer)
     assert all(len(pol.map[pol.vocab.number_offset + lvl]) == 1 for lvl in range(CFG.text.bins))
     assert pol.map[pol.vocab.ids["grasp"]] == tok(" grasp", add_special_tokens=False)["input_ids"]
+    emb = pol.model.get_input_embeddings().weight
+    torch.testing.assert_close(emb[n_base:], emb[:n_base].mean(0).expand(len(emb) - n_base, -1))
     rng = np.random.default_rng(0)
     obs, demos = _obs(rng), [_window(rng)]
     out = pol.infer(obs, demos)

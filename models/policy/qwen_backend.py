@@ -301,8 +301,9 @@ class QwenTextActionPolicy:
     def from_base(cls, backend: QwenBackendConfig, cfg: PolicyConfig, stats: NormStats,
                   instructions) -> "QwenTextActionPolicy":
         """A base Qwen3-VL checkpoint (e.g. Qwen3-VL-4B-Instruct, a local directory) as the start of fine-tuning:
-        its tokenizer gains our number/marker tokens (new embedding rows: the mean of the old ones), its image
-        processor gets our pixel bounds."""
+        its tokenizer gains our number/marker tokens, its image processor gets our pixel bounds. The new tokens'
+        input and output embedding rows start at the mean of the tokenizer's old rows, also where they land in
+        the padding rows a checkpoint keeps beyond its tokenizer (Qwen3-VL: 151,936 rows for ~151.7k tokens)."""
         path = _local_dir(backend)
         hf = _hf()
         config = _read_hf_config(path)
@@ -311,10 +312,12 @@ class QwenTextActionPolicy:
         except Exception as e:  # noqa: BLE001 - transformers raises many kinds on a bad tokenizer
             raise ckpt.CheckpointError(f"{path}: cannot load its tokenizer ({type(e).__name__}: {e})") from None
         vocab = PromptVocab.from_instructions(cfg.text, instructions)
+        n_before = len(tokenizer)
         token_map(vocab, tokenizer, add_missing=True)
         model = _load_model(path, backend, config)
         if len(tokenizer) > model.config.text_config.vocab_size:
-            model.resize_token_embeddings(len(tokenizer), mean_resizing=True)
+            model.resize_token_embeddings(len(tokenizer), mean_resizing=False)
+        _init_new_rows(model, n_before, len(tokenizer))
         return cls(model, tokenizer, make_image_processor(config.vision_config, cfg.image_sizes,
                                                           _base_normalisation(path)), cfg, vocab, stats, backend)
 
@@ -533,6 +536,15 @@ def _read_hf_config(path: Path):
     if getattr(config, "model_type", None) != "qwen3_vl":
         raise ckpt.CheckpointError(f"{f}: model_type {getattr(config, 'model_type', None)!r}, expected 'qwen3_vl'")
     return config
+
+
+@torch.no_grad()
+def _init_new_rows(model, n_old: int, n_new: int) -> None:
+    """Rows n_old..n_new of the input and output embeddings ← the mean of rows 0..n_old."""
+    if n_new <= n_old:
+        return
+    for emb in {id(m.weight): m for m in (model.get_input_embeddings(), model.get_output_embeddings())}.values():
+        emb.weight[n_old:n_new] = emb.weight[:n_old].float().mean(0).to(emb.weight.dtype)
 
 
 def _base_normalisation(path: Path) -> tuple | None:
