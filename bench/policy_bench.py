@@ -22,13 +22,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.commands.provenance import write_result  # noqa: E402
-from models.policy.configuration_policy import PolicyConfig  # noqa: E402
-from models.policy.policy import TextActionPolicy  # noqa: E402
-from models.policy.prompt import Window  # noqa: E402
-from models.text_actions import NormStats  # noqa: E402
+from app.commands.provenance import write_result
+from models.policy.configuration_policy import PolicyConfig
+from models.policy.policy import TextActionPolicy
+from models.policy.prompt import Window
+from models.normalization import NormStats
 
 
 def _policy_and_prompt(cfg: PolicyConfig, n_demos: int):

@@ -27,12 +27,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.commands.provenance import write_result  # noqa: E402
-from bench.policy_bench import _policy_and_prompt, ours_decode  # noqa: E402
-from models.policy.configuration_policy import PolicyConfig  # noqa: E402
-from models.policy.qwen_backend import (QwenTextActionPolicy, generate_numbers_hf,  # noqa: E402
+from app.commands.provenance import write_result
+from bench.policy_bench import _policy_and_prompt, ours_decode
+from models.policy.configuration_policy import PolicyConfig
+from models.policy.qwen_backend import (QwenTextActionPolicy, generate_numbers_hf,
                                         generate_numbers_hf_generate)
 
 

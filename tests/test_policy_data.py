@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.library.store import Library, LibraryConfig
+from backend.library import Library, LibraryConfig
 from library_fixtures import builder, cache_dir, cached_episode, variant
 from models.policy.configuration_policy import PolicyConfig
 from models.policy.contexts import make_provider

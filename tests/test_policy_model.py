@@ -11,7 +11,8 @@ from models.policy.masking import IGNORE, mask_targets
 from models.policy.modeling_transformer import Transformer
 from models.policy.policy import TextActionPolicy
 from models.policy.prompt import PromptVocab, Window
-from models.text_actions import NormStats, TextActionConfig
+from models.normalization import NormStats
+from models.text_actions import TextActionConfig
 
 torch.set_num_threads(1)
 CFG = PolicyConfig.baby()

@@ -22,7 +22,7 @@ from models.policy.masking import IGNORE  # noqa: E402
 from models.policy.prompt import Window  # noqa: E402
 from models.policy.qwen_backend import (META, QwenTextActionPolicy, generate_numbers_hf_generate,  # noqa: E402
                                         tiny_config)
-from models.text_actions import NormStats  # noqa: E402
+from models.normalization import NormStats  # noqa: E402
 
 torch.set_num_threads(1)
 CFG = PolicyConfig.baby()

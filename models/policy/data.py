@@ -38,7 +38,7 @@ def _get(d, key):
 
 def demo_images(demo, cfg: PolicyConfig) -> dict[str, np.ndarray]:
     """A micro-demo's (MicroDemo or ``Library.get_demo(images=True)`` dict) images at the tower's sizes."""
-    from backend.library.microdemo import decode_jpeg
+    from backend.library.images import decode_image as decode_jpeg
 
     imgs = (demo.get("images") if isinstance(demo, dict) else getattr(demo, "images", None)) or {}
     out = {}
@@ -147,7 +147,7 @@ class WindowCache:
     def window(self, i: int, proprio_noise: float = 0.0, rng: np.random.Generator | None = None) -> Window:
         proprio = np.array(self.proprio[i], np.float64)
         if proprio_noise > 0 and rng is not None:
-            from models.text_actions import GRIPPER_DIMS
+            from sim.constants import GRIPPER_DIMS
 
             std = np.full(proprio.shape, proprio_noise)
             std[list(GRIPPER_DIMS)] = proprio_noise / 4
@@ -168,11 +168,11 @@ class WindowCache:
 def demos_from_episodes(episodes_dir, partition: str, data_dir, stride: int | None = None):
     """Micro-demos of every episode of a generated partition (``icivla data generate`` output), cut with the
     library's statistics (``<data_dir>/library/norm_stats.json`` and ``workspace.json``). A generator."""
-    from backend.library.lerobot_v3 import iter_episodes
+    from backend.library.lerobot import iter_episodes
     from backend.library.microdemo import MicroDemoBuilder, MicroDemoConfig
-    from backend.library.store import NORM_STATS_FILE, WORKSPACE_FILE
-    from backend.library.workspace import WorkspaceBounds
-    from models.text_actions import NormStats
+    from backend.library import NORM_STATS_FILE, WORKSPACE_FILE
+    from models.normalization import WorkspaceBounds
+    from models.normalization import NormStats
 
     root = Path(data_dir) / "library"
     for f in (NORM_STATS_FILE, WORKSPACE_FILE):

@@ -31,7 +31,8 @@ from models.policy.decoding import generate_numbers
 from models.policy.modeling_policy import TextActionVLM
 from models.policy.modeling_vision import prepare_image
 from models.policy.prompt import PromptBuilder, PromptVocab, Window
-from models.text_actions import NormStats, TextActionCodec
+from models.normalization import NormStats
+from models.text_actions import TextActionCodec
 
 OBS_IMAGES, OBS_PROPRIO, OBS_INSTRUCTION, OBS_SUBTASK = "images", "proprio", "instruction", "subtask_instruction"
 

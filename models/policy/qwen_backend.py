@@ -57,7 +57,8 @@ from models.policy.decoding import DecodeOutput
 from models.policy.masking import IGNORE, mask_targets
 from models.policy.policy import query_window, window_from_demo
 from models.policy.prompt import MARKERS, Prompt, PromptBuilder, PromptVocab
-from models.text_actions import SPECIAL_TOKENS, NormStats, TextActionCodec
+from models.normalization import NormStats
+from models.text_actions import SPECIAL_TOKENS, TextActionCodec
 
 FORMAT = "icivla-qwen3vl-text-action-policy"
 VERSION = 1

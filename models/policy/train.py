@@ -38,7 +38,7 @@ from models.policy.data import WindowCache
 from models.policy.masking import mask_targets
 from models.policy.policy import TextActionPolicy
 from models.policy.variants import VARIANTS, add_arguments
-from models.text_actions import NormStats
+from models.normalization import NormStats
 
 @dataclass
 class TrainConfig:
@@ -273,7 +273,7 @@ def load_caches(args, cfg: PolicyConfig, data_dir: Path):
         stats = NormStats.from_json(train_c.meta["norm_stats"])
         return train_c, pool_c, val_c, stats, {"train_cache": args.train_cache, "pool_cache": args.pool_cache,
                                                "val_cache": args.val_cache}
-    from backend.library.store import NORM_STATS_FILE, Library, LibraryConfig
+    from backend.library import NORM_STATS_FILE, Library, LibraryConfig
 
     if not args.episodes:
         raise ValueError("give --episodes (a generated dir) or --train-cache")
