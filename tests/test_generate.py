@@ -4,13 +4,25 @@ scheduler checks with a fake recorder (failed seeds, growth, atomicity) and the 
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 from app.cli import main
-from backend.library.generate import MANIFEST, GenerateConfig, RecordJob, generate, read_manifest
-from backend.library.lerobot_v3 import encode_episode, is_dataset, iter_episodes, list_episodes, read_episode
+from backend.library.generate import (
+    MANIFEST, ConfigMismatchError, GenerateConfig, RecordJob, RunLockedError, generate, read_manifest,
+)
+from backend.library.generate_work import WorkDir
+from backend.library.lerobot_v3 import (
+    encode_episode, is_dataset, iter_episodes, list_episodes, read_episode, read_info,
+)
 from backend.library.partitions import SEED_RANGES, partition_of
 from backend.library.schema import PARTITIONS, EpisodeData, SubtaskSpan
 
@@ -183,10 +195,38 @@ def _boom(job: RecordJob) -> dict:
 
 
 @pytest.mark.parametrize("workers", [1, 2])
-def test_a_failed_generation_leaves_nothing(tmp_path, workers):
+def test_a_failed_generation_leaves_no_dataset_and_the_rerun_resumes(tmp_path, workers):
     with pytest.raises(RuntimeError, match="killed mid-run"):
         generate(_fake_config(1), tmp_path / "g", workers=workers, record=_boom)
-    assert list(tmp_path.iterdir()) == []
+    assert [p.name for p in tmp_path.iterdir()] == [".g.generate"]  # finished seeds only, no dataset
+    kept_before = WorkDir(tmp_path / "g").finished()
+    assert kept_before and all(partition_of(seed) != "validation" for _, seed in kept_before)
+    m = generate(_fake_config(1), tmp_path / "g", workers=workers, record=fake_record)
+    fig = m["figures"]
+    assert fig["episodes_kept"] == 10 and fig["episodes_resumed"] == sum(v is None for v in kept_before.values())
+    assert fig["seeds_run"] == 20 - len(kept_before)  # 10 slots x (one failure + one success), none run twice
+    ref = generate(_fake_config(1), tmp_path / "ref", workers=1, record=fake_record)
+    assert {p: v["seeds"] for p, v in m["partitions"].items()} == {p: v["seeds"] for p, v in
+                                                                     ref["partitions"].items()}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g", "ref"]
+
+
+def test_another_config_is_refused_until_restart(tmp_path):
+    with pytest.raises(RuntimeError):
+        generate(_fake_config(1), tmp_path / "g", workers=1, record=_boom)
+    with pytest.raises(ConfigMismatchError, match=r"another config \(differs in episodes; \d+ seeds recorded\)"):
+        generate(_fake_config(2), tmp_path / "g", workers=1, record=fake_record)
+    assert WorkDir(tmp_path / "g").finished()  # refusing lost nothing
+    m = generate(_fake_config(2), tmp_path / "g", workers=1, restart=True, record=fake_record)
+    assert m["figures"]["episodes_resumed"] == 0 and m["partitions"]["library"]["counts"]["DualArmLift"] == 2
+
+
+def test_a_second_run_into_the_same_dir_is_refused_while_one_runs(tmp_path):
+    cfg = _fake_config(1)
+    with WorkDir(tmp_path / "g").session(cfg.to_dict()):
+        with pytest.raises(RunLockedError, match="another `data generate`"):
+            generate(cfg, tmp_path / "g", workers=1, record=fake_record)
+    generate(cfg, tmp_path / "g", workers=1, record=fake_record)  # the lock died with its holder
 
 
 def test_existing_output_needs_overwrite(tmp_path):
@@ -196,9 +236,66 @@ def test_existing_output_needs_overwrite(tmp_path):
     with pytest.raises(RuntimeError):  # a failed overwrite keeps the old data
         generate(_fake_config(1), tmp_path / "g", workers=1, overwrite=True, record=_boom)
     assert read_manifest(tmp_path / "g")["config"]["name"] == "fake"
-    generate(_fake_config(2), tmp_path / "g", workers=1, overwrite=True, record=fake_record)
+    generate(_fake_config(2), tmp_path / "g", workers=1, overwrite=True, restart=True, record=fake_record)
     assert read_manifest(tmp_path / "g")["partitions"]["library"]["counts"]["DualArmLift"] == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g"]
+
+
+# --- a real kill -----------------------------------------------------------------------------------------------------
+
+_KILL_CFG = dict(name="kill", tasks=("SingleArmGrasp",), camera_sizes=SMALL_CAMS,
+                 episodes={"policy_train": 2, "evaluation": 1})
+_CHILD = """
+import sys
+from backend.library.generate import GenerateConfig, generate
+cfg = GenerateConfig(**{cfg!r})
+generate(cfg, sys.argv[1], workers=1)
+"""
+
+
+def test_sigkill_mid_run_then_rerun_equals_an_uninterrupted_run(tmp_path):
+    """A real generation killed with SIGKILL (the whole process group, as a session end does) after its first
+    episode; the rerun keeps what was finished, records the rest, and ends with the seeds and data of a run that was
+    never interrupted, every file valid."""
+    out = tmp_path / "g"
+    work = WorkDir(out)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    child = subprocess.Popen([sys.executable, "-c", _CHILD.format(cfg=_KILL_CFG), str(out)], env=env,
+                             start_new_session=True, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while not [p for p in work.finished()] and time.monotonic() < deadline and child.poll() is None:
+            time.sleep(0.02)
+        assert child.poll() is None, child.stderr.read().decode()[-2000:]
+        os.killpg(child.pid, signal.SIGKILL)
+    finally:
+        if child.poll() is None:
+            os.killpg(child.pid, signal.SIGKILL)
+        child.wait()
+    assert not out.exists()
+    finished = work.finished()
+    assert 1 <= len(finished) < 3
+    for task, seed in finished:  # whole episodes only: every committed directory is complete
+        enc, _ = work.load(task, seed)
+        assert enc.episode.length > 0 and all(Path(v).stat().st_size > 0 for v in enc.videos.values())
+
+    cfg = GenerateConfig(**_KILL_CFG)
+    m = generate(cfg, out, workers=1)
+    assert m["figures"]["episodes_resumed"] == len(finished)
+    assert m["figures"]["episodes_recorded"] == 3 - len(finished)
+    assert not any(p.name.startswith(".") for p in tmp_path.iterdir())  # work dir and leftovers gone
+    ref = generate(cfg, tmp_path / "ref", workers=1)
+    for p in ("policy_train", "evaluation"):
+        assert m["partitions"][p]["seeds"] == ref["partitions"][p]["seeds"]
+        info = read_info(out / p)
+        a, b = list(iter_episodes(out / p)), list(iter_episodes(tmp_path / "ref" / p))
+        assert info["total_episodes"] == len(a) == len(b) and info["total_frames"] == sum(e.length for e in a)
+        for x, y in zip(a, b):
+            assert x.episode_id == y.episode_id and np.array_equal(x.actions, y.actions)
+            assert x.camera_every == 5 and all(len(v) == x.length for v in x.images.values())
+            assert np.abs(x.images["overhead"].astype(int) - y.images["overhead"]).max() <= 2
+        ts = pq.read_table(out / p / "data").to_pydict()
+        assert np.allclose(ts["timestamp"], np.asarray(ts["frame_index"]) / info["fps"])
 
 
 def test_named_configs():
@@ -210,3 +307,13 @@ def test_named_configs():
         GenerateConfig.named("huge")
     with pytest.raises(ValueError, match="unknown tasks"):
         GenerateConfig(tasks=("NoSuchTask",)).task_list()
+
+
+def test_cli_refuses_another_config_into_an_unfinished_dir(tmp_path, capsys):
+    out = tmp_path / "g"
+    with WorkDir(out).session(_fake_config(1).to_dict()):
+        pass
+    assert main(["data", "generate", "--config", "tiny", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "unfinished run of another config" in err and "differs in" in err and "restart" in err
+    assert WorkDir(out).matches(_fake_config(1).to_dict())  # untouched

@@ -100,3 +100,25 @@ def test_workspace_bounds(episode, tmp_path):
     assert out[0, 0] == 1.0 and out[0, 1] == 0.0
     with pytest.raises(ValueError, match="exceed"):
         WorkspaceBounds([0, 0, 0], [1, 0, 1])
+
+
+def test_cameras_at_10hz_hold_the_fresh_frame_and_windows_start_on_it(episode, built):
+    """The same seed recorded with the cameras rendered every 5th step only (as ``data generate`` does): the same
+    actions, the same images on the refreshed frames, the last refreshed image held in between; its windows start
+    on refreshed frames, so a window's images come from its own start."""
+    env = make_env("SingleArmGrasp", EnvConfig(render=False))
+    rec = run_expert(env, 5, record_images=True, camera_every=5)
+    env.close()
+    slow = EpisodeData.from_record(rec, "SingleArmGrasp-expert-000005", "library")
+    assert slow.camera_every == 5 and np.array_equal(slow.actions, episode.actions)
+    for cam, frames in slow.images.items():
+        assert len(frames) == slow.length
+        t = np.arange(slow.length)
+        np.testing.assert_array_equal(frames, episode.images[cam][t - t % 5])
+    builder, _ = built
+    demos = builder.from_episode(slow)
+    assert demos and all(d.start % 5 == 0 for d in demos)
+    for d in demos:
+        np.testing.assert_array_equal(d.proprio, slow.proprio[d.start])
+    assert window_starts(SubtaskSpan("a", "b", 3, 24), 7, camera_every=5) == [5, 10, 20]  # 3, 10, 17 moved up
+    assert window_starts(SubtaskSpan("a", "b", 6, 9), 7, camera_every=5) == [6]  # no refreshed frame inside

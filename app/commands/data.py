@@ -17,6 +17,9 @@ def register(groups) -> None:
     g.add_argument("--workers", type=int, default=2)
     g.add_argument("--tasks", nargs="*", help="only these tasks (default: the config's)")
     g.add_argument("--overwrite", action="store_true", help="replace an existing output directory when done")
+    g.add_argument("--restart", action="store_true",
+                   help="discard an unfinished run of another config into the same --out (a rerun of the same "
+                        "config resumes it: finished episodes are kept, only the missing seeds are recorded)")
     g.add_argument("--result", help="also write the throughput/size figures to this results JSON (with provenance)")
     g.add_argument("--json", action="store_true")
     g.set_defaults(func=cmd_generate)
@@ -42,25 +45,39 @@ def cmd_generate(args) -> int:
     from tqdm import tqdm
 
     from app.commands.output import emit
-    from backend.library.generate import GenerateConfig, default_data_dir, generate
+    from backend.library.generate import GenerateConfig, RunLockedError, default_data_dir, generate
+    from backend.library.generate_work import WorkDir
 
     config = GenerateConfig.named(args.config)
     if args.tasks:
         config = replace(config, tasks=tuple(args.tasks))
     out = Path(args.out) if args.out else default_data_dir() / "episodes" / config.name
-    bar = tqdm(desc=f"data generate {config.name}", unit="ep", disable=args.json, total=0)
+    work = WorkDir(out)
+    if work.exists() and not args.json and (work.matches(config.to_dict()) or args.restart):
+        n = len(work.finished())
+        print(f"resuming the unfinished run in {work.path}: {n} seeds already recorded"
+              if work.matches(config.to_dict()) else f"--restart: discarding the {n} seeds of {work.path}",
+              file=sys.stderr)
+    bar = tqdm(desc=f"data generate {config.name}", unit="seed", disable=args.json, total=0)
 
     def progress(p: dict) -> None:
         bar.total = p["total"]
+        bar.n = p["done"]
         bar.set_postfix(kept=p["kept"], last=f"{p['task']}:{p['seed']}{'' if p['success'] else ' FAIL'}")
-        bar.update(1)
+        bar.refresh()
 
     try:
-        manifest = generate(config, out, workers=args.workers, overwrite=args.overwrite, progress=progress)
-    except (FileExistsError, ValueError) as e:
+        manifest = generate(config, out, workers=args.workers, overwrite=args.overwrite, restart=args.restart,
+                            progress=progress)
+    except (FileExistsError, ValueError, RunLockedError) as e:  # ConfigMismatchError is a ValueError
         bar.close()
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        bar.close()
+        print(f"interrupted: the finished episodes are kept in {work.path}; run the same command again to resume",
+              file=sys.stderr)
+        return 130
     bar.close()
     fig = manifest["figures"]
     parts = manifest["partitions"]
@@ -74,12 +91,14 @@ def cmd_generate(args) -> int:
 
         write_result(args.result, result)
     lines = [f"wrote {out}  ({fig['episodes_kept']} episodes from {fig['seeds_tried']} seeds, "
-             f"{fig['frames']} frames, {fig['wall_s']:.0f} s with {fig['workers']} workers)"]
+             f"{fig['frames']} frames, {fig['wall_s']:.0f} s with {fig['workers']} workers"
+             + (f"; {fig['episodes_resumed']} episodes from an earlier, interrupted run" if fig['episodes_resumed']
+                else "") + ")"]
     for p, v in parts.items():
         lines.append(f"  {p:<16} seeds {v['seed_range'][0]}..{v['seed_range'][1] - 1}  "
                      + "  ".join(f"{t}:{n}" for t, n in v["counts"].items()))
     bpe = fig["bytes_per_episode"]
-    lines.append(f"  {fig['episodes_per_min']:.1f} episodes/min, {bpe['data_plus_videos'] / 1024:.0f} KiB per episode "
+    lines.append(f"  {fig['episodes_per_min']:.1f} episodes/min recorded, {bpe['data_plus_videos'] / 1024:.0f} KiB per episode "
                  f"(data {bpe['data'] / 1024:.0f} KiB + videos {bpe['videos'] / 1024:.0f} KiB)")
     if result["shortfall"]:
         lines.append(f"  shortfall (expert failed too often): {result['shortfall']}")

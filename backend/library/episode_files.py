@@ -30,6 +30,7 @@ def save_npz(ep: EpisodeData, path: Path) -> None:
     meta = {
         "episode_id": ep.episode_id, "task": ep.task, "source": ep.source, "partition": ep.partition,
         "instruction": ep.instruction, "seed": ep.seed, "success": ep.success, "fps": ep.fps,
+        "camera_every": ep.camera_every,
         "subtasks": [vars(s) for s in ep.subtasks],
     }
     arrays = {"actions": ep.actions, "proprio": ep.proprio, "gripper_pos": ep.gripper_pos}
@@ -58,7 +59,7 @@ def load_npz(path: Path) -> EpisodeData:
             instruction=meta["instruction"], subtasks=[SubtaskSpan(**s) for s in meta["subtasks"]],
             actions=z["actions"], proprio=z["proprio"], gripper_pos=z["gripper_pos"], images=images,
             executed=z["executed"] if "executed" in z.files else None, seed=meta["seed"], success=meta["success"],
-            fps=meta["fps"],
+            fps=meta["fps"], camera_every=meta.get("camera_every", 1),
         )
 
 

@@ -15,7 +15,8 @@ episode has none), ``subtask_index`` (-1 outside every subtask), ``timestamp`` [
 ``episode_index``, ``index``, ``task_index``.
 
 Episode extras beyond LeRobot's own columns: ``episode_id``, ``task_family``, ``partition``, ``source``, ``seed``,
-``success``, and ``subtask_names`` / ``subtask_instructions`` / ``subtask_start_frames`` / ``subtask_end_frames``
+``success``, ``camera_every`` (the cameras refreshed every this many frames, the frames in between repeating
+the last image: 1, or 5 for generated episodes, whose cameras run at 10 Hz inside the 50 Hz stream), and ``subtask_names`` / ``subtask_instructions`` / ``subtask_start_frames`` / ``subtask_end_frames``
 (end exclusive; the column names LeRobot's SARM annotations use).
 
 Files roll over to ``file-001`` ... at episode boundaries when they pass ``data_files_size_in_mb`` /

@@ -102,6 +102,7 @@ def read_episode(dataset_dir: str | Path, episode_index: int, images: bool = Tru
         seed=meta.get("seed"),
         success=bool(meta.get("success", True)),
         fps=fps,
+        camera_every=int(meta.get("camera_every") or 1),
     )
 
 

@@ -20,11 +20,37 @@ def feature_stats(values: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def image_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-channel stats of (T, H, W, 3) uint8 frames in [0, 1], shape (3, 1, 1) like LeRobot's."""
+    """Per-channel stats of (T, H, W, 3) uint8 frames in [0, 1], shape (3, 1, 1) like LeRobot's.
+
+    The same numbers as ``feature_stats`` over the sampled pixels / 255 (quantiles with numpy's linear
+    interpolation), computed from each channel's 256-bin histogram instead of sorting ~2 M floats: ~20x faster.
+    """
+    frames = np.asarray(frames)
     idx = np.linspace(0, len(frames) - 1, min(len(frames), MAX_STATS_FRAMES)).round().astype(int)
-    px = frames[idx].reshape(-1, 3).astype(np.float64) / 255.0
-    s = feature_stats(px)
-    return {k: v if k == "count" else v.reshape(3, 1, 1) for k, v in s.items()} | {"count": np.array([len(idx)])}
+    if frames.dtype != np.uint8:
+        px = frames[idx].reshape(-1, 3).astype(np.float64) / 255.0
+        s = feature_stats(px)
+        return {k: v if k == "count" else v.reshape(3, 1, 1) for k, v in s.items()} | {"count": np.array([len(idx)])}
+    px = frames[idx].reshape(-1, 3)
+    values = np.arange(256, dtype=np.float64) / 255.0
+    out: dict[str, list] = {}
+    for c in range(3):
+        hist = np.bincount(px[:, c], minlength=256).astype(np.float64)
+        n = hist.sum()
+        mean = (hist * values).sum() / n
+        cum = np.cumsum(hist)
+        nz = np.flatnonzero(hist)
+        st = {"min": values[nz[0]], "max": values[nz[-1]], "mean": mean,
+              "std": np.sqrt((hist * (values - mean) ** 2).sum() / n)}
+        for q in QUANTILES:
+            pos = (n - 1) * q  # numpy's "linear" method: between sorted[floor(pos)] and sorted[floor(pos) + 1]
+            lo = int(np.floor(pos))
+            a = values[np.searchsorted(cum, lo, side="right")]
+            b = values[np.searchsorted(cum, min(lo + 1, n - 1), side="right")]
+            st[f"q{round(q * 100):02d}"] = a + (pos - lo) * (b - a)
+        for k, v in st.items():
+            out.setdefault(k, []).append(v)
+    return {k: np.asarray(v, np.float64).reshape(3, 1, 1) for k, v in out.items()} | {"count": np.array([len(idx)])}
 
 
 def aggregate_stats(per_episode: list[dict[str, dict[str, np.ndarray]]]) -> dict[str, dict[str, np.ndarray]]:

@@ -87,8 +87,11 @@ def encode_frames(path: str | Path, frames: np.ndarray, fps: int, config: VideoC
         stream = out.add_stream(config.codec, rate=fps, options=config.options())
         stream.width, stream.height, stream.pix_fmt = w, h, config.pix_fmt
         stream.codec_context.time_base = Fraction(1, fps)
+        frame, prev = None, None
         for i, f in enumerate(frames):
-            frame = av.VideoFrame.from_ndarray(f, format="rgb24")
+            if prev is None or not np.array_equal(f, prev):  # a held camera frame is converted once
+                frame = av.VideoFrame.from_ndarray(f, format="rgb24").reformat(format=config.pix_fmt)
+                prev = f
             frame.pts = i
             for packet in stream.encode(frame):
                 out.mux(packet)

@@ -206,7 +206,7 @@ class DatasetWriter:
                 row[f"stats/{key}/{name}"] = np.asarray(v).tolist()
         row.update({
             "episode_id": ep.episode_id, "task_family": ep.task, "partition": ep.partition, "source": ep.source,
-            "seed": ep.seed, "success": bool(ep.success),
+            "seed": ep.seed, "success": bool(ep.success), "camera_every": int(ep.camera_every),
             "subtask_names": [s.name for s in ep.subtasks],
             "subtask_instructions": [s.instruction for s in ep.subtasks],
             "subtask_start_frames": [int(s.start) for s in ep.subtasks],

@@ -8,7 +8,8 @@ of n frames yields ceil(n / stride) windows. A window at frame s carries the k-s
 frames (s, s + r, …, s + (k − 1) r; past the episode end the last action repeats, as in the codec), its text, the
 proprio at s, both grippers' k waypoints — where the grippers are after each step of the chunk, frames
 s + r, …, s + k r (clamped to the last frame), normalised by the workspace bounds — the images at s as JPEG, and
-its phase (s − start) / (end − start − 1) ∈ [0, 1] within the subtask. A window may run past its subtask into the
+its phase (s − start) / (end − start − 1) ∈ [0, 1] within the subtask. In an episode whose cameras ran slower
+than the control rate (``EpisodeData.camera_every``) the starts move to the frames that hold a fresh image. A window may run past its subtask into the
 next one: that is the motion that follows.
 """
 
@@ -54,9 +55,18 @@ class MicroDemoConfig:
         return self.text.chunk_rate
 
 
-def window_starts(span: SubtaskSpan, stride: int) -> list[int]:
-    """Frames where windows start inside ``span``: ceil((end − start) / stride) of them."""
-    return list(range(span.start, span.end, stride))
+def window_starts(span: SubtaskSpan, stride: int, camera_every: int = 1) -> list[int]:
+    """Frames where windows start inside ``span``: ceil((end − start) / stride) of them.
+
+    In an episode whose cameras refresh every ``camera_every`` frames each start moves up to the next refreshed frame
+    (a multiple of ``camera_every``), so a window's images, proprio and actions come from the same instant; starts
+    that fall together are kept once, and a span too short to hold a refreshed frame keeps its first frame.
+    """
+    starts = range(span.start, span.end, stride)
+    if camera_every == 1:
+        return list(starts)
+    moved = sorted({s for s in (-(-x // camera_every) * camera_every for x in starts) if s < span.end})
+    return moved or [span.start]
 
 
 def encode_jpeg(image: np.ndarray, quality: int = 85) -> bytes:
@@ -110,7 +120,7 @@ class MicroDemoBuilder:
         for i, span in enumerate(spans):
             if not 0 <= span.start < span.end <= ep.length:
                 raise ValueError(f"subtask {span.name!r} [{span.start}, {span.end}) outside 0..{ep.length}")
-            out += [self.window(ep, i, span, s) for s in window_starts(span, self.config.stride)]
+            out += [self.window(ep, i, span, s) for s in window_starts(span, self.config.stride, ep.camera_every)]
         return out
 
 

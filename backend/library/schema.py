@@ -31,6 +31,8 @@ class EpisodeData:
         actions: (T, 14) expert/operator labels; executed: (T, 14) what the robot was sent (labels + noise).
         proprio: (T, 14); gripper_pos: (T, 2, 3) [m] robot base frame (left, right).
         images: camera key → (T, H, W, 3) uint8.
+        camera_every: the cameras refreshed every this many frames: frame t shows the image rendered at
+            t - t % camera_every (1: every frame is its own; generated episodes use 5, i.e. 10 Hz, the chunk rate).
     """
 
     episode_id: str
@@ -47,8 +49,11 @@ class EpisodeData:
     seed: int | None = None
     success: bool = True
     fps: int = FPS
+    camera_every: int = 1
 
     def __post_init__(self):
+        if self.camera_every < 1:
+            raise ValueError(f"camera_every must be >= 1, got {self.camera_every}")
         if self.partition not in PARTITIONS:
             raise ValueError(f"partition must be one of {PARTITIONS}, got {self.partition!r}")
         if self.source not in SOURCES:
@@ -73,6 +78,7 @@ class EpisodeData:
             gripper_pos=np.asarray(rec.gripper_pos, np.float32),
             images={k: np.stack(v) for k, v in rec.images.items()},
             executed=np.asarray(rec.executed, np.float32), seed=rec.seed, success=rec.success,
+            camera_every=getattr(rec, "camera_every", 1),
         )
 
 

@@ -33,6 +33,7 @@ class EpisodeRecord:
     proprio: np.ndarray  # (T, 14) before each action
     gripper_pos: np.ndarray  # (T, 2, 3) before each action, robot base frame
     images: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    camera_every: int = 1  # images[k][t] was rendered at step t - t % camera_every (held in between)
 
     def summary(self) -> dict:
         return {
@@ -60,16 +61,26 @@ def run_expert(
     record_images: bool = False,
     expert=None,
     on_step: Callable[[int, object, dict], None] | None = None,
+    camera_every: int = 1,
 ) -> EpisodeRecord:
-    """Reset ``env`` to ``seed`` and run its expert until success, failure or the time limit."""
+    """Reset ``env`` to ``seed`` and run its expert until success, failure or the time limit.
+
+    ``camera_every`` > 1 records the cameras at 50 / camera_every Hz: steps 0, n, 2n, … get a fresh image (rendered
+    from the state before that step's action, the observation's own images if ``env`` rendered them) and the steps
+    in between repeat it, as a slower camera would, so every step still has its frame. With ``EnvConfig(render=False)``
+    only those steps are rendered (rendering is most of an episode's time; the models read 10 Hz).
+    """
     from sim.experts import make_expert
 
+    if camera_every < 1:
+        raise ValueError(f"camera_every must be >= 1, got {camera_every}")
     noise = noise or NoiseConfig()
     obs = env.reset(seed)
     expert = expert or make_expert(env)
     rng = np.random.default_rng(seed + 1_000_003)
     acts, execd, prop, grip = [], [], [], []
-    images: dict[str, list] = {k: [] for k in obs.images} if record_images else {}
+    images: dict[str, list] = {}
+    frame: dict[str, np.ndarray] = {}
     info = env.info()
     for t in range(env.max_steps):
         a = expert.act()
@@ -79,8 +90,10 @@ def run_expert(
         prop.append(obs.proprio)
         grip.append(obs.gripper_pos)
         if record_images:
-            for k, v in obs.images.items():
-                images[k].append(v)
+            if t % camera_every == 0:
+                frame = obs.images or env.render()
+            for k, v in frame.items():
+                images.setdefault(k, []).append(v)
         obs, info = env.step(e)
         if on_step is not None:
             on_step(t, obs, info)
@@ -96,7 +109,7 @@ def run_expert(
         task=env.task.name, seed=seed, instruction=env.instruction, subtasks=subtasks,
         success=bool(info["success"]), failure=info["failure"], steps=env.step_count,
         actions=np.asarray(acts), executed=np.asarray(execd), proprio=np.asarray(prop),
-        gripper_pos=np.asarray(grip), images=images,
+        gripper_pos=np.asarray(grip), images=images, camera_every=camera_every,
     )
 
 
