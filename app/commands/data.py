@@ -1,4 +1,4 @@
-"""`icivla data generate` and `icivla data export`."""
+"""`icivla data generate`, `icivla data cache` and `icivla data export`."""
 
 from __future__ import annotations
 
@@ -23,6 +23,20 @@ def register(groups) -> None:
     g.add_argument("--result", help="also write the throughput/size figures to this results JSON (with provenance)")
     g.add_argument("--json", action="store_true")
     g.set_defaults(func=cmd_generate)
+
+    c = verbs.add_parser("cache", help="decode a generated dataset's frames once, at 10 Hz, into memory-mapped numpy "
+                                       "arrays for training (no video decoding during epochs)")
+    c.add_argument("--src", required=True, help="a generated dir (with manifest.json) or one LeRobot v3 dataset")
+    c.add_argument("--out", help="cache dir (default: <src>_cache beside it), one sub-dir per partition")
+    c.add_argument("--partitions", nargs="*", help="default: policy_train retriever_train library validation")
+    c.add_argument("--every", type=int, default=5, help="cache frames 0, every, 2*every, ... (5: 10 Hz)")
+    c.add_argument("--cameras", nargs="*", help="default: every camera of the dataset")
+    c.add_argument("--size", nargs="*", default=[], metavar="CAM=WxH", help="resize a camera, e.g. overhead=80x60")
+    c.add_argument("--workers", type=int, default=2)
+    c.add_argument("--overwrite", action="store_true")
+    c.add_argument("--result", help="also write build time and size to this results JSON (with provenance)")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_cache)
 
     e = verbs.add_parser("export", help="write episodes as a LeRobot v3 dataset: the library's (default, teleoperated "
                                         "ones included) or a generated dataset's")
@@ -106,6 +120,63 @@ def cmd_generate(args) -> int:
         lines.append(f"wrote {args.result}")
     emit(result, args.json, "\n".join(lines))
     return 0 if not result["shortfall"] else 1
+
+
+def _parse_sizes(items: list[str]) -> dict[str, tuple[int, int]]:
+    sizes = {}
+    for it in items:
+        cam, _, wh = it.partition("=")
+        w, _, h = wh.partition("x")
+        if not (cam and w.isdigit() and h.isdigit()):
+            raise ValueError(f"--size takes CAM=WxH (e.g. overhead=80x60), got {it!r}")
+        sizes[cam] = (int(w), int(h))
+    return sizes
+
+
+def cmd_cache(args) -> int:
+    from tqdm import tqdm
+
+    from app.commands.output import emit
+    from backend.library.training_cache import TrainingCacheConfig, build_cache
+
+    try:
+        kw = {"partitions": tuple(args.partitions)} if args.partitions else {}
+        config = TrainingCacheConfig(every=args.every, cameras=tuple(args.cameras or ()),
+                                     sizes=_parse_sizes(args.size), workers=args.workers, **kw)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    bars: dict = {}
+
+    def progress(part: str, done: int, total: int) -> None:
+        bar = bars.get(part) or bars.setdefault(part, tqdm(desc=f"cache {part}", total=total, unit="ep",
+                                                             disable=args.json))
+        bar.n = done
+        bar.refresh()
+        if done == total:
+            bar.close()
+
+    try:
+        summary = build_cache(args.src, config, out=args.out, overwrite=args.overwrite, progress=progress)
+    except (FileExistsError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        for b in bars.values():
+            b.close()
+    if args.result:
+        from app.commands.provenance import write_result
+
+        write_result(args.result, {"training_cache": summary, "config": {
+            "every": config.every, "partitions": list(config.partitions), "cameras": list(config.cameras),
+            "sizes": config.sizes, "workers": config.workers}})
+    lines = [f"wrote {summary['out']}: {summary['rows']} rows at every {summary['every']} frames from "
+             f"{summary['episodes']} episodes, {summary['bytes'] / 2**20:.0f} MiB in {summary['build_s']:.0f} s"]
+    for p, v in summary["partitions"].items():
+        lines.append(f"  {p:<16} {v['episodes']:5d} episodes  {v['rows']:7d} rows  {v['bytes'] / 2**20:8.1f} MiB  "
+                     f"{v['build_s']:6.1f} s")
+    emit(summary, args.json, "\n".join(lines))
+    return 0
 
 
 def cmd_export(args) -> int:

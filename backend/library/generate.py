@@ -175,21 +175,28 @@ _MAX_ENVS = 2
 def record_episode(job: RecordJob) -> dict:
     """Run the expert for one seed; on success encode its cameras under ``job.shard_dir``.
 
-    Returns {"job", "success", "failure", "steps", "seconds", "stages" (s: simulate = expert + physics + rendering,
-    encode = mp4s + image stats), "encoded" (EncodedEpisode or None)}.
+    Returns {"job", "success", "failure", "steps", "seconds" (wall), "stages" (CPU s: make_env = building the task's
+    env, once per worker; simulate = expert + physics + rendering; encode = mp4s + image stats), "encoded"
+    (EncodedEpisode or None)}.
     """
+    # Mesa llvmpipe rasterises these 96-160 px frames in the calling thread (0) just as fast; its default (a thread
+    # per core) only adds contention between the workers: ~10-20% more CPU per frame here. Read when GL starts.
+    os.environ.setdefault("LP_NUM_THREADS", "0")
     from sim import EnvConfig, make_env
     from sim.experts.runner import NoiseConfig, run_expert
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     key = (job.task, tuple(sorted((job.camera_sizes or {}).items())))
     env = _ENVS.pop(key, None)
     if env is None:  # run_expert renders only the frames it records (render=False: step() renders nothing)
         cfg = EnvConfig(render=False, **({"camera_sizes": dict(job.camera_sizes)} if job.camera_sizes else {}))
         env = make_env(job.task, cfg)
+        env.reset(job.seed)
+        env.render()  # compile the scene and open the GL context here, outside the episode's own figures
     _ENVS[key] = env  # most recently used last
     while len(_ENVS) > _MAX_ENVS:
         _ENVS.pop(next(iter(_ENVS))).close()
+    c1 = time.process_time()
     out = {"job": job, "success": False, "failure": None, "steps": 0, "encoded": None}
     try:
         rec = run_expert(env, job.seed, NoiseConfig(joint_std=job.joint_std), record_images=True,
@@ -197,14 +204,15 @@ def record_episode(job: RecordJob) -> dict:
     except Exception as e:  # a physics blow-up or an expert error loses this seed, not the run
         out.update(failure=f"{type(e).__name__}: {e}", seconds=time.perf_counter() - t0)
         return out
-    t1 = time.perf_counter()
+    c2 = time.process_time()
     out.update(success=rec.success, failure=rec.failure, steps=rec.steps)
     if rec.success:
         ep = EpisodeData.from_record(rec, episode_id(job.task, job.seed), job.partition)
         out["encoded"] = encode_episode(ep, job.shard_dir, job.video)
-    t2 = time.perf_counter()
-    out["seconds"] = t2 - t0
-    out["stages"] = {"simulate": round(t1 - t0, 3), "encode": round(t2 - t1, 3)}
+    c3 = time.process_time()
+    out["seconds"] = time.perf_counter() - t0
+    # CPU seconds (this process; llvmpipe renders on this thread), so other load on the machine does not count
+    out["stages"] = {"make_env": round(c1 - c0, 3), "simulate": round(c2 - c1, 3), "encode": round(c3 - c2, 3)}
     return out
 
 
@@ -274,6 +282,7 @@ def generate(config: GenerateConfig, out_dir: str | Path, workers: int = 2, over
     tasks = config.task_list()
     out.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    cpu0 = _cpu_s()
     load0 = os.getloadavg()[0]
     with work.session(config.to_dict(), restart=restart):
         slots = [_Slot(t, p, n, math.ceil(n * config.max_tries_per_episode) + 2)
@@ -291,6 +300,7 @@ def generate(config: GenerateConfig, out_dir: str | Path, workers: int = 2, over
                 resumed += 1
         run = _run_jobs(config, slots, work, workers, progress, record, resumed)
         gen_s = time.perf_counter() - t0
+        cpu_s = _cpu_s() - cpu0  # this process + its finished workers (the pool is shut down by now)
         remove_stale_partials(out)
         staging = partial_dir(out)
         staging.mkdir(parents=True)
@@ -312,9 +322,16 @@ def generate(config: GenerateConfig, out_dir: str | Path, workers: int = 2, over
                 "frames": frames, "frames_recorded": run["frames"], "wall_s": round(wall_s, 2),
                 "record_s": round(gen_s, 2), "write_s": round(wall_s - gen_s, 2),
                 "worker_episode_s_sum": round(run["seconds"], 2),
-                "worker_stage_s_sum": {k: round(v, 2) for k, v in run["stages"].items()},
+                "worker_stage_cpu_s_sum": {k: round(v, 2) for k, v in run["stages"].items()},
+                "worker_stage_cpu_s_per_episode": {k: round(v / max(rec_n, 1), 3) for k, v in run["stages"].items()},
                 "episodes_per_min": round(rec_n / wall_s * 60, 2) if wall_s > 0 else None,
                 "frames_per_s": round(run["frames"] / wall_s, 1) if wall_s > 0 else None,
+                # CPU time says what the work costs whatever else runs on the machine: episodes per CPU-minute,
+                # and what that makes on all of this machine's cores if nothing else ran
+                "record_cpu_s": round(cpu_s, 2),
+                "cpu_s_per_episode": round(cpu_s / rec_n, 2) if rec_n else None,
+                "episodes_per_min_if_cores_free": round(60 * rec_n / cpu_s * min(workers, os.cpu_count() or 1), 1)
+                if rec_n and cpu_s > 0 else None,
                 "camera_every": config.camera_every,
                 "bytes": {"data": data_b, "videos": video_b, "meta": meta_b},
                 "bytes_per_episode": {"data": data_b // max(kept, 1), "videos": video_b // max(kept, 1),
@@ -331,6 +348,14 @@ def generate(config: GenerateConfig, out_dir: str | Path, workers: int = 2, over
             raise
     work.remove()
     return manifest
+
+
+def _cpu_s() -> float:
+    """User + system CPU seconds of this process and of its children that have ended."""
+    import resource
+
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _run_jobs(config, slots, work: WorkDir, workers, progress, record, resumed: int) -> dict:
