@@ -2,7 +2,9 @@
 
     python bench/generate_profile.py [--tasks T ...] [--camera-every 1 5] [--out results/generate_profile.json]
 
-Per task (first evaluation seed, clean), each stage timed separately in one process pinned to one CPU:
+Per task (first evaluation seed, clean), each stage timed separately in CPU seconds (``time.process_time``: all
+threads of this process, so other load on the machine barely counts) in one process pinned to one CPU, with Mesa
+llvmpipe rasterising in the calling thread (``LP_NUM_THREADS=0``, as ``data generate``'s workers do):
   expert   expert.act() (skills + mink IK)
   physics  env.step() with rendering off (10 substeps + observation bookkeeping)
   render   the three default cameras (``env.render()``), every ``camera_every``-th control step
@@ -24,6 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
 import numpy as np  # noqa: E402
 
@@ -45,16 +48,16 @@ def profile_task(task: str, seed: int, camera_every: int, video: VideoConfig) ->
     last = None
     info = env.info()
     for step in range(env.max_steps):
-        a = time.perf_counter()
+        a = time.process_time()
         act = expert.act()
-        b = time.perf_counter()
+        b = time.process_time()
         if step % camera_every == 0:
             last = env.render()
-        c = time.perf_counter()
+        c = time.process_time()
         for k, v in last.items():
             frames.setdefault(k, []).append(v)
         _, info = env.step(act)
-        d = time.perf_counter()
+        d = time.process_time()
         t["expert"] += b - a
         t["render"] += c - b
         t["physics"] += d - c
@@ -63,17 +66,17 @@ def profile_task(task: str, seed: int, camera_every: int, video: VideoConfig) ->
     env.close()
     steps = env.step_count
     with tempfile.TemporaryDirectory() as tmp:
-        a = time.perf_counter()
+        a = time.process_time()
         for k, v in frames.items():
             encode_frames(Path(tmp) / f"{k}.mp4", np.stack(v), CONTROL_HZ, video)
-        t["encode"] = time.perf_counter() - a
+        t["encode"] = time.process_time() - a
         size = sum(p.stat().st_size for p in Path(tmp).iterdir())
-    a = time.perf_counter()
+    a = time.process_time()
     for v in frames.values():
         image_stats(np.stack(v))
-    t["stats"] = time.perf_counter() - a
+    t["stats"] = time.process_time() - a
     return {"task": task, "seed": seed, "steps": steps, "success": bool(info["success"]),
-            "renders": -(-steps // camera_every), "video_bytes": size,
+            "renders": -(-steps // camera_every), "video_bytes": size, "unit": "CPU s",
             "seconds": {k: round(v, 3) for k, v in t.items()}, "total_s": round(sum(t.values()), 3)}
 
 
