@@ -77,7 +77,8 @@ def cmd_generate(args) -> int:
     def progress(p: dict) -> None:
         bar.total = p["total"]
         bar.n = p["done"]
-        bar.set_postfix(kept=p["kept"], last=f"{p['task']}:{p['seed']}{'' if p['success'] else ' FAIL'}")
+        bar.set_postfix(kept=p["kept"], last=f"{p['task']}:{p['seed']}{'' if p['success'] else ' FAIL'}",
+                        refresh=False)
         bar.refresh()
 
     try:
@@ -112,8 +113,9 @@ def cmd_generate(args) -> int:
         lines.append(f"  {p:<16} seeds {v['seed_range'][0]}..{v['seed_range'][1] - 1}  "
                      + "  ".join(f"{t}:{n}" for t, n in v["counts"].items()))
     bpe = fig["bytes_per_episode"]
-    lines.append(f"  {fig['episodes_per_min']:.1f} episodes/min recorded, {bpe['data_plus_videos'] / 1024:.0f} KiB per episode "
-                 f"(data {bpe['data'] / 1024:.0f} KiB + videos {bpe['videos'] / 1024:.0f} KiB)")
+    lines.append(f"  {fig['episodes_per_min']:.1f} episodes/min recorded, "
+                 f"{bpe['data_plus_videos'] / 1024:.0f} KiB per episode (data {bpe['data'] / 1024:.0f} KiB + "
+                 f"videos {bpe['videos'] / 1024:.0f} KiB)")
     if result["shortfall"]:
         lines.append(f"  shortfall (expert failed too often): {result['shortfall']}")
     if args.result:

@@ -8,9 +8,9 @@ of n frames yields ceil(n / stride) windows. A window at frame s carries the k-s
 frames (s, s + r, …, s + (k − 1) r; past the episode end the last action repeats, as in the codec), its text, the
 proprio at s, both grippers' k waypoints — where the grippers are after each step of the chunk, frames
 s + r, …, s + k r (clamped to the last frame), normalised by the workspace bounds — the images at s as JPEG, and
-its phase (s − start) / (end − start − 1) ∈ [0, 1] within the subtask. In an episode whose cameras ran slower
-than the control rate (``EpisodeData.camera_every``) the starts move to the frames that hold a fresh image. A window may run past its subtask into the
-next one: that is the motion that follows.
+its phase (s − start) / (end − start − 1) ∈ [0, 1] within the subtask. A window may run past its subtask into
+the next one: that is the motion that follows. In an episode whose cameras ran slower than the control rate
+(``EpisodeData.camera_every``) the starts move up to the frames that hold a fresh image.
 """
 
 from __future__ import annotations

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -249,13 +250,18 @@ def build_cache(src: str | Path, config: TrainingCacheConfig = None, out: str | 
             raise FileNotFoundError(f"{src} has no dataset for partitions {missing} (generated with "
                                     f"`icivla data generate`?)")
     t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
     parts = {}
     for name, d in targets.items():
         cb = (lambda i, n, name=name: progress(name, i, n)) if progress else None
         parts[name] = build_partition_cache(d, out / name, config, overwrite=overwrite, progress=cb)
-    return {"src": str(src), "out": str(out), "every": config.every, "partitions": parts,
-            "episodes": sum(p["episodes"] for p in parts.values()), "rows": sum(p["rows"] for p in parts.values()),
-            "bytes": sum(p["bytes"] for p in parts.values()), "build_s": round(time.perf_counter() - t0, 2)}
+    n_ep, rows = sum(p["episodes"] for p in parts.values()), sum(p["rows"] for p in parts.values())
+    nbytes, build_s = sum(p["bytes"] for p in parts.values()), round(time.perf_counter() - t0, 2)
+    return {"src": str(src), "out": str(out), "every": config.every, "partitions": parts, "episodes": n_ep,
+            "rows": rows, "bytes": nbytes, "build_s": build_s, "build_s_per_episode": round(build_s / n_ep, 3),
+            "bytes_per_row": nbytes // max(rows, 1), "workers": config.workers,
+            # the machine may be shared: the 1-min load average before and after
+            "load_avg_1m": {"start": round(load0, 2), "end": round(os.getloadavg()[0], 2), "cpus": os.cpu_count()}}
 
 
 # --- reading ----------------------------------------------------------------------------------------------------
