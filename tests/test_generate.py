@@ -241,6 +241,53 @@ def test_existing_output_needs_overwrite(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g"]
 
 
+def slow_fake_record(job: RecordJob) -> dict:
+    time.sleep(0.2)
+    return fake_record(job)
+
+
+_CHILD_FAKE = """
+import sys
+sys.path.insert(0, {tests!r})
+from backend.library.generate import GenerateConfig
+from backend.library.generate import generate
+from backend.library.schema import PARTITIONS
+from test_generate import slow_fake_record
+cfg = GenerateConfig(name="fake", tasks=("SingleArmGrasp", "DualArmLift"), episodes={{p: 2 for p in PARTITIONS}})
+try:
+    generate(cfg, sys.argv[1], workers=2, record=slow_fake_record)
+except KeyboardInterrupt:
+    sys.exit(130)
+"""
+
+
+def test_ctrl_c_stops_at_once_and_the_rerun_resumes(tmp_path):
+    out = tmp_path / "g"
+    work = WorkDir(out)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    child = subprocess.Popen([sys.executable, "-c", _CHILD_FAKE.format(tests=str(Path(__file__).parent)), str(out)],
+                             env=env, start_new_session=True, stderr=subprocess.PIPE,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline = time.monotonic() + 60
+        while len(work.finished()) < 3 and time.monotonic() < deadline and child.poll() is None:
+            time.sleep(0.02)
+        assert child.poll() is None, child.stderr.read().decode()[-2000:]
+        t = time.monotonic()
+        os.killpg(child.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends: the whole process group
+        assert child.wait(timeout=20) == 130 and time.monotonic() - t < 5
+    finally:
+        if child.poll() is None:
+            os.killpg(child.pid, signal.SIGKILL)
+            child.wait()
+    n = len(work.finished())
+    assert 3 <= n < 30 and not out.exists()
+    m = generate(_fake_config(2), out, workers=1, record=fake_record)
+    ref = generate(_fake_config(2), tmp_path / "ref", workers=1, record=fake_record)
+    assert m["figures"]["seeds_run"] == 30 - n  # 10 slots x (1 failure + 2 successes)
+    assert {p: v["seeds"] for p, v in m["partitions"].items()} == {p: v["seeds"] for p, v in ref["partitions"].items()}
+
+
 # --- a real kill -----------------------------------------------------------------------------------------------------
 
 _KILL_CFG = dict(name="kill", tasks=("SingleArmGrasp",), camera_sizes=SMALL_CAMS,

@@ -425,6 +425,12 @@ def _run_jobs(config, slots, work: WorkDir, workers, progress, record, resumed: 
                 slot, offset = running.pop(fut)
                 finish(slot, offset, fut.result())
                 top_up(slot)
+    except KeyboardInterrupt:
+        # Ctrl-C: stop now. Every finished seed is committed already; the episodes in flight are lost (their
+        # temporary directories are removed on the next start), and the workers would otherwise run on.
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.terminate()
+        raise
     finally:
         # On an error, drop the queued seeds and wait only for the ones running.
         pool.shutdown(wait=True, cancel_futures=True)
