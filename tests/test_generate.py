@@ -16,10 +16,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from app.cli import main
-from backend.library.generate import (
-    MANIFEST, ConfigMismatchError, GenerateConfig, RecordJob, RunLockedError, generate, read_manifest,
-)
-from backend.library.generate_work import WorkDir
+from backend.library.generate import MANIFEST, GenerateConfig, RecordJob, generate, read_manifest
+from backend.library.generate_work import ConfigMismatchError, RunLockedError, WorkDir
 from backend.library.lerobot import (
     encode_episode, is_dataset, iter_episodes, list_episodes, read_episode, read_info,
 )

@@ -15,7 +15,8 @@ from backend.library.schema import EpisodeData, SubtaskSpan
 from backend.library.training_cache import (
     CacheError, TrainingCache, TrainingCacheConfig, build_cache, build_partition_cache,
 )
-from models.text_actions import NormStats, TextActionCodec, TextActionConfig
+from models.normalization import NormStats
+from models.text_actions import TextActionCodec, TextActionConfig
 
 CAMS = {"overhead": (24, 32), "wrist_left": (12, 16)}  # (H, W)
 

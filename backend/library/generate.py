@@ -468,5 +468,4 @@ def read_manifest(out_dir: str | Path) -> dict:
     return json.loads((Path(out_dir) / MANIFEST).read_text())
 
 
-__all__ = ["ConfigMismatchError", "GenerateConfig", "MANIFEST", "RecordJob", "RunLockedError", "episode_id",
-           "generate", "read_manifest", "record_episode"]
+__all__ = ["GenerateConfig", "MANIFEST", "RecordJob", "episode_id", "generate", "read_manifest", "record_episode"]

@@ -41,6 +41,7 @@ from typing import Callable
 
 import numpy as np
 
+from backend.library.partitions import LIBRARY, POLICY_TRAIN, RETRIEVER_TRAIN, VALIDATION
 from backend.library.atomic_dir import move_into_place, partial_dir, remove_stale_partials
 from backend.library.lerobot import camera_of, is_dataset, list_episodes, read_episode, read_info
 
@@ -67,13 +68,13 @@ class TrainingCacheConfig:
     """
 
     every: int = 5
-    partitions: tuple[str, ...] = ("policy_train", "retriever_train", "library", "validation")
+    partitions: tuple[str, ...] = (POLICY_TRAIN, RETRIEVER_TRAIN, LIBRARY, VALIDATION)
     cameras: tuple[str, ...] = ()
     sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
     workers: int = 1
 
     def __post_init__(self):
-        from backend.library.schema import PARTITIONS
+        from backend.library.partitions import PARTITIONS
 
         if self.every < 1:
             raise ValueError(f"every must be >= 1, got {self.every}")
