@@ -1,6 +1,14 @@
-"""`icivla policy train --variant V`: train the text-action policy (torch is imported only when the verb runs)."""
+"""`icivla policy train | eval | diagnose`: train the text-action policy, run it in closed loop on evaluation seeds,
+and measure it offline on validation windows (torch is imported only when a verb runs)."""
 
 from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+EVAL_VARIANTS = ("full", "naive-icl", "no-context", "no-dtw", "no-semantic", "nn-replay")
 
 
 def register(groups) -> None:
@@ -13,8 +21,130 @@ def register(groups) -> None:
     add_arguments(t)
     t.set_defaults(func=cmd_train)
 
+    e = verbs.add_parser("eval", help="closed-loop rollouts on evaluation seeds → results/policy_eval.{json,md} "
+                                      "(success rate per task, 95%% Wilson interval, failure reasons, mean steps)")
+    e.add_argument("--variant", required=True, choices=EVAL_VARIANTS,
+                   help="a trained variant, or nn-replay (nearest-neighbour replay of library windows, no learning)")
+    e.add_argument("--task", nargs="+", required=True, help="task names, or 'all'")
+    e.add_argument("--episodes", type=int, default=50, help="evaluation episodes per task")
+    e.add_argument("--workers", type=int, default=2, help="processes")
+    e.add_argument("--checkpoint", help="policy checkpoint dir (default: <data dir>/runs/policy-<variant>/checkpoint)")
+    e.add_argument("--data-dir", help="library data dir (default: $ICIVLA_DATA_DIR or ./data)")
+    e.add_argument("--n-context", type=int, default=3, help="N_e, retrieved demos per chunk")
+    e.add_argument("--confidence-threshold", type=float, default=0.65, help="refresh the context below this")
+    e.add_argument("--execution", choices=["interpolate", "hold"], default="interpolate",
+                   help="how 10 Hz chunk labels become 50 Hz actions")
+    e.add_argument("--max-steps", type=int, help="episode limit in control steps (default: the task's)")
+    e.add_argument("--seed-offset", type=int, default=0, help="first evaluation seed, counted into the range")
+    e.add_argument("--no-record", action="store_true", help="do not write an .rrd per rollout")
+    e.add_argument("--out", default="results/policy_eval.json", help="results JSON (a .md is written beside it)")
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=cmd_eval)
+
+    d = verbs.add_parser("diagnose", help="offline on validation windows → results/policy_offline.json: action error, "
+                                          "well-formed outputs, and the error with wrong contexts / swapped images")
+    d.add_argument("--variant", required=True, choices=EVAL_VARIANTS)
+    d.add_argument("--checkpoint", help="policy checkpoint dir (default: <data dir>/runs/policy-<variant>/checkpoint)")
+    d.add_argument("--episodes", help="a generated dir (`icivla data generate`): its validation partition")
+    d.add_argument("--val-cache", help="a saved WindowCache of validation windows at the policy's image sizes")
+    d.add_argument("--data-dir", help="library data dir (default: $ICIVLA_DATA_DIR or ./data)")
+    d.add_argument("--windows", type=int, default=200, help="validation windows measured (a seeded sample)")
+    d.add_argument("--n-context", type=int, default=3)
+    d.add_argument("--threads", type=int, default=2)
+    d.add_argument("--out", default="results/policy_offline.json")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_diagnose)
+
 
 def cmd_train(args) -> int:
     from models.policy.train import run_cli
 
     return run_cli(args)
+
+
+def _data_dir(args) -> Path:
+    return Path(args.data_dir or os.environ.get("ICIVLA_DATA_DIR") or "data")
+
+
+def _tasks(names: list[str]) -> list[str]:
+    from sim.tasks import list_tasks
+
+    known = list_tasks()
+    if names == ["all"]:
+        return known
+    unknown = [t for t in names if t not in known]
+    if unknown:
+        raise ValueError(f"unknown tasks {unknown}; known: {known}")
+    return list(dict.fromkeys(names))
+
+
+def cmd_eval(args) -> int:
+    from app.commands.provenance import provenance
+    from backend.library.config import RECORDINGS_DIR
+    from backend.runtime.rollout.config import RolloutConfig
+    from backend.runtime.rollout.evaluate import EvalSpec, evaluate, summarize, write_results
+
+    try:
+        data_dir = _data_dir(args)
+        spec = EvalSpec(
+            variant=args.variant, tasks=_tasks(args.task), episodes=args.episodes, workers=args.workers,
+            checkpoint=args.checkpoint, data_dir=str(data_dir),
+            rollout=RolloutConfig(n_context=args.n_context, confidence_threshold=args.confidence_threshold,
+                                  execution=args.execution, max_steps=args.max_steps),
+            recordings_dir=None if args.no_record else str(data_dir / RECORDINGS_DIR), seed_offset=args.seed_offset)
+        spec.seeds()
+        results = evaluate(spec, progress=not args.json)
+    except (ValueError, FileNotFoundError, NotImplementedError, LookupError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    summary = summarize(results)
+    path, md = write_results(summary, results, spec, args.out, provenance())
+    res = {"variant": spec.variant, "out": str(path), "markdown": str(md), **summary}
+    if args.json:
+        print(json.dumps(res, default=float))
+    else:
+        for t, s in summary["tasks"].items():
+            lo, hi = s["wilson95"]
+            print(f"{spec.variant} {t}: {s['successes']}/{s['n']} = {s['success_rate']:.0%} "
+                  f"[{lo:.2f}, {hi:.2f}]  failures {s['failure_reasons'] or '-'}  mean steps {s['mean_steps']:.0f}")
+        print(f"(oracle subtask) → {path}, {md}")
+    return 0
+
+
+def cmd_diagnose(args) -> int:
+    from app.commands.provenance import provenance
+    from backend.runtime.rollout.evaluate import EvalSpec, load_policy
+
+    try:
+        import torch
+
+        torch.set_num_threads(args.threads)
+        data_dir = _data_dir(args)
+        spec = EvalSpec(variant=args.variant, tasks=["-"], episodes=1, workers=1, checkpoint=args.checkpoint,
+                        data_dir=str(data_dir))
+        policy, _ = load_policy(spec)
+        from models.policy.diagnostics import diagnose, load_validation, write_diagnostics
+
+        window_cfg = policy.cfg.window_config() if args.variant == "nn-replay" else policy.cfg
+        val = load_validation(window_cfg, data_dir, episodes=args.episodes, val_cache=args.val_cache)
+        from backend.runtime.rollout.pool import library_pool
+
+        pool = library_pool(data_dir, policy.cfg if args.variant != "nn-replay" else window_cfg)
+        report = diagnose(policy, val, pool, n_context=args.n_context, max_windows=args.windows)
+    except (ValueError, FileNotFoundError, NotImplementedError, LookupError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    report |= {"variant": args.variant, "checkpoint": str(spec.checkpoint_dir) if spec.checkpoint_dir else None}
+    path = write_diagnostics(report, args.out, args.variant, provenance())
+    if args.json:
+        print(json.dumps(report, default=float))
+    else:
+        for name, c in report["conditions"].items():
+            if "mae" in c:
+                print(f"{args.variant} {name:>15}: action MAE {c['mae']:.4f} (joints {c['mae_joints']:.4f} rad, "
+                      f"grippers {c['mae_grippers']:.4f}), change vs reference {c.get('change_vs_reference', 0):.4f}, "
+                      f"well-formed {c['well_formed']}")
+            else:
+                print(f"{args.variant} {name:>15}: {c.get('unavailable')}")
+        print(f"→ {path}")
+    return 0

@@ -1,0 +1,55 @@
+"""``RolloutConfig``: how the closed loop retrieves, refreshes and executes chunks."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+EXECUTION_MODES = ("interpolate", "hold")
+
+
+@dataclass
+class RolloutConfig:
+    """Args:
+    n_context: N_e, demos retrieved for each chunk's prompt (the paper: 3). 0 runs without context.
+    confidence_threshold: the context is refreshed when a chunk's confidence falls below it (the paper: 0.65,
+        chosen on its validation split; our small model's confidence is scaled differently, so choose it on ours).
+        A low-confidence chunk generated with a context retrieved for an earlier observation is thrown away: the
+        context is retrieved again for the current observation and the chunk generated again (once). 0: never.
+    confidence_key: which confidence of the policy's output the threshold reads ("confidence": mean p(chosen token);
+        "confidence_min": the least sure token).
+    execution: how a chunk's k labels, one every r control steps (10 Hz at r=5), become 50 Hz actions.
+        "interpolate": step r*i + j executes a_i + (j / r) (a_{i+1} - a_i), the last label is held for its r steps.
+        A label is the expert's 50 Hz action at frame s + r*i (``TextActionCodec.chunk``), so this reproduces the
+        recorded stream between labels (the expert's targets move smoothly); "hold": each label for r steps.
+    execute_steps: control steps of each chunk executed before the next is generated (None: all k*r). NOTES: on a
+        single-arm pick, re-planning after 2 of 5 actions dropped success from 9/20 to 4/20.
+    max_steps: episode limit in control steps (None: the task's own).
+    """
+
+    n_context: int = 3
+    confidence_threshold: float = 0.65
+    confidence_key: str = "confidence"
+    execution: str = "interpolate"
+    execute_steps: int | None = None
+    max_steps: int | None = None
+
+    def __post_init__(self):
+        if not 0 <= self.n_context <= 16:
+            raise ValueError(f"n_context must be in 0..16, got {self.n_context}")
+        if not 0.0 <= self.confidence_threshold <= 1.0:
+            raise ValueError(f"confidence_threshold must be in [0, 1], got {self.confidence_threshold}")
+        if self.confidence_key not in ("confidence", "confidence_min", "confidence_near"):
+            raise ValueError(f"confidence_key must be confidence, confidence_min or confidence_near, "
+                             f"got {self.confidence_key!r}")
+        if self.execution not in EXECUTION_MODES:
+            raise ValueError(f"execution must be one of {EXECUTION_MODES}, got {self.execution!r}")
+        if self.execute_steps is not None and self.execute_steps < 1:
+            raise ValueError(f"execute_steps must be >= 1 (or None: the whole chunk), got {self.execute_steps}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+__all__ = ["EXECUTION_MODES", "RolloutConfig"]

@@ -1,0 +1,244 @@
+"""``icivla policy eval``: closed-loop rollouts of one variant on evaluation seeds, in several processes, summarised
+as success rates with 95% Wilson intervals, failure reasons and mean steps.
+
+    spec = EvalSpec(variant="nn-replay", tasks=["SingleArmGrasp"], episodes=20, workers=2, data_dir="data")
+    results = evaluate(spec)                     # one RolloutResult dict per episode
+    summary = summarize(results)                 # per task + the average over tasks
+    write_results(summary, results, spec, "results/policy_eval.json")     # + .md; other variants' rows are kept
+
+Seeds come from the evaluation partition only (``backend.library.partitions``): no evaluation initial state is ever
+recorded into the library the policy retrieves from. The subtask advances by the simulator's predicates
+(``OracleTracker``): every result says ``oracle_subtask: true``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from backend.runtime.rollout.config import RolloutConfig
+from backend.runtime.rollout.wilson import wilson_interval
+
+log = logging.getLogger(__name__)
+NN_REPLAY = "nn-replay"
+
+
+@dataclass
+class EvalSpec:
+    """Args:
+    variant: a trained variant (full, naive-icl, no-context, no-dtw, no-semantic) or "nn-replay" (no checkpoint).
+    tasks: task names.
+    episodes: evaluation episodes per task (seeds ``seed_offset`` .. of the evaluation partition).
+    workers: processes (each loads the policy and the library pool once).
+    checkpoint: the policy checkpoint dir (None: ``<data dir>/runs/policy-<variant>/checkpoint``).
+    data_dir: the library's data dir.
+    rollout: ``RolloutConfig`` (N_e, confidence threshold, execution, max_steps).
+    recordings_dir: each rollout's .rrd goes here (None: not recorded).
+    threads: torch threads per worker.
+    """
+
+    variant: str
+    tasks: list[str]
+    episodes: int
+    workers: int = 2
+    checkpoint: str | None = None
+    data_dir: str = "data"
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    recordings_dir: str | None = None
+    seed_offset: int = 0
+    threads: int = 1
+
+    def __post_init__(self):
+        from models.policy.variants import VARIANTS
+
+        known = sorted(VARIANTS) + [NN_REPLAY]
+        if self.variant not in known:
+            raise ValueError(f"variant must be one of {known}, got {self.variant!r}")
+        if self.episodes < 1 or self.workers < 1 or self.threads < 1:
+            raise ValueError("episodes, workers and threads must be >= 1")
+        if not self.tasks:
+            raise ValueError("no tasks to evaluate")
+        if isinstance(self.rollout, dict):
+            self.rollout = RolloutConfig(**self.rollout)
+
+    @property
+    def checkpoint_dir(self) -> Path | None:
+        if self.variant == NN_REPLAY:
+            return None
+        return Path(self.checkpoint) if self.checkpoint else Path(self.data_dir) / "runs" / f"policy-{self.variant}" \
+            / "checkpoint"
+
+    def seeds(self) -> list[int]:
+        from backend.library.partitions import EVALUATION, partition_seeds
+
+        return partition_seeds(EVALUATION, self.episodes, self.seed_offset)
+
+
+def load_policy(spec: EvalSpec):
+    """(policy, context source or None) for ``spec`` — the library pool is read (and cached) here."""
+    from backend.library import NORM_STATS_FILE, library_root
+    from backend.runtime.rollout.context import PhaseNNContext
+    from backend.runtime.rollout.pool import library_pool
+    from models.normalization import NormStats
+
+    if spec.variant == NN_REPLAY:
+        from models.policy.nn_replay import NNReplayConfig, NNReplayPolicy
+
+        cfg = NNReplayConfig()
+        stats = NormStats.load(library_root(spec.data_dir) / NORM_STATS_FILE)
+        return NNReplayPolicy(library_pool(spec.data_dir, cfg.window_config()), stats, cfg), None
+    from models.policy.policy import TextActionPolicy
+    from models.policy.variants import VARIANTS
+
+    ck = spec.checkpoint_dir
+    if not (ck / "config.json").is_file():
+        raise FileNotFoundError(f"no policy checkpoint at {ck}: train it with `icivla policy train --variant "
+                                f"{spec.variant}` or pass --checkpoint")
+    policy = TextActionPolicy.from_checkpoint(ck)
+    ctx = VARIANTS[spec.variant]["context"]
+    if ctx is None or spec.rollout.n_context == 0:
+        return policy, None
+    if ctx != "phase-nn":
+        raise NotImplementedError(f"variant {spec.variant!r} retrieves with {ctx!r}, which needs the RD-Encoder "
+                                  "retriever as a runtime ContextSource (not there yet)")
+    return policy, PhaseNNContext(library_pool(spec.data_dir, policy.cfg))
+
+
+# ---------------------------------------------------------------------------------------------- worker processes
+_W: dict = {}
+
+
+def _init_worker(spec_dict: dict) -> None:
+    import torch
+
+    spec = EvalSpec(**spec_dict)
+    torch.set_num_threads(spec.threads)
+    from backend.runtime.rollout.rollout import Rollout
+
+    policy, context = load_policy(spec)
+    _W.update(spec=spec, rollout=Rollout(policy, context, None, spec.rollout), envs={})
+
+
+def _run_one(task: str, seed: int) -> dict:
+    from backend.runtime.rollout.rollout import run_rollout
+    from sim import EnvConfig, make_env
+
+    spec, envs = _W["spec"], _W["envs"]
+    if task not in envs:
+        for e in envs.values():
+            e.close()
+        envs.clear()
+        envs[task] = make_env(task, EnvConfig(max_steps=spec.rollout.max_steps))
+    res = run_rollout(envs[task], seed, _W["rollout"], spec.recordings_dir)
+    return res.to_dict() | {"variant": spec.variant}
+
+
+def evaluate(spec: EvalSpec, progress: bool = True) -> list[dict]:
+    """Every (task, evaluation seed) rollout of ``spec``, in ``spec.workers`` processes."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    import multiprocessing as mp
+
+    from tqdm import tqdm
+
+    load_policy(spec)  # fail fast, and build the pool cache once before the workers read it
+    jobs = [(t, s) for t in spec.tasks for s in spec.seeds()]
+    spec_dict = asdict(spec)
+    out: list[dict] = []
+    bar = tqdm(total=len(jobs), desc=f"policy eval {spec.variant}", unit="ep", disable=not progress)
+    done_ok = 0
+
+    def tick(r):
+        nonlocal done_ok
+        out.append(r)
+        done_ok += r["success"]
+        bar.update(1)
+        bar.set_postfix(success=f"{done_ok}/{len(out)}", last=f"{r['task']}:{r['seed']}")
+
+    if spec.workers == 1:
+        _init_worker(spec_dict)
+        for t, s in jobs:
+            tick(_run_one(t, s))
+    else:
+        with ProcessPoolExecutor(spec.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                 initargs=(spec_dict,)) as ex:
+            futs = [ex.submit(_run_one, t, s) for t, s in jobs]
+            for f in as_completed(futs):
+                tick(f.result())
+    bar.close()
+    return sorted(out, key=lambda r: (spec.tasks.index(r["task"]), r["seed"]))
+
+
+# ---------------------------------------------------------------------------------------------- summary + files
+def summarize(results: list[dict]) -> dict:
+    """Per task: n, successes, success rate, 95% Wilson interval, failure reasons, mean steps; and the average."""
+    tasks: dict[str, dict] = {}
+    for task in dict.fromkeys(r["task"] for r in results):
+        rs = [r for r in results if r["task"] == task]
+        k, n = sum(r["success"] for r in rs), len(rs)
+        lo, hi = wilson_interval(k, n)
+        confs = [r["mean_confidence"] for r in rs if r["mean_confidence"] is not None]
+        tasks[task] = {
+            "n": n, "successes": k, "success_rate": k / n, "wilson95": [lo, hi],
+            "failure_reasons": dict(Counter(r["failure_kind"] for r in rs if not r["success"])),
+            "mean_steps": float(np.mean([r["steps"] for r in rs])),
+            "mean_steps_success": float(np.mean([r["steps"] for r in rs if r["success"]])) if k else None,
+            "mean_subtasks_done": float(np.mean([r["subtasks_done"] for r in rs])),
+            "mean_chunks": float(np.mean([r["chunks"] for r in rs])),
+            "refreshes": int(sum(r["refreshes"] for r in rs)),
+            "mean_confidence": float(np.mean(confs)) if confs else None,
+            "policy_s_per_chunk": float(sum(r["policy_s"] for r in rs) / max(1, sum(r["chunks"] for r in rs))),
+        }
+    rates = [t["success_rate"] for t in tasks.values()]
+    return {"tasks": tasks, "average_success_rate": float(np.mean(rates)) if rates else None,
+            "oracle_subtask": all(r["oracle_subtask"] for r in results)}
+
+
+def write_results(summary: dict, results: list[dict], spec: EvalSpec, path: str | Path,
+                  provenance: dict | None = None) -> tuple[Path, Path]:
+    """Merge this variant's rows into ``path`` (JSON; other variants' entries are kept) and rewrite the ``.md``."""
+    path = Path(path)
+    doc = json.loads(path.read_text()) if path.is_file() else {}
+    variants = doc.get("variants", {})
+    entry = variants.get(spec.variant, {"tasks": {}, "episodes": {}})
+    entry["tasks"].update(summary["tasks"])
+    entry["episodes"].update({t: [r for r in results if r["task"] == t] for t in summary["tasks"]})
+    rates = [v["success_rate"] for v in entry["tasks"].values()]
+    entry.update(average_success_rate=float(np.mean(rates)), oracle_subtask=summary["oracle_subtask"],
+                 checkpoint=str(spec.checkpoint_dir) if spec.checkpoint_dir else None,
+                 rollout_config=spec.rollout.to_dict(), data_dir=str(spec.data_dir),
+                 seeds={"partition": "evaluation", "offset": spec.seed_offset, "per_task": spec.episodes},
+                 provenance=provenance or {}, date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+    variants[spec.variant] = entry
+    doc = {"what": "closed-loop success per task and variant (icivla policy eval); subtask advanced by the "
+                   "simulator's predicates (oracle_subtask)", "oracle_subtask": True, "variants": variants}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=2, default=float) + "\n")
+    tmp.replace(path)
+    md = path.with_suffix(".md")
+    md.write_text(render_markdown(doc))
+    return path, md
+
+
+def render_markdown(doc: dict) -> str:
+    lines = ["# Closed-loop policy evaluation", "",
+             "Success rate on evaluation seeds with the 95% Wilson interval. The current subtask advances by the "
+             "simulator's own subtask predicates (**oracle subtask**; a learned planner replaces it later).", "",
+             "| variant | task | success | rate | 95% CI | mean steps | failures |", "|---|---|---|---|---|---|---|"]
+    for v, e in doc["variants"].items():
+        for t, s in e["tasks"].items():
+            fails = ", ".join(f"{k}: {n}" for k, n in s["failure_reasons"].items()) or "-"
+            lines.append(f"| {v} | {t} | {s['successes']}/{s['n']} | {s['success_rate']:.0%} | "
+                         f"[{s['wilson95'][0]:.2f}, {s['wilson95'][1]:.2f}] | {s['mean_steps']:.0f} | {fails} |")
+        lines.append(f"| {v} | *average over {len(e['tasks'])} tasks* | | {e['average_success_rate']:.0%} | | | |")
+    return "\n".join(lines) + "\n"
+
+
+__all__ = ["EvalSpec", "NN_REPLAY", "evaluate", "load_policy", "render_markdown", "summarize", "write_results"]

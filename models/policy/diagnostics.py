@@ -1,0 +1,159 @@
+"""Offline diagnostics on validation windows (``icivla policy diagnose`` → ``results/policy_offline.json``).
+
+    report = diagnose(policy, val, pool, n_context=3, max_windows=200)
+    report["conditions"]["reference"]["mae"]                       # mean |predicted − recorded| chunk, joint units
+    report["conditions"]["swapped-images"]["change_vs_reference"]   # does the policy look at its cameras?
+
+Each sampled validation window is predicted under five conditions (same policy, same proprio and instructions):
+    reference        N_e demos from ``phase-nn`` (same subtask, nearest phase, other episodes)
+    wrong-phase      the same subtask's demos farthest in phase
+    wrong-task       demos of another task at a similar phase
+    no-context       no demos
+    swapped-images   reference demos, but the query's camera images come from another validation episode's window
+                     of the same task and subtask at the nearest phase (the scene differs, the motion stage matches)
+For each: the action error (mean over the chunk's k steps of |predicted − recorded|, per dimension; joints in rad,
+grippers in opening 0..1), the fraction of well-formed outputs (the text parses as exactly k × 14 in-range numbers),
+and the mean change of the prediction against the reference. A policy that ignores its cameras barely changes under
+``swapped-images`` (NOTES: a model that did reached 2/20 in closed loop); one that copies its context changes a lot
+under ``wrong-phase``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from models.policy.contexts import make_provider
+from sim.constants import GRIPPER_DIMS, JOINT_DIMS
+
+CONDITIONS = ("reference", "wrong-phase", "wrong-task", "no-context", "swapped-images")
+
+
+def _obs(cache, i: int, images_from: int | None = None) -> dict:
+    j = i if images_from is None else images_from
+    return {"images": {c: cache.images[c][j] for c in cache.images}, "proprio": np.asarray(cache.proprio[i]),
+            "instruction": cache.global_instruction[i], "subtask_instruction": cache.subtask_instruction[i]}
+
+
+def swap_partner(val, i: int) -> int | None:
+    """A window of another validation episode, same task and subtask, nearest in phase (None if there is none)."""
+    same = [j for j in range(len(val)) if val.task[j] == val.task[i] and val.subtask_name[j] == val.subtask_name[i]
+            and val.episode_id[j] != val.episode_id[i]]
+    if not same:
+        return None
+    return min(same, key=lambda j: (abs(float(val.phase[j]) - float(val.phase[i])), j))
+
+
+def _well_formed(policy, out: dict) -> bool | None:
+    codec = getattr(policy, "codec", None)
+    if codec is None or not out.get("text"):
+        return None  # not a text policy (nn-replay): nothing to parse
+    return bool(codec.decode_actions(out["text"]).exact)
+
+
+def diagnose(policy, val, pool, n_context: int = 3, max_windows: int = 200, seed: int = 0,
+             progress: bool = True) -> dict:
+    """The report (a dict) over up to ``max_windows`` validation windows drawn with ``seed``."""
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    idx = np.sort(rng.choice(len(val), size=min(max_windows, len(val)), replace=False))
+    providers, unavailable = {}, {}
+    for name, prov in (("reference", "phase-nn"), ("wrong-phase", "wrong-phase"), ("wrong-task", "wrong-task")):
+        providers[name] = make_provider(prov, pool, val)
+    k = getattr(getattr(policy, "cfg", None), "text", None)
+    k = k.chunk_len if k is not None else None
+    errs = {c: [] for c in CONDITIONS}
+    changes = {c: [] for c in CONDITIONS}
+    formed = {c: [] for c in CONDITIONS}
+    for i in tqdm(idx, desc="policy diagnose", unit="window", disable=not progress):
+        i = int(i)
+        partner = swap_partner(val, i)
+        ref = None
+        for cond in CONDITIONS:
+            try:
+                if cond == "no-context":
+                    demos = []
+                else:
+                    demos = [pool.window(j) for j in providers["reference" if cond == "swapped-images"
+                                                               else cond](i, n_context)]
+            except ValueError as e:  # e.g. wrong-task with a one-task pool
+                unavailable[cond] = str(e)
+                continue
+            if cond == "swapped-images" and partner is None:
+                unavailable[cond] = "no other validation episode with this task and subtask"
+                continue
+            try:
+                out = policy.infer(_obs(val, i, partner if cond == "swapped-images" else None), demos)
+            except RuntimeError:  # a text policy that could not hand out an exact chunk
+                formed[cond].append(False)
+                continue
+            pred = np.asarray(out["actions"], np.float64)
+            true = np.asarray(val.actions[i][: len(pred)], np.float64)
+            errs[cond].append(np.abs(pred - true).mean(0))
+            formed[cond].append(_well_formed(policy, out))
+            if cond == "reference":
+                ref = pred
+            elif ref is not None:
+                changes[cond].append(float(np.abs(pred - ref).mean()))
+    conditions = {}
+    for cond in CONDITIONS:
+        if not errs[cond]:
+            conditions[cond] = {"unavailable": unavailable.get(cond, "no window could be predicted")}
+            continue
+        e = np.mean(errs[cond], 0)
+        wf = [f for f in formed[cond] if f is not None]
+        conditions[cond] = {
+            "n": len(errs[cond]), "mae": float(e.mean()), "mae_joints": float(e[list(JOINT_DIMS)].mean()),
+            "mae_grippers": float(e[list(GRIPPER_DIMS)].mean()), "mae_per_dim": e.tolist(),
+            "well_formed": float(np.mean(wf)) if wf else None,
+            "change_vs_reference": float(np.mean(changes[cond])) if changes[cond] else 0.0,
+        }
+    ref_mae = conditions["reference"].get("mae")
+    for cond, c in conditions.items():
+        if "mae" in c and ref_mae is not None:
+            c["mae_minus_reference"] = c["mae"] - ref_mae
+    return {"n_windows": int(len(idx)), "n_context": n_context, "chunk_len": k, "conditions": conditions,
+            "units": "joint dims [rad], gripper dims [opening 0..1]", "wall_s": time.perf_counter() - t0}
+
+
+def load_validation(cfg, data_dir, episodes=None, val_cache=None):
+    """Validation windows at ``cfg``'s image sizes: a saved cache, or cut from a generated dir's validation
+    partition with the library's statistics (cached under ``<data dir>/cache/policy``)."""
+    from models.policy.data import WindowCache, cache_key, cached, demos_from_episodes
+    from models.normalization import NormStats
+    from backend.library import NORM_STATS_FILE, library_root
+
+    if val_cache:
+        c = WindowCache.load(val_cache)
+        c.check_fits(cfg)
+        return c
+    if not episodes:
+        raise ValueError("give --episodes (a generated dir) or --val-cache")
+    stats = NormStats.load(library_root(data_dir) / NORM_STATS_FILE)
+    sizes = {c: cfg.image_sizes[c] for c in cfg.cameras}
+    key = cache_key(str(Path(episodes).resolve()), "validation", sizes, stats.to_json())
+    return cached(Path(data_dir) / "cache" / "policy" / f"validation-{key}", lambda: WindowCache.from_demos(
+        demos_from_episodes(episodes, "validation", data_dir), cfg,
+        {"norm_stats": stats.to_json(), "source": f"{episodes}:validation"}))
+
+
+def write_diagnostics(report: dict, path, variant: str, provenance: dict | None = None) -> Path:
+    """Merge ``report`` under ``variants[variant]`` of the JSON at ``path`` (other variants are kept)."""
+    path = Path(path)
+    doc = json.loads(path.read_text()) if path.is_file() else {}
+    doc["what"] = ("offline diagnostics on validation windows (icivla policy diagnose): action error, well-formed "
+                   "outputs, and the error under wrong contexts and swapped query images")
+    doc.setdefault("variants", {})[variant] = report | {"provenance": provenance or {}}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=2, default=float) + "\n")
+    tmp.replace(path)
+    return path
+
+
+__all__ = ["CONDITIONS", "diagnose", "load_validation", "swap_partner", "write_diagnostics"]

@@ -1,0 +1,155 @@
+"""Nearest-neighbour replay (VINN-style, no learning): find the library window closest to the current observation
+and execute its recorded chunk. The baseline that shows what a learned policy adds over copying the library.
+
+    cfg = NNReplayConfig()
+    pool = WindowCache.from_demos(library.demos(partition="library"), cfg.window_config())   # at cfg's sizes
+    policy = NNReplayPolicy(pool, stats, cfg)          # the TextActionPolicy contract: reset() / infer(obs, demos)
+    out = policy.infer(observation)                    # actions (k, 14), demo_id, distance
+
+Distance (from observable inputs only, among the windows of the query's subtask — ``InstructionIndex``, from the
+instructions; the subtask comes from the rollout's tracker): ``w_overhead · mse(overhead pixels) + w_wrist · mse(wrist pixels) + w_proprio · mse(proprio)``,
+pixels in [0, 1] at ``image_sizes``, proprio min–max normalised with the library's statistics. With
+``neighbours`` > 1 the chunks of the nearest windows are averaged with weights softmax(−d / temperature) (VINN).
+It takes no retrieved context (``uses_context = False``) and has no confidence (None).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import cv2
+import numpy as np
+
+from models.normalization import NormStats
+from models.policy.instruction_match import InstructionIndex
+
+CAMERAS = ("overhead", "wrist_left", "wrist_right")
+
+
+@dataclass
+class NNReplayConfig:
+    """Args:
+    cameras: image keys compared (the first is the main camera, weighted by ``w_overhead``; the rest by ``w_wrist``).
+    image_sizes: camera → (width, height) [px] the pixels are compared at. NOTES: at 40x30 the overhead pixels hardly
+        encode where a 4 cm cube is (retrieved cubes sat 2-2.5 cm off); 64x48 keeps the cube ~2-3 px.
+    w_overhead, w_wrist, w_proprio: weights of the three mean squared differences.
+    neighbours: windows averaged (1: replay the single nearest window's chunk as recorded).
+    temperature: softmax temperature of the distances when averaging.
+    chunk_len: steps of the window's chunk executed (None: all the library's k).
+    chunk_rate: control steps between the library chunks' labels (the library's ``TextActionConfig.chunk_rate``).
+    """
+
+    cameras: tuple[str, ...] = CAMERAS
+    image_sizes: dict[str, tuple[int, int]] = field(default_factory=lambda: {
+        "overhead": (64, 48), "wrist_left": (32, 24), "wrist_right": (32, 24)})
+    w_overhead: float = 1.0
+    w_wrist: float = 1.0
+    w_proprio: float = 1.0
+    neighbours: int = 1
+    temperature: float = 0.01
+    chunk_len: int | None = None
+    chunk_rate: int = 5
+
+    def __post_init__(self):
+        self.cameras = tuple(self.cameras)
+        self.image_sizes = {k: tuple(v) for k, v in self.image_sizes.items()}
+        missing = [c for c in self.cameras if c not in self.image_sizes]
+        if missing:
+            raise ValueError(f"image_sizes has no size for cameras {missing}")
+        if min(self.w_overhead, self.w_wrist, self.w_proprio) < 0 or not (
+                self.w_overhead or self.w_wrist or self.w_proprio):
+            raise ValueError("the weights must be >= 0 and not all 0")
+        if self.neighbours < 1 or self.temperature <= 0 or self.chunk_rate < 1:
+            raise ValueError("neighbours and chunk_rate must be >= 1 and temperature > 0")
+        if self.chunk_len is not None and self.chunk_len < 1:
+            raise ValueError(f"chunk_len must be >= 1 (or None), got {self.chunk_len}")
+
+    def window_config(self):
+        """The ``PolicyConfig`` a ``WindowCache`` of this baseline's pool is cut with (only cameras, image sizes and
+        the chunk length matter)."""
+        from models.policy.configuration_policy import PolicyConfig
+        from models.text_actions import TextActionConfig
+
+        return PolicyConfig(cameras=self.cameras, image_sizes=dict(self.image_sizes),
+                            text=TextActionConfig(chunk_len=self.chunk_len or 1, chunk_rate=self.chunk_rate))
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["image_sizes"] = {k: list(v) for k, v in self.image_sizes.items()}
+        return d
+
+
+class NNReplayPolicy:
+    name = "nn-replay"
+    uses_context = False
+
+    def __init__(self, pool, stats: NormStats, cfg: NNReplayConfig | None = None):
+        self.cfg = cfg or NNReplayConfig()
+        self.pool, self.stats = pool, stats
+        for cam in self.cfg.cameras:
+            if cam not in pool.images:
+                raise ValueError(f"the pool has no {cam!r} images (has {sorted(pool.images)})")
+            h, w = pool.images[cam].shape[1:3]
+            if (w, h) != self.cfg.image_sizes[cam]:
+                raise ValueError(f"the pool's {cam!r} images are {w}x{h}; nn-replay compares at "
+                                 f"{self.cfg.image_sizes[cam]}: cut the pool with cfg.window_config()")
+        if self.cfg.chunk_len is not None and pool.actions.shape[1] < self.cfg.chunk_len:
+            raise ValueError(f"the pool's chunks have {pool.actions.shape[1]} steps, chunk_len is {self.cfg.chunk_len}")
+        self.chunk_rate = self.cfg.chunk_rate
+        self.index = InstructionIndex(pool.task, pool.global_instruction, pool.subtask_instruction)
+        self.proprio = stats.proprio.normalize(np.asarray(pool.proprio, np.float64)).astype(np.float32)
+        self._groups: dict = {}  # candidate set -> float32 features (built on first use)
+
+    def reset(self) -> None:
+        """Nothing to reset: every chunk is a fresh look-up."""
+
+    def _features(self, key, idx: np.ndarray) -> dict[str, np.ndarray]:
+        if key not in self._groups:
+            self._groups[key] = {cam: self.pool.images[cam][idx].reshape(len(idx), -1).astype(np.float32) / 255.0
+                                 for cam in self.cfg.cameras}
+        return self._groups[key]
+
+    def distances(self, observation, idx: np.ndarray, key) -> np.ndarray:
+        feats = self._features(key, idx)
+        d = np.zeros(len(idx), np.float64)
+        for j, cam in enumerate(self.cfg.cameras):
+            w = self.cfg.w_overhead if j == 0 else self.cfg.w_wrist / max(1, len(self.cfg.cameras) - 1)
+            if not w:
+                continue
+            iw, ih = self.cfg.image_sizes[cam]
+            img = np.asarray(observation["images"][cam])
+            if img.shape[:2] != (ih, iw):
+                img = cv2.resize(img, (iw, ih), interpolation=cv2.INTER_AREA)
+            q = img.reshape(1, -1).astype(np.float32) / 255.0
+            d += w * np.mean((feats[cam] - q) ** 2, axis=1)
+        if self.cfg.w_proprio:
+            p = self.stats.proprio.normalize(np.asarray(observation["proprio"], np.float64)).astype(np.float32)
+            d += self.cfg.w_proprio * np.mean((self.proprio[idx] - p) ** 2, axis=1)
+        return d
+
+    def infer(self, observation, demos=()) -> dict:
+        missing = [k for k in ("images", "proprio", "instruction", "subtask_instruction") if k not in observation]
+        if missing:
+            raise ValueError(f"observation lacks {missing}")
+        absent = [c for c in self.cfg.cameras if c not in observation["images"]]
+        if absent:
+            raise ValueError(f"observation images lack cameras {absent}")
+        key = (str(observation["instruction"]), str(observation["subtask_instruction"]))
+        idx = self.index.candidates(*key)
+        d = self.distances(observation, idx, key)
+        k = self.cfg.chunk_len or self.pool.actions.shape[1]
+        order = np.argsort(d, kind="stable")[: self.cfg.neighbours]
+        if len(order) == 1:
+            actions = np.asarray(self.pool.actions[idx[order[0]]][:k], np.float32)
+        else:
+            w = np.exp(-(d[order] - d[order[0]]) / self.cfg.temperature)
+            w /= w.sum()
+            actions = np.tensordot(w, np.asarray(self.pool.actions[idx[order]][:, :k], np.float64), 1).astype(
+                np.float32)
+        best = int(idx[order[0]])
+        return {"actions": actions, "text": "", "confidence": None, "confidence_min": None,
+                "demo_id": self.pool.demo_id[best], "distance": float(d[order[0]]), "n_context": 0,
+                "neighbours": [self.pool.demo_id[int(idx[o])] for o in order]}
+
+
+__all__ = ["NNReplayConfig", "NNReplayPolicy"]
