@@ -10,9 +10,11 @@ Modules: ``worker`` (``SessionWorker``: one thread owns one env; commands in, ``
 control rate), ``snapshot``, ``episode`` (``EpisodeSession``: reset, then act every tick until the episode ends,
 recorded), ``expert`` (``ExpertSession``), ``teleop/`` (``TeleopSession``: operator targets → IK, record, label,
 save to the library), ``owner`` (``SessionOwner``), ``recording/`` (``RunRecorder``, readers, ``ReplayViewer``),
-``errors``.
+``rollout/`` (the closed loop: ``Rollout``, ``run_rollout`` headless, ``PolicyRolloutSession`` on the worker,
+``icivla policy eval``), ``errors``.
 
-A new session type plugs in as a small subclass. A policy rollout (observe → generate a chunk → execute it one
+A new session type plugs in as a small subclass (``rollout.PolicyRolloutSession`` is the full version of the sketch
+below, with retrieval, a subtask tracker and 10 Hz → 50 Hz execution). A policy rollout (observe → generate a chunk → execute it one
 action per 50 Hz tick) is an ``EpisodeSession`` with its own actor; it inherits the thread, the pacing, the
 snapshots, the recording, ``load`` / ``run`` / ``stop_run`` and the owner's claim::
 

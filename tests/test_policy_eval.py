@@ -1,0 +1,105 @@
+"""`icivla policy eval` and `icivla policy diagnose` on a real (two-episode) library: evaluation seeds only, results
+with Wilson intervals, failure reasons and the oracle flag, merged per variant; the offline report's conditions."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from app.cli import main
+from backend.library import Library, LibraryConfig
+from backend.library.partitions import EVALUATION, partition_of
+from backend.runtime.rollout.pool import library_pool
+from library_fixtures import cache_dir as _cache_dir, write_builder_files
+from models.policy.configuration_policy import PolicyConfig
+from models.policy.policy import TextActionPolicy
+from policy_fixtures import episodes
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def data_dir(pytestconfig, tmp_path_factory):
+    """A data dir whose library holds two real SingleArmGrasp expert episodes (seeds 0 and 1)."""
+    eps = episodes(_cache_dir(pytestconfig, tmp_path_factory))
+    d = tmp_path_factory.mktemp("data")
+    write_builder_files(d, eps)
+    lib = Library(LibraryConfig(data_dir=d))
+    for e in eps:
+        lib.add_episode(e)
+    return d
+
+
+def test_eval_nn_replay_writes_rates_intervals_and_reasons_on_evaluation_seeds(data_dir, tmp_path, capsys):
+    out = tmp_path / "policy_eval.json"
+    args = ["policy", "eval", "--variant", "nn-replay", "--task", "SingleArmGrasp", "--episodes", "2", "--workers",
+            "1", "--max-steps", "60", "--data-dir", str(data_dir), "--out", str(out), "--json"]
+    assert main(args) == 0
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    doc = json.loads(out.read_text())
+    v = doc["variants"]["nn-replay"]
+    t = v["tasks"]["SingleArmGrasp"]
+    assert t["n"] == 2 and 0 <= t["successes"] <= 2 and t["success_rate"] == t["successes"] / 2
+    lo, hi = t["wilson95"]
+    assert 0 <= lo <= t["success_rate"] <= hi <= 1
+    assert sum(t["failure_reasons"].values()) == 2 - t["successes"]
+    assert set(t["failure_reasons"]) <= {"time limit", "order violation", "physics diverged", "invalid action"}
+    assert doc["oracle_subtask"] and v["oracle_subtask"] and printed["oracle_subtask"]
+    eps = v["episodes"]["SingleArmGrasp"]
+    assert [partition_of(e["seed"]) for e in eps] == [EVALUATION] * 2
+    assert all(e["steps"] <= 60 and e["recording"].endswith(".rrd") for e in eps)
+    md = out.with_suffix(".md").read_text()
+    assert "| nn-replay | SingleArmGrasp |" in md and "oracle subtask" in md
+    # a second variant lands beside the first (a baby checkpoint, untrained: the loop runs, it will not succeed)
+    stats = library_pool(data_dir, PolicyConfig.baby())
+    ck = tmp_path / "ck"
+    TextActionPolicy.create(PolicyConfig.baby(), _stats(data_dir), stats.instructions()).save(ck)
+    assert main(["policy", "eval", "--variant", "full", "--checkpoint", str(ck), "--task", "SingleArmGrasp",
+                 "--episodes", "1", "--workers", "1", "--max-steps", "20", "--no-record", "--data-dir",
+                 str(data_dir), "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert set(doc["variants"]) == {"nn-replay", "full"}
+    full = doc["variants"]["full"]["episodes"]["SingleArmGrasp"][0]
+    assert full["chunks"] == 2 and full["retrievals"] >= 1 and full["recording"] is None
+
+
+def _stats(data_dir):
+    from backend.library import NORM_STATS_FILE, library_root
+    from models.normalization import NormStats
+
+    return NormStats.load(library_root(data_dir) / NORM_STATS_FILE)
+
+
+def test_eval_errors_are_clear_and_write_nothing(data_dir, tmp_path, capsys):
+    out = tmp_path / "e.json"
+    base = ["policy", "eval", "--task", "SingleArmGrasp", "--episodes", "1", "--workers", "1", "--data-dir",
+            str(data_dir), "--out", str(out)]
+    assert main([*base, "--variant", "full"]) == 2
+    assert "no policy checkpoint" in capsys.readouterr().err
+    assert main([*base[:2], "--variant", "nn-replay", "--task", "NoSuchTask", *base[4:]]) == 2
+    assert "unknown tasks" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_diagnose_reports_error_well_formedness_and_the_swaps(data_dir, tmp_path):
+    from models.policy.data import WindowCache  # noqa: F401  (the cache format the verb reads)
+
+    cfg = PolicyConfig.baby()
+    pool = library_pool(data_dir, cfg)
+    val = tmp_path / "val"
+    pool.save(val)  # the two library episodes stand in for validation windows (contexts come from the other one)
+    ck = tmp_path / "ck"
+    TextActionPolicy.create(cfg, _stats(data_dir), pool.instructions()).save(ck)
+    out = tmp_path / "offline.json"
+    assert main(["policy", "diagnose", "--variant", "full", "--checkpoint", str(ck), "--val-cache", str(val),
+                 "--data-dir", str(data_dir), "--windows", "6", "--threads", "1", "--out", str(out)]) == 0
+    rep = json.loads(out.read_text())["variants"]["full"]
+    c = rep["conditions"]
+    assert rep["n_windows"] == 6
+    for name in ("reference", "wrong-phase", "no-context", "swapped-images"):
+        assert c[name]["n"] == 6 and c[name]["well_formed"] == 1.0, name
+        assert len(c[name]["mae_per_dim"]) == 14 and c[name]["mae"] > 0
+    assert "another task" in c["wrong-task"]["unavailable"]  # a one-task library
+    assert c["reference"]["change_vs_reference"] == 0.0
