@@ -1,0 +1,1 @@
+"""RD-Encoder retriever."""

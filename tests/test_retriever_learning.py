@@ -1,0 +1,71 @@
+"""A tiny mining run on a tiny library (procedural reach-and-lift episodes cut by the real micro-demo builder) raises
+Recall@1 over its base encoder; the per-cycle log; a killed run resumes from its last checkpoint."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from models.retriever.configuration_retriever import MiningConfig, RetrieverConfig
+from models.retriever.data import DemoSet
+from models.retriever.embedder import Embedder
+from models.retriever.errors import MiningError
+from models.retriever.evaluate import RecallBench
+from models.retriever.mining import mine
+from models.retriever.train import Validation, train_retriever
+from retriever_fixtures import toy_demos
+
+CFG = MiningConfig(top_k=64, n_negatives=7, batch_size=32, epochs_per_cycle=6, max_cycles=2, lr=3e-3, threads=1,
+                   epsilon=0.0)
+
+
+@pytest.fixture(scope="module")
+def toy():
+    torch.set_num_threads(1)
+    train, lib, val = (toy_demos(range(0, 16), "retriever_train"), toy_demos(range(100, 110), "library"),
+                       toy_demos(range(200, 206), "validation"))
+    emb = Embedder.create(RetrieverConfig.baby(), np.zeros(14), np.ones(14))
+    qs, ls = DemoSet.pair(val, lib)
+    return emb, DemoSet(train), emb.table(train), Validation(RecallBench.build(qs, ls), emb.table(val), emb.table(lib))
+
+
+def test_mined_triplets_follow_their_definitions(toy):
+    emb, ds, table, _ = toy
+    cfg = MiningConfig(top_k=16, n_negatives=7)
+    m = mine(emb.embed_table(table), ds, cfg, np.random.default_rng(0))
+    assert (m.positive >= 0).all() and (ds.episode[m.positive] != ds.episode).all()  # other episodes only
+    for i in range(0, len(ds), 17):
+        neg = m.negatives[i][m.negatives[i] >= 0]
+        assert len(neg) == 7 and m.positive[i] not in neg
+        assert (ds.subtask[neg] == ds.subtask[i]).all() and (ds.episode[neg] != ds.episode[i]).all()
+        assert (np.abs(ds.phase[neg] - ds.phase[i]) >= cfg.phase_gap).all()
+    no_dtw = mine(emb.embed_table(table), ds, MiningConfig(top_k=16, no_dtw=True), np.random.default_rng(0))
+    assert np.isnan(no_dtw.positive_cost).all() and (no_dtw.positive != m.positive).any()
+
+
+def test_mining_raises_recall_at_1_and_resumes(toy, tmp_path):
+    emb, ds, table, val = toy
+
+    class Kill(Exception):
+        pass
+
+    def kill_after_first(event, **info):
+        if event == "cycle" and info["cycle"] == 1:
+            raise Kill
+
+    with pytest.raises(Kill):
+        train_retriever(tmp_path, emb, ds, table, CFG, val=val, progress=kill_after_first, log=lambda s: None)
+    logs = []
+    state = train_retriever(tmp_path, Embedder.create(RetrieverConfig.baby(), np.zeros(14), np.ones(14)), ds, table,
+                            CFG, val=val, log=logs.append)
+    assert any("resuming" in line and "after cycle 1" in line for line in logs)
+    assert [c["cycle"] for c in state["cycles"]] == [1, 2] and "max_cycles" in state["stopped"]
+    c1, c2 = state["cycles"]
+    assert c1["loss_last_epoch"] < c1["loss_first_epoch"]  # the loss falls
+    assert c2["changed"] is not None and 0.0 <= c2["changed"] <= 1.0
+    base, final = state["base"]["recall"]["recall@1"], c2["recall"]["recall@1"]
+    assert final >= base + 5.0, (base, final)  # seen: 26.4 → ~32-35 on 72 validation queries
+    assert (tmp_path / "cycle_2" / "model.safetensors").is_file()
+    with pytest.raises(MiningError, match="other settings"):
+        train_retriever(tmp_path, emb, ds, table, MiningConfig(**{**CFG.to_dict(), "tau": 0.1}), log=lambda s: None)
