@@ -69,7 +69,7 @@ class DemoSet:
                           else np.zeros((0, 1, 2, 3)))
 
     def __len__(self) -> int:
-        return len(self.demos)
+        return len(self.phase)
 
     @classmethod
     def pair(cls, a: list, b: list) -> tuple["DemoSet", "DemoSet"]:

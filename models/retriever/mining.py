@@ -100,27 +100,67 @@ def dtw_argmin_same_task(ds: DemoSet, batch: int = 1 << 16) -> tuple[np.ndarray,
     return pos, cost
 
 
+def _dense_negatives(ds: DemoSet, rows: np.ndarray, members: np.ndarray, positive: np.ndarray, n_neg: int,
+                     gap: float, rng: np.random.Generator) -> np.ndarray:
+    """Negatives of ``rows`` from ``members`` (its subtask) by scoring every pair: the uniform sample of the
+    misaligned ones first (random keys in [0, 1)), then the rest by phase distance (keys in (1, 2])."""
+    ok = ds.episode[rows][:, None] != ds.episode[members][None, :]  # (c, M) other episodes
+    ok &= members[None, :] != positive[rows][:, None]
+    dphase = np.abs(ds.phase[rows][:, None] - ds.phase[members][None, :])
+    key = np.where(ok & (dphase >= gap), rng.random(ok.shape), np.where(ok, 2.0 - dphase, np.inf))
+    m = min(n_neg, len(members))
+    out = np.full((len(rows), n_neg), -1, np.int64)
+    pick = np.argpartition(key, m - 1, axis=1)[:, :m]
+    kp = np.take_along_axis(key, pick, 1)
+    order = np.argsort(kp, axis=1, kind="stable")
+    pick, kp = np.take_along_axis(pick, order, 1), np.take_along_axis(kp, order, 1)
+    out[:, :m] = np.where(np.isfinite(kp), members[pick], -1)
+    return out
+
+
+def _first_valid(cand: np.ndarray, valid: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per row, the first ``n`` valid entries of ``cand`` that are not repeats of an earlier one; and whether the
+    row found all ``n``."""
+    order = np.argsort(cand, axis=1, kind="stable")
+    srt = np.take_along_axis(cand, order, 1)
+    first_sorted = np.concatenate([np.ones((len(cand), 1), bool), srt[:, 1:] != srt[:, :-1]], axis=1)
+    first = np.empty_like(first_sorted)
+    np.put_along_axis(first, order, first_sorted, 1)
+    keep = valid & first
+    rank = np.argsort(~keep, axis=1, kind="stable")[:, :n]  # kept entries first, in their random order
+    chosen = np.take_along_axis(cand, rank, 1)
+    full = np.take_along_axis(keep, rank, 1).all(1)
+    return chosen, full
+
+
 def phase_negatives(ds: DemoSet, positive: np.ndarray, n_neg: int, gap: float,
                     rng: np.random.Generator) -> np.ndarray:
-    """(N, n_neg) phase-misaligned same-subtask negatives (module docstring, step 3); −1 = empty slot."""
+    """(N, n_neg) phase-misaligned same-subtask negatives (module docstring, step 3); −1 = empty slot.
+
+    Fast path: within a subtask sorted by phase the misaligned items of an anchor are a prefix (phase ≤ φ − gap)
+    and a suffix (phase ≥ φ + gap), so a uniform draw from their union is two ``searchsorted`` and an offset; draws
+    from the anchor's own episode, its positive or repeats are dropped. Rows short of ``n_neg`` after that (few
+    misaligned items) take the exact dense path."""
     out = np.full((len(ds), n_neg), -1, np.int64)
+    draws = 3 * n_neg
     for s_code in np.unique(ds.subtask):
         members = np.nonzero(ds.subtask == s_code)[0]
-        for s in range(0, len(members), CHUNK):
-            rows = members[s:s + CHUNK]  # anchors of this subtask
-            ok = ds.episode[rows][:, None] != ds.episode[members][None, :]  # (c, M) other episodes
-            ok &= members[None, :] != positive[rows][:, None]
-            dphase = np.abs(ds.phase[rows][:, None] - ds.phase[members][None, :])
-            misaligned = ok & (dphase >= gap)
-            # uniform sample of the misaligned ones first (random keys in [0, 1)), then the rest by phase distance
-            key = np.where(misaligned, rng.random(misaligned.shape), np.where(ok, 2.0 - dphase, np.inf))
-            m = min(n_neg, len(members))
-            pick = np.argpartition(key, m - 1, axis=1)[:, :m]
-            kp = np.take_along_axis(key, pick, 1)
-            order = np.argsort(kp, axis=1, kind="stable")
-            pick, kp = np.take_along_axis(pick, order, 1), np.take_along_axis(kp, order, 1)
-            chosen = np.where(np.isfinite(kp), members[pick], -1)
-            out[rows, :m] = chosen
+        mem = members[np.argsort(ds.phase[members], kind="stable")]
+        ph = ds.phase[mem]
+        for s in range(0, len(mem), CHUNK):
+            rows = mem[s:s + CHUNK]
+            lo = np.searchsorted(ph, ds.phase[rows] - gap + 1e-12, side="right")  # phase ≤ φ − gap
+            hi = np.searchsorted(ph, ds.phase[rows] + gap - 1e-12, side="left")  # phase ≥ φ + gap
+            n_ok = lo + (len(mem) - hi)
+            u = np.floor(rng.random((len(rows), draws)) * np.maximum(n_ok, 1)[:, None]).astype(np.int64)
+            pos_idx = np.where(u < lo[:, None], u, hi[:, None] + (u - lo[:, None]))
+            cand = mem[np.minimum(pos_idx, len(mem) - 1)]
+            valid = (n_ok[:, None] > 0) & (ds.episode[cand] != ds.episode[rows][:, None])
+            valid &= cand != positive[rows][:, None]
+            chosen, full = _first_valid(cand, valid, n_neg)
+            out[rows[full]] = chosen[full]
+            if (~full).any():
+                out[rows[~full]] = _dense_negatives(ds, rows[~full], members, positive, n_neg, gap, rng)
     return out
 
 

@@ -1,0 +1,245 @@
+"""Top-3 retrieval latency at 10k / 140k / 1M vectors, exact and approximate, against faiss and LanceDB in the same
+run on one thread; plus the wall time of one mining cycle at the real size and scaled to 140k anchors.
+
+    PYTHONPATH=. python3 bench/retrieval_bench.py [--sizes 10000 140000 1000000] [--data-dir /work/data-retriever]
+
+Vectors: synthetic, 256-d unit vectors drawn around 2000 random centres (retriever embeddings cluster by subtask and
+phase; uniform random vectors would be the worst case for any inverted index). Queries: 200 database vectors with
+noise. Exact: ours = one BLAS matrix-vector product over a float32 matrix + argpartition (``exact_top3``); peers
+faiss ``IndexFlatIP`` and LanceDB's own (flat) search on a table of the same vectors. Approximate: faiss
+``IndexIVFFlat`` (nlist = 4√N, k-means on a sample), nprobe the smallest of 1, 2, 4, … whose recall@3 against the
+exact result reaches 0.95 on a separate set of tuning queries, then timed on the test queries. Targets (issue 7):
+exact at 140k ≤ 2 ms and ≤ 1.2× faiss IndexFlatIP; approximate at 1M ≤ 20 ms with recall@3 ≥ 0.95.
+
+Mining cycle: with the real library of ``--data-dir`` (if given): embedding, semantic top-64, DTW and negatives of one
+cycle on the real anchors; scaled: 140k anchors (real waypoints and labels tiled to 140k, synthetic embeddings),
+the semantic top-64 by faiss IVF, DTW of 140k × 64 pairs, negatives; the encoder's embedding time at 140k is
+extrapolated from its measured rate (items/s), not run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+DIM, K = 256, 3
+
+
+def clustered(n: int, rng, centres: np.ndarray) -> np.ndarray:
+    c = centres[rng.integers(0, len(centres), n)]
+    x = c + 0.35 * rng.standard_normal((n, DIM), dtype=np.float32) / np.sqrt(DIM)
+    return (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(np.float32)
+
+
+def exact_top3(v: np.ndarray, q: np.ndarray) -> np.ndarray:
+    s = v @ q
+    top = np.argpartition(-s, K)[:K]
+    return top[np.argsort(-s[top])]
+
+
+def timed(fn, queries) -> tuple[float, list]:
+    """Median latency [ms] of one query, and the results."""
+    out, ts = [], []
+    for q in queries:
+        t = time.perf_counter()
+        out.append(fn(q))
+        ts.append(time.perf_counter() - t)
+    return 1e3 * float(np.median(ts)), out
+
+
+def recall(res: list, ref: list) -> float:
+    return float(np.mean([len(set(map(int, a)) & set(map(int, b))) / K for a, b in zip(res, ref)]))
+
+
+def bench_size(n: int, rng, centres, lance_max: int) -> dict:
+    import faiss
+
+    v = clustered(n, rng, centres)
+    pick = rng.integers(0, n, 400)
+    qs = v[pick] + 0.2 * rng.standard_normal((400, DIM), dtype=np.float32) / np.sqrt(DIM)
+    qs = (qs / np.linalg.norm(qs, axis=1, keepdims=True)).astype(np.float32)
+    tune, test = qs[:200], qs[200:]
+    row = {"n": n}
+    for q in test[:5]:
+        exact_top3(v, q)  # warm
+    row["ours_exact_ms"], ref = timed(lambda q: exact_top3(v, q), test)
+    flat = faiss.IndexFlatIP(DIM)
+    flat.add(v)
+    row["faiss_flat_ms"], fres = timed(lambda q: flat.search(q[None], K)[1][0], test)
+    row["exact_vs_faiss"] = row["ours_exact_ms"] / row["faiss_flat_ms"]
+    row["faiss_flat_recall@3_vs_ours"] = recall(fres, ref)
+    if n <= lance_max:
+        import lancedb
+        import pyarrow as pa
+
+        with tempfile.TemporaryDirectory() as d:
+            db = lancedb.connect(d)
+            t = db.create_table("v", pa.table({"id": np.arange(n), "vector": pa.FixedSizeListArray.from_arrays(
+                pa.array(v.reshape(-1)), DIM)}))
+            fn = lambda q: t.search(q, vector_column_name="vector").metric("dot").limit(K).select(["id"]).to_arrow()[  # noqa: E731
+                "id"].to_numpy()
+            for q in test[:3]:
+                fn(q)
+            row["lancedb_flat_ms"], lres = timed(fn, test[:50])
+            row["lancedb_flat_recall@3_vs_ours"] = recall(lres, ref[:50])
+    nlist = int(4 * np.sqrt(n))
+    quant = faiss.IndexFlatIP(DIM)
+    ivf = faiss.IndexIVFFlat(quant, DIM, nlist, faiss.METRIC_INNER_PRODUCT)
+    t0 = time.perf_counter()
+    ivf.train(v[rng.choice(n, min(n, 64 * nlist), replace=False)])
+    ivf.add(v)
+    row["ivf_build_s"] = time.perf_counter() - t0
+    ref_tune = [exact_top3(v, q) for q in tune]
+    nprobe = 1
+    while nprobe < nlist:
+        ivf.nprobe = nprobe
+        if recall([ivf.search(q[None], K)[1][0] for q in tune], ref_tune) >= 0.95:
+            break
+        nprobe *= 2
+    ivf.nprobe = nprobe
+    row.update({"ivf_nlist": nlist, "ivf_nprobe": nprobe})
+    row["ivf_ms"], ires = timed(lambda q: ivf.search(q[None], K)[1][0], test)
+    row["ivf_recall@3"] = recall(ires, ref)
+    return row
+
+
+def mining_real(data_dir: str) -> dict:
+    import torch
+
+    from backend.library.store import Library, LibraryConfig
+    from models.retriever.configuration_retriever import MiningConfig, RetrieverConfig
+    from models.retriever.data import DemoSet
+    from models.retriever.embedder import Embedder
+    from models.retriever.mining import mine
+
+    torch.set_num_threads(1)
+    lib = Library(LibraryConfig(data_dir=data_dir))
+    demos = lib.demos()
+    emb = Embedder.create(RetrieverConfig(), np.zeros(14), np.ones(14))
+    table = emb.table(demos)
+    t = time.perf_counter()
+    e = emb.embed_table(table)
+    embed_s = time.perf_counter() - t
+    ds = DemoSet(demos)
+    mined = mine(e, ds, MiningConfig(), np.random.default_rng(0))
+    return {"anchors": len(ds), "embed_s": embed_s, "embed_items_per_s": len(ds) / embed_s, **mined.timings,
+            "note": "the library's items stand in for anchors (same size and kind as retriever_train); training "
+                    "time per cycle is in the train log (results/retriever_recall.json, run.cycles[].wall_s)"}
+
+
+def mining_scaled(data_dir: str | None, n: int, rng, centres, embed_rate: float | None) -> dict:
+    import faiss
+
+    from models.retriever.configuration_retriever import MiningConfig
+    from models.retriever.data import DemoSet
+    from models.retriever.dtw import dtw_pairs
+    from models.retriever.mining import phase_negatives
+
+    if data_dir:
+        from backend.library.store import Library, LibraryConfig
+
+        base = DemoSet(Library(LibraryConfig(data_dir=data_dir)).demos())
+    else:
+        from tests.retriever_fixtures import toy_demos
+
+        base = DemoSet(toy_demos(range(40), "retriever_train"))
+    idx = np.arange(n) % len(base)
+    rep = np.arange(n) // len(base)
+    ds = DemoSet.__new__(DemoSet)
+    ds.waypoints = base.waypoints[idx]
+    ds.episode = base.episode[idx] + rep * (base.episode.max() + 1)  # each copy is its own set of episodes
+    ds.subtask, ds.phase, ds.task = base.subtask[idx], base.phase[idx], base.task[idx]
+    e = clustered(n, rng, centres)
+    cfg = MiningConfig()
+    out = {"anchors": n}
+    t = time.perf_counter()
+    nlist = int(4 * np.sqrt(n))
+    ivf = faiss.IndexIVFFlat(faiss.IndexFlatIP(DIM), DIM, nlist, faiss.METRIC_INNER_PRODUCT)
+    ivf.train(e[rng.choice(n, min(n, 64 * nlist), replace=False)])
+    ivf.add(e)
+    ivf.nprobe = 8
+    _, top = ivf.search(e, cfg.top_k + 8)  # a few spare for the same-episode items dropped next
+    top[ds.episode[np.maximum(top, 0)] == ds.episode[:, None]] = -1
+    top = np.array([r[r >= 0][:cfg.top_k] for r in top], dtype=object)
+    cand = np.full((n, cfg.top_k), -1, np.int64)
+    for i, r in enumerate(top):
+        cand[i, :len(r)] = r
+    out["semantic_top64_ivf_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    ia, jc = np.nonzero(cand >= 0)
+    dtw_pairs(ds.waypoints, ds.waypoints, ia[:10], cand[ia[:10], jc[:10]])
+    costs = np.full(cand.shape, np.inf)
+    for s in range(0, len(ia), 1 << 20):
+        a, j = ia[s:s + (1 << 20)], jc[s:s + (1 << 20)]
+        costs[a, j] = dtw_pairs(ds.waypoints, ds.waypoints, a, cand[a, j])
+    pos = cand[np.arange(n), np.argmin(costs, 1)]
+    out["dtw_s"] = time.perf_counter() - t
+    out["dtw_pairs"] = int(len(ia))
+    t = time.perf_counter()
+    phase_negatives(ds, pos, cfg.n_negatives, cfg.phase_gap, rng)
+    out["negatives_s"] = time.perf_counter() - t
+    out["mine_s"] = out["semantic_top64_ivf_s"] + out["dtw_s"] + out["negatives_s"]
+    if embed_rate:
+        out["embed_s_extrapolated"] = n / embed_rate
+        out["cycle_without_training_s"] = out["mine_s"] + out["embed_s_extrapolated"]
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="*", default=[10_000, 140_000, 1_000_000])
+    ap.add_argument("--lance-max", type=int, default=1_000_000, help="largest size LanceDB is timed at")
+    ap.add_argument("--data-dir", help="a built library for the real-size mining cycle")
+    ap.add_argument("--scaled-anchors", type=int, default=140_000)
+    ap.add_argument("--out", default="results/retrieval_bench.json")
+    args = ap.parse_args()
+    import faiss
+
+    from app.commands.provenance import write_result
+
+    faiss.omp_set_num_threads(1)
+    rng = np.random.default_rng(0)
+    centres = rng.standard_normal((2000, DIM)).astype(np.float32)
+    centres /= np.linalg.norm(centres, axis=1, keepdims=True)
+    rows = []
+    for n in args.sizes:
+        r = bench_size(n, rng, centres, args.lance_max)
+        rows.append(r)
+        print({k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()}, flush=True)
+    real = mining_real(args.data_dir) if args.data_dir else None
+    if real:
+        print("mining (real size):", {k: round(v, 3) if isinstance(v, float) else v for k, v in real.items()})
+    scaled = mining_scaled(args.data_dir, args.scaled_anchors, rng, centres,
+                           real["embed_items_per_s"] if real else None)
+    print("mining (scaled):", {k: round(v, 3) if isinstance(v, float) else v for k, v in scaled.items()})
+    by_n = {r["n"]: r for r in rows}
+    targets = {}
+    if 140_000 in by_n:
+        r = by_n[140_000]
+        targets["exact_140k_le_2ms"] = r["ours_exact_ms"] <= 2.0
+        targets["exact_140k_le_1.2x_faiss"] = r["exact_vs_faiss"] <= 1.2
+    if 1_000_000 in by_n:
+        r = by_n[1_000_000]
+        targets["approx_1M_le_20ms_recall_ge_0.95"] = r["ivf_ms"] <= 20.0 and r["ivf_recall@3"] >= 0.95
+    targets["mining_140k_le_60s"] = scaled.get("cycle_without_training_s", scaled["mine_s"]) <= 60.0
+    write_result(args.out, {"dim": DIM, "k": K, "threads": 1, "rows": rows, "mining_real": real,
+                            "mining_scaled": scaled, "targets_met": targets,
+                            "versions": {"faiss": faiss.__version__}, "load_avg_1m": os.getloadavg()[0]})
+    print("targets:", targets)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
