@@ -42,6 +42,8 @@ def test_index_then_add_is_searchable_without_rebuild(setup):
     assert len(before) == 3 and all(not i.startswith(ep.episode_id) for i, _ in before)
     scores = [s for _, s in before]
     assert scores == sorted(scores, reverse=True) and all(-1.0 <= s <= 1.0 + 1e-6 for s in scores)
+    qv, stored = emb.embed(query), lib.vectors([i for i, _ in before])
+    np.testing.assert_allclose(scores, [float(stored[i] @ qv) for i, _ in before], atol=1e-5)  # score = cosine
     added = lib.add_episode(ep, demos)  # a new item after training and indexing
     assert insert_hook(emb)(lib, added) == len(demos)  # embed-on-insert: its vectors only, nothing rebuilt
     top_id, top_score = r.retrieve(query, k=1)[0]

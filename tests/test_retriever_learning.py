@@ -42,6 +42,9 @@ def test_mined_triplets_follow_their_definitions(toy):
         assert (np.abs(ds.phase[neg] - ds.phase[i]) >= cfg.phase_gap).all()
     no_dtw = mine(emb.embed_table(table), ds, MiningConfig(top_k=16, no_dtw=True), np.random.default_rng(0))
     assert np.isnan(no_dtw.positive_cost).all() and (no_dtw.positive != m.positive).any()
+    whole = mine(emb.embed_table(table), ds, MiningConfig(no_semantic_filter=True), np.random.default_rng(0))
+    assert (ds.task[whole.positive] == ds.task).all()  # DTW over the whole same-task pool
+    assert (whole.positive_cost <= m.positive_cost + 1e-12).all()  # ... so never worse than within the top 16
 
 
 def test_mining_raises_recall_at_1_and_resumes(toy, tmp_path):
