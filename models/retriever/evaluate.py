@@ -6,8 +6,9 @@
 
 Rankers (each returns (Q, K) library indices, best first):
     cosine_rank(q_emb, lib_emb, K)                 # an encoder's own ranking over the whole library
-    filtered_rank(q_emb, lib_emb, q_text, lib_text, K, top=64)   # semantic hard-filter: keep the library's 64 items
-                                                   # of highest instruction cosine (frozen MiniLM), rank those
+    filtered_rank(q_emb, lib_emb, q_text, lib_text, K, top=64)   # semantic hard-filter: keep the library items of
+                                                   # the 64 highest instruction cosines (frozen MiniLM; ties kept),
+                                                   # rank those by the encoder
     text_rank(q_text, lib_text, K, rng)            # text-only baseline: instruction cosine (ties broken at random)
     l2_rank(q_feat, lib_feat, K)                   # frozen-features baseline: L2 nearest neighbour
 
@@ -72,15 +73,18 @@ def text_rank(q_text: np.ndarray, lib_text: np.ndarray, k: int, rng: np.random.G
     return np.concatenate(out)
 
 
-def filtered_rank(q_emb, lib_emb, q_text, lib_text, k: int, top: int = 64,
-                  rng: np.random.Generator | None = None) -> np.ndarray:
-    """Semantic hard-filter at query time: the ``top`` library items of highest instruction cosine (ties at random),
-    ranked by the encoder's cosine."""
-    rng = rng or np.random.default_rng(0)
-    keep = text_rank(q_text, lib_text, top, rng)  # (Q, top)
-    sc = np.einsum("qd,qtd->qt", q_emb, lib_emb[keep])
-    order = _topk(sc, k)
-    return np.take_along_axis(keep, order, 1)
+def filtered_rank(q_emb, lib_emb, q_text, lib_text, k: int, top: int = 64) -> np.ndarray:
+    """Semantic hard-filter at query time: keep the library items whose instruction cosine is at least the
+    ``top``-th highest (ties kept: items with the same instructions are equally compatible, and cutting a tie at
+    random would drop relevant ones), then rank those by the encoder's cosine."""
+    out = []
+    for s in range(0, len(q_emb), CHUNK):
+        tx = q_text[s:s + CHUNK] @ lib_text.T  # (c, L)
+        t = min(top, tx.shape[1])
+        thr = -np.partition(-tx, t - 1, axis=1)[:, t - 1:t]  # the top-th highest cosine of each query
+        sc = q_emb[s:s + CHUNK] @ lib_emb.T
+        out.append(_topk(np.where(tx >= thr - 1e-6, sc, -np.inf), k))
+    return np.concatenate(out)
 
 
 def l2_rank(q_feat: np.ndarray, lib_feat: np.ndarray, k: int) -> np.ndarray:

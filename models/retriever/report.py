@@ -9,7 +9,8 @@ from the query's recorded future):
     frozen features    images + proprio through the untrained towers (cycle 0), L2 nearest neighbour
     text only          instruction cosine (frozen MiniLM), ties broken at random
     base encoder       cycle 0 (untrained towers + frozen MiniLM), cosine over the whole library
-    + semantic filter  the base encoder ranking only the 64 library items of highest instruction cosine
+    + semantic filter  the base encoder ranking only the library items of the 64 highest instruction cosines
+                       (ties kept: every item with the query's own instructions stays in)
     one mining cycle   cycle 1, cosine over the whole library
     full               the cycle where the ε = 5 % rule stops (or 5), cosine over the whole library
 Every trained encoder is also scored with the semantic filter in front (``*_filtered`` in the JSON).
@@ -82,7 +83,7 @@ def recall_report(run_dir, data: EvalData, seed: int = 0, ablations: dict | None
             qm, lm = qb, lb
         embs[m] = (qm, lm)
         s = b.score(cosine_rank(qm, lm, k))
-        s["filtered"] = b.score(filtered_rank(qm, lm, qt, lt, k, rng=np.random.default_rng(seed)))
+        s["filtered"] = b.score(filtered_rank(qm, lm, qt, lt, k))
         curve.append({"cycle": m, **s})
         if progress:
             progress(m)
