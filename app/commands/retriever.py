@@ -65,7 +65,7 @@ def cmd_train(args) -> int:
 
     from app.commands.output import emit
     from app.commands.provenance import provenance
-    from backend.library.default_builder import NORM_STATS_FILE
+    from backend.library.config import NORM_STATS_FILE
     from models.retriever.configuration_retriever import MiningConfig, RetrieverConfig
     from models.retriever.data import TRAIN_PARTITION, DemoSet, partition_demos
     from models.retriever.embedder import Embedder
