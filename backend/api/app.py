@@ -1,5 +1,5 @@
-"""The FastAPI app factory: health, tasks, library, recordings and teleop routers, the static files and the landing
-page.
+"""The FastAPI app factory: health, tasks, library, retrieval, recordings and teleop routers, the static files and
+the landing page.
 
     app = create_app(viser_url="http://127.0.0.1:8080/", library=provider, teleop=teleop_session)
 """
@@ -18,11 +18,13 @@ from backend.api.errors import install_error_handlers
 from backend.api.routers.health import create_router as health_router
 from backend.api.routers.library import create_router as library_router
 from backend.api.routers.recordings import create_router as recordings_router
+from backend.api.routers.retrieval import create_router as retrieval_router
 from backend.api.routers.tasks import create_router as tasks_router
 from backend.api.routers.teleop import create_router as teleop_router
 from backend.library.provider import LibraryProvider
 from backend.runtime.recording import ReplayViewer
 from backend.runtime.recording import recordings_dir as default_recordings_dir
+from backend.runtime.retrieval import RetrievalService
 
 ASSETS_PACKAGE = "frontend_assets"  # the top-level data package shipped in the wheel (landing page, styles)
 
@@ -40,7 +42,8 @@ def package_version() -> str:
 
 
 def create_app(viser_url: str | None = None, recordings_dir: str | Path | None = None, replay=None, *,
-               library=None, data_dir: str | Path | None = None, to_microdemos=None, teleop=None) -> FastAPI:
+               library=None, data_dir: str | Path | None = None, to_microdemos=None, teleop=None,
+               retrieval: RetrievalService | None = None) -> FastAPI:
     """Args:
     viser_url: where the viser UI is served (linked from the landing page and reported by /healthz).
     recordings_dir: where the ``.rrd`` recordings are (None: ``backend.runtime.recording.recordings_dir()``).
@@ -50,6 +53,8 @@ def create_app(viser_url: str | None = None, recordings_dir: str | Path | None =
         ``$ICIVLA_DATA_DIR`` or ./data).
     to_microdemos: cuts episodes added through the API into micro-demos (None: the library's default builder).
     teleop: a ``backend.runtime.TeleopSession`` served under /api/teleop (None: no teleop endpoints).
+    retrieval: the ``backend.runtime.retrieval.RetrievalService`` served under /api/retrieval (None: one on the same
+        library with no retriever loaded: the map and stored vectors still answer, queries needing the encoder 503).
     """
     version = package_version()
     assets = assets_dir()
@@ -59,7 +64,9 @@ def create_app(viser_url: str | None = None, recordings_dir: str | Path | None =
     app.include_router(health_router(version, viser_url))
     app.include_router(tasks_router())
     app.include_router(recordings_router(recordings_dir or default_recordings_dir(), replay or ReplayViewer()))
-    app.include_router(library_router(LibraryProvider(library, data_dir), to_microdemos))
+    provider = LibraryProvider(library, data_dir)
+    app.include_router(library_router(provider, to_microdemos))
+    app.include_router(retrieval_router(retrieval or RetrievalService(provider)))
     if teleop is not None:
         app.include_router(teleop_router(teleop))
 

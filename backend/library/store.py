@@ -20,6 +20,7 @@ The library's public names are importable from ``backend.library`` (its ``__init
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -42,6 +43,8 @@ from backend.library.images import thumbnails
 from backend.library.validation import validate_demos, validate_episode
 from sim.constants import ACTION_DIM
 
+log = logging.getLogger(__name__)
+
 
 @dataclass
 class AddResult:
@@ -49,12 +52,43 @@ class AddResult:
     n_demos: int
     seq: int  # history entry of the add
     dataset_path: str | None = None
+    n_vectors: int = 0  # micro-demos embedded on insert (0: no embedder installed, or it failed: see the log)
 
 
 class Library(CommitLog):
     """Args:
     config: where and how (``LibraryConfig``); None: defaults (data dir from ``$ICIVLA_DATA_DIR`` or ./data).
+
+    Embed on insert: whoever loads a retriever installs ``set_embedder(fn)``, ``fn(demos) -> (n, vector_dim)``
+    vectors; ``add_episode`` then writes each micro-demo's vector in the same commit as the micro-demo itself, so an
+    added item is searchable at once. The library never imports the retriever: it only calls what it was given.
     """
+
+    embedder: Callable[[list[MicroDemo]], np.ndarray] | None = None
+
+    def set_embedder(self, embedder: Callable[[list[MicroDemo]], np.ndarray] | None) -> None:
+        """Install (or with None remove) the embed-on-insert hook."""
+        if embedder is not None and not callable(embedder):
+            raise TypeError(f"embedder must be callable (demos -> vectors), got {type(embedder).__name__}")
+        self.embedder = embedder
+
+    def _embed(self, demos: list[MicroDemo]) -> np.ndarray | None:
+        """The installed embedder's vectors for ``demos``; None (logged) when none is installed or it fails, so a
+        broken retriever never loses an episode (its items are embedded later by ``icivla retriever index
+        --only-missing``)."""
+        fn = self.embedder
+        if fn is None or not demos:
+            return None
+        try:
+            vecs = np.asarray(fn(demos), np.float32)
+        except Exception:
+            log.exception("embed-on-insert failed; the episode is added without vectors")
+            return None
+        if vecs.shape != (len(demos), self.config.vector_dim) or not np.isfinite(vecs).all():
+            log.error("embed-on-insert: got vectors of shape %s (finite: %s), want (%d, %d); added without vectors",
+                      vecs.shape, bool(np.isfinite(vecs).all()), len(demos), self.config.vector_dim)
+            return None
+        return vecs
 
     # ---------------------------------------------------------------- writes
 
@@ -75,6 +109,7 @@ class Library(CommitLog):
             demos = (to_microdemos or default_to_microdemos(self.data_dir))(episode)
         validate_demos(episode, demos)
         thumbs = [thumbnails(d.images, self.config.thumb_max_side) for d in demos]
+        vectors = self._embed(demos)  # outside the lock: the encoder may take a while
         with self._write_lock():
             head = self._recover()
             if self._episodes.count_rows(f"episode_id = {sql_str(episode.episode_id)}"):
@@ -86,13 +121,14 @@ class Library(CommitLog):
                 episode_files.save_npz(episode, path)
                 dataset_path, fmt, episode_index = str(path.relative_to(self.data_dir)), episode_files.NPZ, None
             if demos:  # one add = one new version of the demos table, holding all of this episode's micro-demos
-                self._demos.add(demo_rows(demos, thumbs, seq, self.config.vector_dim, dataset_path, episode_index))
+                self._demos.add(demo_rows(demos, thumbs, seq, self.config.vector_dim, dataset_path, episode_index,
+                                          vectors))
             pause_point("after_demos")
             self._episodes.add(episode_row(episode, len(demos), seq, dataset_path, fmt, episode_index))
             pause_point("after_episode")
             self._commit(seq, "add", episode.episode_id, f"{len(demos)} micro-demos, {episode.length} frames")
         self._maybe_compact()
-        return AddResult(episode.episode_id, len(demos), seq, dataset_path)
+        return AddResult(episode.episode_id, len(demos), seq, dataset_path, 0 if vectors is None else len(demos))
 
     def relabel(self, episode_id: str, subtasks: dict[int, dict] | None = None,
                 instruction: str | None = None) -> dict:

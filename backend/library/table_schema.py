@@ -108,9 +108,10 @@ def _images(d: dict[str, bytes]) -> list[dict]:
 
 
 def demo_rows(demos: list[MicroDemo], thumbnails: list[dict[str, bytes]], added_seq: int, vector_dim: int,
-              dataset_path: str | None, episode_index: int | None) -> pa.Table:
+              dataset_path: str | None, episode_index: int | None, vectors: np.ndarray | None = None) -> pa.Table:
+    """Rows of the demos table; ``vectors`` (n, vector_dim) fills the vector column (None: null, set later)."""
     rows = []
-    for d, th in zip(demos, thumbnails, strict=True):
+    for i, (d, th) in enumerate(zip(demos, thumbnails, strict=True)):
         actions = np.asarray(d.actions, np.float32)
         rows.append({
             "demo_id": d.demo_id, "episode_id": d.episode_id, "added_seq": added_seq, "task": d.task,
@@ -120,7 +121,8 @@ def demo_rows(demos: list[MicroDemo], thumbnails: list[dict[str, bytes]], added_
             "phase": float(d.phase), "proprio": np.asarray(d.proprio, np.float32).reshape(ACTION_DIM).tolist(),
             "actions": actions.reshape(-1).tolist(), "action_text": d.action_text,
             "waypoints": np.asarray(d.waypoints, np.float32).reshape(-1).tolist(), "images": _images(d.images),
-            "thumbnails": _images(th), "vector": None, "dataset_path": dataset_path, "episode_index": episode_index,
+            "thumbnails": _images(th),
+            "vector": None if vectors is None else np.asarray(vectors[i], np.float32).tolist(), "dataset_path": dataset_path, "episode_index": episode_index,
         })
     return pa.Table.from_pylist(rows, schema=demos_schema(vector_dim))
 

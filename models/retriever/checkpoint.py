@@ -56,6 +56,17 @@ def save_checkpoint(embedder: Embedder, path: str | Path, provenance: dict | Non
     return path
 
 
+def latest_checkpoint(run_dir: str | Path) -> Path | None:
+    """The highest ``cycle_N`` checkpoint in a training run dir (None: none there)."""
+    run = Path(run_dir)
+    found = []
+    for p in run.glob("cycle_*") if run.is_dir() else []:
+        n = p.name.removeprefix("cycle_")
+        if n.isdigit() and (p / WEIGHTS).is_file() and (p / CONFIG).is_file():
+            found.append((int(n), p))
+    return max(found)[1] if found else None
+
+
 def read_provenance(path: str | Path) -> dict:
     p = Path(path) / PROVENANCE
     try:
@@ -104,4 +115,5 @@ def load_checkpoint(path: str | Path, minilm=None, expect_dim: int | None = None
     return emb
 
 
-__all__ = ["CONFIG", "FORMAT", "PROVENANCE", "WEIGHTS", "load_checkpoint", "read_provenance", "save_checkpoint"]
+__all__ = ["CONFIG", "FORMAT", "PROVENANCE", "WEIGHTS", "latest_checkpoint", "load_checkpoint", "read_provenance",
+           "save_checkpoint"]
