@@ -21,6 +21,7 @@ from backend.api import create_app
 from backend.library import LibraryProvider
 from backend.runtime import ExpertSession, SessionOwner, TeleopSession
 from backend.runtime.recording import ReplayViewer
+from backend.runtime.retrieval import RetrievalService, default_checkpoint
 
 
 class Workbench:
@@ -31,10 +32,13 @@ class Workbench:
     env_config: a ``sim.EnvConfig`` for the sessions' envs; speed: × real time (None: unpaced).
     data_dir: the library's data dir for teleop Save (None: ``$ICIVLA_DATA_DIR`` or ``./data``).
     recordings_dir: where expert runs are recorded (None: ``$ICIVLA_DATA_DIR/recordings`` or ``./data/recordings``).
+    retriever: a retriever checkpoint dir for the Retrieval panel, /api/retrieval and embed-on-insert (None: the
+        newest ``<data dir>/retriever/full/cycle_N`` if there is one, else none: the panel says how to train one).
     """
 
     def __init__(self, host: str = "127.0.0.1", api_port: int = 0, viser_port: int = 0, task: str | None = None,
-                 seed: int = 0, env_config=None, speed: float | None = 1.0, recordings_dir=None, data_dir=None):
+                 seed: int = 0, env_config=None, speed: float | None = 1.0, recordings_dir=None, data_dir=None,
+                 retriever=None):
         from sim import list_tasks
 
         self.host, self._api_port, self._viser_port = host, api_port, viser_port
@@ -43,6 +47,8 @@ class Workbench:
         self.seed = seed
         self.data_dir = data_dir
         self.library = LibraryProvider(data_dir=data_dir)  # one library for teleop Save, the API and the UI
+        self.retriever_dir = retriever
+        self.retrieval = RetrievalService(self.library)  # loaded at start (with a checkpoint, if any)
         self.session = ExpertSession(env_config, speed=speed, recordings_dir=recordings_dir)
         # Teleop drives its own env on its own thread; its recordings go next to the expert runs.
         self.teleop = TeleopSession(env_config, speed=speed, recordings_dir=self.session.recordings_dir,
@@ -68,13 +74,18 @@ class Workbench:
         from backend.library.build import ensure_stats
 
         # A fresh data dir gets the shipped statistics, so teleop Save can cut micro-demos before any data exists.
-        ensure_stats(self.data_dir if self.data_dir is not None else default_data_dir())
+        data_dir = self.data_dir if self.data_dir is not None else default_data_dir()
+        ensure_stats(data_dir)
+        checkpoint = self.retriever_dir or default_checkpoint(data_dir)
+        if checkpoint is not None:  # a failed load is reported in the Retrieval panel and /api/retrieval
+            self.retrieval.load(checkpoint)
         self.owner.start()
         loading = self.session.load(self.task, self.seed)
         self.viewer = Viewer(self.owner, self.tasks, self.task, self.seed, host=self.host, port=self._viser_port,
-                             replay=self.replay, library=self.library)
+                             replay=self.replay, library=self.library, retrieval=self.retrieval)
         self._start_api(create_app(viser_url=self.viewer.url, library=self.library, teleop=self.teleop,
-                                   recordings_dir=self.session.recordings_dir, replay=self.replay))
+                                   recordings_dir=self.session.recordings_dir, replay=self.replay,
+                                   retrieval=self.retrieval))
         loading.result(timeout=load_timeout)
         self.viewer.refresh()
         self.viewer.start()
@@ -117,16 +128,17 @@ class Workbench:
         self.stop()
 
 
-def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080) -> None:
-    """Serve the workbench until Ctrl-C (or SIGTERM)."""
+def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080, retriever=None) -> None:
+    """Serve the workbench until Ctrl-C (or SIGTERM). ``retriever``: a checkpoint dir (see ``Workbench``)."""
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
         signal.signal(signal.SIGINT, _raise_keyboard_interrupt)  # also when started with SIGINT ignored
-    wb = Workbench(host=host, api_port=api_port, viser_port=viser_port)
+    wb = Workbench(host=host, api_port=api_port, viser_port=viser_port, retriever=retriever)
     try:
         wb.start()
         print(f"API + landing page: {wb.api_url}")
         print(f"3D viewer (viser):  {wb.viser_url}")
+        print(f"Retrieval:          {wb.retrieval.status()}")
         print("Ctrl-C to stop.", flush=True)
         while True:
             time.sleep(0.5)

@@ -25,18 +25,18 @@ LIBRARY_SEEDS, VALIDATION_SEEDS = range(100, 105), range(200, 202)
 CFG = MiningConfig(top_k=32, n_negatives=7, batch_size=32, epochs_per_cycle=2, max_cycles=1, lr=3e-3, threads=1)
 
 
-def trained_run(data_dir: Path) -> Path:
+def trained_run(data_dir: Path, dim: int = DIM) -> Path:
     """``<data_dir>/retriever/full`` with cycle_0 and cycle_1 checkpoints (the default location serve looks at)."""
     torch.set_num_threads(1)
     train = toy_demos(range(0, 12), "retriever_train")
-    emb = Embedder.create(RetrieverConfig.baby(), np.zeros(14), np.ones(14))
+    emb = Embedder.create(RetrieverConfig.baby(dim=dim), np.zeros(14), np.ones(14))
     run = data_dir / "retriever" / "full"
     train_retriever(run, emb, DemoSet(train), emb.table(train), CFG, log=lambda s: None)
     return run
 
 
 def audit_library(data_dir: Path, embedder) -> Library:
-    lib = Library(LibraryConfig(data_dir=data_dir, vector_dim=DIM, keep_frames=True))
+    lib = Library(LibraryConfig(data_dir=data_dir, vector_dim=embedder.dim, keep_frames=True))
     b = toy_builder()
     for s, part in [(s, "library") for s in LIBRARY_SEEDS] + [(s, "validation") for s in VALIDATION_SEEDS]:
         ep = synthetic_episode(s, part)

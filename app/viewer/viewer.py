@@ -11,6 +11,7 @@ import viser
 from app.viewer.library_panel import LibraryPanel
 from app.viewer.panel import ControlPanel
 from app.viewer.recordings_panel import RecordingsPanel
+from app.viewer.retrieval_panel import RetrievalPanel
 from app.viewer.scene import MjSceneView
 from app.viewer.teleop_panel import TeleopPanel
 from backend.runtime import SessionOwner
@@ -30,11 +31,13 @@ class Viewer:
         ``recordings_dir``.
     library: a ``backend.library.Library`` (or a callable returning one): adds the "Library" folder, which
         reloads within ~2 s of any commit to it (a teleop Save, an API edit).
+    retrieval: a ``backend.runtime.retrieval.RetrievalService``: adds the "Retrieval" folder (top-K references of a
+        library or validation item, the embedding map), redrawn within ~2 s of any commit to the library.
     """
 
     def __init__(self, owner: SessionOwner, tasks: list[str], task: str, seed: int = 0,
                  host: str = "127.0.0.1", port: int = 0, pose_hz: float = 20.0, panel_hz: float = 5.0,
-                 replay=None, library=None):
+                 replay=None, library=None, retrieval=None):
         self.owner = owner
         self.session = session = owner.sessions["expert"]
         teleop = owner.sessions.get("teleop")
@@ -53,6 +56,8 @@ class Viewer:
         self.teleop_panel = TeleopPanel(self.server, teleop, self.panel) if teleop is not None else None
         self.recordings = RecordingsPanel(self.server, session.recordings_dir, replay) if replay is not None else None
         self.library_panel = LibraryPanel(self.server, library) if library is not None else None
+        self.retrieval_panel = (RetrievalPanel(self.server, retrieval, session.recordings_dir, replay)
+                                if retrieval is not None else None)
         self.scene: MjSceneView | None = None
         self._model_id = self._episode_id = self._frame = -1
         self._pose_period = 1.0 / pose_hz
@@ -110,3 +115,5 @@ class Viewer:
                 self.recordings.refresh()
             if self.library_panel is not None:
                 self.library_panel.refresh()
+            if self.retrieval_panel is not None:
+                self.retrieval_panel.refresh()
