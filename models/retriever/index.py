@@ -10,8 +10,9 @@ order and the score returned is cos = 1 − d²/2. Nothing is rebuilt when an it
 column as it is (exact scan; an ANN index is for sizes far beyond this library, see bench/retrieval_bench.py).
 Deleting an episode deletes its rows, vectors included (``Library.delete_episode``).
 
-A library hook for embed-on-insert is the lead's to wire (backend/library is being refactored); until then a
-caller that adds an episode calls ``embed_episode`` (or passes ``insert_hook(embedder)`` where a hook is taken).
+Embed on insert: ``library.set_embedder(embedder.embed_demos)`` (the workbench's ``RetrievalService`` does it when
+a checkpoint is loaded) makes every later ``add_episode`` write the vectors in the add's own commit; without it a
+caller embeds after the add with ``embed_episode`` (or ``insert_hook(embedder)`` where a hook is taken).
 """
 
 from __future__ import annotations
