@@ -33,9 +33,11 @@ def create_router(service: RetrievalService) -> APIRouter:
             return HTTPException(status_code=409, detail=str(e))
         return HTTPException(status_code=503, detail=str(e))
 
-    @router.get("/query", response_model=RetrievalResult)
-    def query(demo_id: str = Query(..., min_length=1, max_length=512),
-              k: int = Query(5, ge=1, le=MAX_K)) -> RetrievalResult:
+    @router.get("/query", response_model=RetrievalResult, operation_id="retrieval_query")
+    def query(demo_id: str = Query(..., min_length=1, max_length=512,
+                                   description="the query micro-demo, '<episode_id>/<subtask_index>/<start>' (any "
+                                               "partition)", examples=["SingleArmGrasp-expert-000000/0/0"]),
+              k: int = Query(5, ge=1, le=MAX_K, description="how many references")) -> RetrievalResult:
         try:
             res = service.query(demo_id, k)
         except (NotFound, NoVectors, RetrievalUnavailable) as e:
@@ -44,7 +46,7 @@ def create_router(service: RetrievalService) -> APIRouter:
                 for r in res["references"]]
         return RetrievalResult(query=QueryItem(**res["query"]), references=refs, version=res["version"])
 
-    @router.get("/map", response_model=EmbeddingMap)
+    @router.get("/map", response_model=EmbeddingMap, operation_id="retrieval_map")
     def embedding_map() -> EmbeddingMap:
         try:
             m = service.map()
