@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.library.lerobot_stats import MAX_STATS_FRAMES, feature_stats, image_stats
+from backend.library.lerobot.stats import MAX_STATS_FRAMES, feature_stats, image_stats
 
 
 @pytest.mark.parametrize("shape", [(250, 12, 16, 3), (7, 5, 3, 3), (1, 1, 1, 3)])
