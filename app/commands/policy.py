@@ -30,6 +30,10 @@ def register(groups) -> None:
     e.add_argument("--workers", type=int, default=2, help="processes")
     e.add_argument("--checkpoint", help="policy checkpoint dir (default: <data dir>/runs/policy-<variant>/checkpoint)")
     e.add_argument("--data-dir", help="library data dir (default: $ICIVLA_DATA_DIR or ./data)")
+    e.add_argument("--retriever", metavar="DIR",
+                   help="RD-Encoder checkpoint or run dir (last cycle) that retrieves the context: full / naive-icl "
+                        "use it instead of phase-nn; no-dtw / no-semantic need one trained with that ablation "
+                        "(default: the one the policy was trained with, from its provenance)")
     e.add_argument("--n-context", type=int, default=3, help="N_e, retrieved demos per chunk")
     e.add_argument("--confidence-threshold", type=float, default=0.65, help="refresh the context below this")
     e.add_argument("--execution", choices=["interpolate", "hold"], default="interpolate",
@@ -83,6 +87,7 @@ def cmd_eval(args) -> int:
     from backend.library.config import RECORDINGS_DIR
     from backend.runtime.rollout.config import RolloutConfig
     from backend.runtime.rollout.evaluate import EvalSpec, evaluate, summarize, write_results
+    from models.retriever.errors import RetrieverError
 
     try:
         data_dir = _data_dir(args)
@@ -91,10 +96,11 @@ def cmd_eval(args) -> int:
             checkpoint=args.checkpoint, data_dir=str(data_dir),
             rollout=RolloutConfig(n_context=args.n_context, confidence_threshold=args.confidence_threshold,
                                   execution=args.execution, max_steps=args.max_steps),
-            recordings_dir=None if args.no_record else str(data_dir / RECORDINGS_DIR), seed_offset=args.seed_offset)
+            recordings_dir=None if args.no_record else str(data_dir / RECORDINGS_DIR), seed_offset=args.seed_offset,
+            retriever=args.retriever)
         spec.seeds()
         results = evaluate(spec, progress=not args.json)
-    except (ValueError, FileNotFoundError, NotImplementedError, LookupError) as e:
+    except (ValueError, FileNotFoundError, NotImplementedError, LookupError, RetrieverError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     summary = summarize(results)

@@ -10,8 +10,11 @@ Variants (same backbone, data, partitions and optimisation; only context and mas
     no-dtw        full with the retriever's "without DTW" contexts       (needs the RD-Encoder)
     no-semantic   full with the retriever's "without semantic filter"    (needs the RD-Encoder)
 
-Until the RD-Encoder lands, ``full`` and ``naive-icl`` take their contexts from ``phase-nn`` (same-subtask nearest
-neighbours by phase from other episodes, ``contexts.py``); ``--context`` picks another provider.
+``--retriever DIR`` (a retriever checkpoint or run dir) gives ``full`` and ``naive-icl`` the RD-Encoder's contexts
+(``retriever``, ``retriever_contexts.py``) and is required by ``no-dtw`` / ``no-semantic``; without it ``full`` and
+``naive-icl`` fall back to ``phase-nn`` (same-subtask nearest neighbours by phase from other episodes,
+``contexts.py``). ``--context`` picks another provider. The retriever's checkpoint and SHA-256 go into the run's
+provenance and fingerprint.
 
 Optimisation: AdamW (weight decay 0.01 on matrices, none on biases, norms and embeddings of positions), linear
 warm-up, cosine decay to ``min_lr_ratio``. Batches are drawn from an RNG seeded by (seed, step), so a run killed
@@ -294,9 +297,33 @@ def load_caches(args, cfg: PolicyConfig, data_dir: Path):
         "episodes": str(args.episodes), "library": str(lib.root), "library_version": version}
 
 
+def _retriever_context(tc: TrainConfig, args) -> tuple[TrainConfig, dict | None]:
+    """With ``--retriever DIR``: full / naive-icl switch from phase-nn to the RD-Encoder, and the retriever contexts
+    are registered with that checkpoint. Returns (config, the retriever's info or None)."""
+    path = getattr(args, "retriever", None)
+    name = tc.context_name
+    if path and name == "phase-nn" and args.context is None:
+        tc = replace(tc, context="retriever")
+        name = "retriever"
+    if name is None or not name.startswith("retriever"):
+        if path:
+            raise ValueError(f"--retriever given, but the context is {name!r}, which does not use it")
+        return tc, None
+    if not path:
+        raise ValueError(f"variant {tc.variant!r} (context {name!r}) needs --retriever DIR: a retriever checkpoint "
+                         "or run dir (`icivla retriever train" + {"retriever-no-dtw": " --no-dtw",
+                                                                  "retriever-no-semantic": " --no-semantic-filter"}
+                         .get(name, "") + "`)")
+    from models.policy.retriever_contexts import register_retriever
+
+    return tc, register_retriever(name, path)
+
+
 def run_cli(args) -> int:
     import os
     import sys
+
+    from models.retriever.errors import RetrieverError
 
     cfg = PolicyConfig.named(args.config)
     tc = TrainConfig.named(args.config, args.variant)
@@ -306,10 +333,13 @@ def run_cli(args) -> int:
         tc = replace(tc, **over)
         data_dir = Path(args.data_dir or os.environ.get("ICIVLA_DATA_DIR") or "data")
         out = Path(args.out) if args.out else data_dir / "runs" / f"policy-{args.variant}"
+        tc, retriever_info = _retriever_context(tc, args)
         train_c, pool_c, val_c, stats, meta = load_caches(args, cfg, data_dir)
+        if retriever_info:
+            meta = meta | {"retriever": retriever_info}
         run = train(tc, cfg, train_c, pool_c if tc.context_name else None, val_c, stats, out, meta,
                     progress=not args.json)
-    except (ValueError, FileNotFoundError, NotImplementedError, ckpt.CheckpointError) as e:
+    except (ValueError, FileNotFoundError, NotImplementedError, ckpt.CheckpointError, RetrieverError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     res = {"out": str(out), "checkpoint": str(out / "checkpoint"), "variant": tc.variant, "steps": run.steps,

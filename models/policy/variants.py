@@ -1,4 +1,8 @@
-"""The training variants and the ``icivla policy train`` arguments, torch-free so the CLI starts without torch."""
+"""The training variants and the ``icivla policy train`` arguments, torch-free so the CLI starts without torch.
+
+``full`` and ``naive-icl`` default to the ``phase-nn`` stand-in; given ``--retriever DIR`` they take the RD-Encoder's
+contexts (``retriever``), as the reported numbers must. ``no-dtw`` / ``no-semantic`` always need ``--retriever``.
+"""
 
 from __future__ import annotations
 
@@ -20,7 +24,13 @@ def add_arguments(p) -> None:
     p.add_argument("--episodes", help="a generated dir (`icivla data generate`): policy_train / validation windows")
     p.add_argument("--data-dir", help="library data dir (default: $ICIVLA_DATA_DIR or ./data)")
     p.add_argument("--out", help="run directory (default: <data dir>/runs/policy-<variant>)")
-    p.add_argument("--context", help="context provider (default: the variant's)")
+    p.add_argument("--context", help="context provider (default: the variant's; with --retriever, full and naive-icl "
+                                     "use 'retriever')")
+    p.add_argument("--retriever", metavar="DIR",
+                   help="RD-Encoder checkpoint dir, or a retriever run dir (its last cycle), for the retriever contexts: "
+                        "full/naive-icl → a retriever trained plainly, no-dtw → with --no-dtw, no-semantic → with "
+                        "--no-semantic-filter (`icivla retriever train`, default run dirs <data dir>/retriever/"
+                        "{full,no_dtw,no_semantic_filter})")
     p.add_argument("--steps", type=int)
     p.add_argument("--batch-size", type=int)
     p.add_argument("--lr", type=float)

@@ -8,7 +8,7 @@ the UI).
     result.success, result.failure_kind, result.oracle_subtask, result.recording      # .rrd with chunks + demos
 
 Modules: ``config`` (RolloutConfig), ``observation`` (what the policy may see), ``context`` (ContextSource,
-ContextQuery, PhaseNNContext), ``tracker`` (SubtaskTracker, OracleTracker), ``execution`` (chunk labels → 50 Hz),
+ContextQuery, PhaseNNContext), ``retriever_context`` (RetrieverContext: the RD-Encoder), ``tracker`` (SubtaskTracker, OracleTracker), ``execution`` (chunk labels → 50 Hz),
 ``rollout`` (Rollout, run_rollout, RolloutResult), ``record`` (the chunk/confidence/retrieval entities of the .rrd),
 ``session`` (PolicyRolloutSession), ``pool`` (library_pool), ``evaluate`` (``icivla policy eval``), ``wilson``.
 """
@@ -18,6 +18,7 @@ from backend.runtime.rollout.context import ContextQuery, ContextSource, PhaseNN
 from backend.runtime.rollout.execution import expand_chunk
 from backend.runtime.rollout.observation import POLICY_OBSERVATION_KEYS, policy_observation
 from backend.runtime.rollout.pool import library_pool
+from backend.runtime.rollout.retriever_context import RetrieverContext
 from backend.runtime.rollout.rollout import Rollout, RolloutResult, run_rollout
 from backend.runtime.rollout.session import PolicyRolloutSession, PolicySnapshot
 from backend.runtime.rollout.tracker import OracleTracker, SubtaskState, SubtaskTracker
@@ -25,6 +26,6 @@ from backend.runtime.rollout.wilson import wilson_interval
 
 __all__ = [
     "ContextQuery", "ContextSource", "OracleTracker", "POLICY_OBSERVATION_KEYS", "PhaseNNContext", "PolicyRolloutSession",
-    "PolicySnapshot", "Retrieval", "Rollout", "RolloutConfig", "RolloutResult", "SubtaskState", "SubtaskTracker",
+    "PolicySnapshot", "Retrieval", "RetrieverContext", "Rollout", "RolloutConfig", "RolloutResult", "SubtaskState", "SubtaskTracker",
     "expand_chunk", "library_pool", "policy_observation", "run_rollout", "wilson_interval",
 ]

@@ -41,6 +41,9 @@ class EvalSpec:
     rollout: ``RolloutConfig`` (N_e, confidence threshold, execution, max_steps).
     recordings_dir: each rollout's .rrd goes here (None: not recorded).
     threads: torch threads per worker.
+    retriever: RD-Encoder checkpoint or run dir for the context (``RetrieverContext``): full / naive-icl retrieve
+        with it instead of the phase-nn stand-in; no-dtw / no-semantic need one trained with that ablation. None:
+        the retriever the policy was trained with (its provenance), if any.
     """
 
     variant: str
@@ -53,6 +56,7 @@ class EvalSpec:
     recordings_dir: str | None = None
     seed_offset: int = 0
     threads: int = 1
+    retriever: str | None = None
 
     def __post_init__(self):
         from models.policy.variants import VARIANTS
@@ -104,10 +108,32 @@ def load_policy(spec: EvalSpec):
     ctx = VARIANTS[spec.variant]["context"]
     if ctx is None or spec.rollout.n_context == 0:
         return policy, None
+    if spec.retriever is None:
+        spec.retriever = trained_retriever(ck)
+    pool = library_pool(spec.data_dir, policy.cfg)
+    if spec.retriever:
+        from backend.runtime.rollout.retriever_context import RetrieverContext
+
+        name = ctx if ctx.startswith("retriever") else "retriever"
+        return policy, RetrieverContext.from_checkpoint(pool, spec.retriever, name,
+                                                        cache_dir=Path(spec.data_dir) / "cache" / "policy")
     if ctx != "phase-nn":
-        raise NotImplementedError(f"variant {spec.variant!r} retrieves with {ctx!r}, which needs the RD-Encoder "
-                                  "retriever as a runtime ContextSource (not there yet)")
-    return policy, PhaseNNContext(library_pool(spec.data_dir, policy.cfg))
+        flag = {"retriever-no-dtw": " --no-dtw", "retriever-no-semantic": " --no-semantic-filter"}.get(ctx, "")
+        raise FileNotFoundError(f"variant {spec.variant!r} retrieves with {ctx!r}: pass --retriever DIR, a retriever "
+                                f"trained with `icivla retriever train{flag}`")
+    return policy, PhaseNNContext(pool)
+
+
+def trained_retriever(policy_checkpoint) -> str | None:
+    """The retriever checkpoint a policy was trained with (its provenance), if it is still on disk."""
+    from models.policy.checkpoint import CheckpointError, read_provenance
+
+    try:
+        info = (read_provenance(policy_checkpoint).get("data") or {}).get("retriever") or {}
+    except CheckpointError:
+        return None
+    path = info.get("checkpoint")
+    return path if path and Path(path).is_dir() else None
 
 
 # ---------------------------------------------------------------------------------------------- worker processes
@@ -210,7 +236,7 @@ def write_results(summary: dict, results: list[dict], spec: EvalSpec, path: str 
     entry["episodes"].update({t: [r for r in results if r["task"] == t] for t in summary["tasks"]})
     rates = [v["success_rate"] for v in entry["tasks"].values()]
     entry.update(average_success_rate=float(np.mean(rates)), oracle_subtask=summary["oracle_subtask"],
-                 checkpoint=str(spec.checkpoint_dir) if spec.checkpoint_dir else None,
+                 checkpoint=str(spec.checkpoint_dir) if spec.checkpoint_dir else None, retriever=spec.retriever,
                  rollout_config=spec.rollout.to_dict(), data_dir=str(spec.data_dir),
                  seeds={"partition": "evaluation", "offset": spec.seed_offset, "per_task": spec.episodes},
                  provenance=provenance or {}, date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
@@ -240,4 +266,5 @@ def render_markdown(doc: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["EvalSpec", "NN_REPLAY", "evaluate", "load_policy", "render_markdown", "summarize", "write_results"]
+__all__ = ["EvalSpec", "NN_REPLAY", "evaluate", "load_policy", "render_markdown", "summarize", "trained_retriever",
+           "write_results"]

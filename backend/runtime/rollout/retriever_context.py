@@ -1,0 +1,91 @@
+"""The RD-Encoder as a rollout's context source: the live query embedded by the retriever, the library ranked by
+cosine similarity.
+
+    source = RetrieverContext.from_checkpoint(pool, "data/retriever/full")       # embeds the pool once (or cached)
+    got = source.retrieve(ContextQuery(...), n=3)       # Retrieval: demos farthest first, ids, cosine scores
+
+Candidates are the library windows of the query's subtask, found from the instructions alone
+(``InstructionIndex``, as ``PhaseNNContext`` does); the retriever's query path reads the two instructions, the
+current camera frames and the proprio (``Embedder.embed_query``). The pool's vectors are an in-memory matrix,
+embedded from the same ``WindowCache`` the policy reads its demos from, and optionally kept on disk under a key
+of the checkpoint's weights and the pool's ids (the evaluation's worker processes then embed it once).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+
+from backend.runtime.rollout.context import ContextQuery, ContextSource, Retrieval
+from models.policy.instruction_match import InstructionIndex
+
+
+def pool_key(pool, info: dict) -> str:
+    h = hashlib.sha1()
+    h.update(str(info.get("sha256")).encode())
+    h.update(repr(sorted((pool.meta.get("image_sizes") or {}).items())).encode())
+    h.update("\n".join(pool.demo_id).encode())
+    return h.hexdigest()[:16]
+
+
+class RetrieverContext(ContextSource):
+    """Args:
+    pool: a ``WindowCache`` of the library's micro-demos at the policy's image sizes.
+    embedder: the retriever (``models.policy.retriever_contexts.load_retriever``).
+    vectors: (len(pool), dim) the pool's embeddings (None: embedded here).
+    name: the context's name in the rollout's records ("retriever", "retriever-no-dtw", ...).
+    info: what the retriever is (checkpoint, sha256, ablation), copied into every Retrieval's info.
+    """
+
+    name = "retriever"
+
+    def __init__(self, pool, embedder, vectors=None, name: str = "retriever", info: dict | None = None):
+        from models.policy.retriever_contexts import embed_windows
+
+        self.pool, self.embedder, self.name = pool, embedder, name
+        self.info = dict(info or {})
+        self.index = InstructionIndex(pool.task, pool.global_instruction, pool.subtask_instruction)
+        self.vectors = embed_windows(embedder, pool) if vectors is None else np.asarray(vectors, np.float32)
+        if self.vectors.shape != (len(pool), embedder.dim):
+            raise ValueError(f"pool vectors have shape {self.vectors.shape}, expected ({len(pool)}, {embedder.dim})")
+
+    @classmethod
+    def from_checkpoint(cls, pool, path, context: str = "retriever", cache_dir=None) -> "RetrieverContext":
+        """Load the retriever at ``path`` (a checkpoint or a run dir: its last cycle) for provider name ``context``
+        and embed ``pool`` with it; ``cache_dir``: keep / reuse the pool's vectors there."""
+        from models.policy.retriever_contexts import embed_windows, load_retriever
+
+        emb, info = load_retriever(path, context)
+        vectors = None
+        if cache_dir is not None:
+            f = Path(cache_dir) / f"retriever-vectors-{pool_key(pool, info)}.npy"
+            if f.is_file():
+                vectors = np.load(f)
+            else:
+                vectors = embed_windows(emb, pool)
+                f.parent.mkdir(parents=True, exist_ok=True)
+                tmp = f.with_name(f".{f.stem}.{os.getpid()}.npy")
+                np.save(tmp, vectors)
+                tmp.replace(f)
+        return cls(pool, emb, vectors, name=context, info=info)
+
+    def retrieve(self, query: ContextQuery, n: int) -> Retrieval:
+        if n == 0:
+            return Retrieval([], [], [])
+        c = self.index.candidates(query.instruction, query.subtask_instruction)
+        q = self.embedder.embed_query(query.instruction, query.subtask_instruction, query.images, query.proprio)
+        s = self.vectors[c] @ q
+        order = np.argsort(-s, kind="stable")[:n]
+        while len(order) < n:  # fewer windows than asked: repeat the best ones
+            order = np.concatenate([order, order[: n - len(order)]])
+        order = order[::-1]  # farthest first: the best sits right before the query
+        idx = c[order]
+        return Retrieval([self.pool.window(int(i)) for i in idx], [self.pool.demo_id[int(i)] for i in idx],
+                         s[order].astype(float).tolist(), {"retriever": self.info.get("checkpoint"),
+                                                           "candidates": int(len(c))})
+
+
+__all__ = ["RetrieverContext", "pool_key"]

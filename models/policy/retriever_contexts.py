@@ -1,0 +1,149 @@
+"""RD-Encoder contexts for training: the retriever's embeddings rank the pool for each query window.
+
+    info = register_retriever("retriever", "data/retriever/full")      # a run dir (latest cycle) or a cycle dir
+    provider = make_provider("retriever", pool, queries)               # embeds pool and queries once
+    idx = provider(qi, n=3, rng=rng)                                   # pool indices, farthest first
+
+The three provider names and the retriever each needs (``MiningConfig.variant`` in its provenance):
+
+    retriever              the full RD-Encoder (DTW positives within the semantic top-K)     → mining "full"
+    retriever-no-dtw       trained with ``no_dtw`` (positive = semantic nearest neighbour)   → "no_dtw"
+    retriever-no-semantic  trained with ``no_semantic_filter`` (DTW over the whole task)    → "no_semantic_filter"
+
+Pool and query windows are embedded with the retriever's *query path* from what a robot observes — the two
+instructions, the camera images and the proprio of the window start (``embed_windows``); the windows' actions are
+never read. Candidates are the pool windows of the query's task and subtask from other episodes (what
+``Retriever.retrieve(task=, subtask=, exclude_episode=)`` filters by), ranked by cosine similarity.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from models.policy.contexts import _Grouped, register_provider
+from models.policy.data import WindowCache
+
+EXPECTED_MINING = {"retriever": "full", "retriever-no-dtw": "no_dtw", "retriever-no-semantic": "no_semantic_filter"}
+EMBED_BATCH = 256
+STATE = "state.json"  # models.retriever.train.STATE (not imported: that module pulls in numba)
+
+
+def resolve_checkpoint(path) -> Path:
+    """A retriever checkpoint dir: ``path`` itself, or the last completed cycle of the run dir ``path``."""
+    from models.retriever.checkpoint import CONFIG
+    from models.retriever.errors import CheckpointError
+
+    path = Path(path)
+    if (path / CONFIG).is_file():
+        return path
+    if (path / STATE).is_file():
+        try:
+            done = int(json.loads((path / STATE).read_text())["completed"])
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise CheckpointError(f"{path / STATE}: unreadable retriever run state ({e})") from e
+        return path / f"cycle_{done}"
+    raise CheckpointError(f"{path} is neither a retriever checkpoint (no {CONFIG}) nor a run dir (no {STATE}): "
+                          "train one with `icivla retriever train`")
+
+
+def mining_variant(checkpoint: Path) -> str | None:
+    """The ablation a checkpoint was trained with ("full", "no_dtw", "no_semantic_filter"), or None if unrecorded."""
+    from models.retriever.checkpoint import read_provenance
+    from models.retriever.configuration_retriever import MiningConfig
+
+    m = read_provenance(checkpoint).get("mining")
+    return MiningConfig.from_dict(m).variant if isinstance(m, dict) else None
+
+
+def load_retriever(path, context: str = "retriever", minilm=None):
+    """(Embedder, info) for the provider name ``context``; a checkpoint trained with another ablation is refused."""
+    from models.retriever.checkpoint import CONFIG, load_checkpoint
+
+    if context not in EXPECTED_MINING:
+        raise ValueError(f"unknown retriever context {context!r}; known: {sorted(EXPECTED_MINING)}")
+    ck = resolve_checkpoint(path)
+    emb = load_checkpoint(ck, minilm=minilm)
+    got, want = mining_variant(ck), EXPECTED_MINING[context]
+    if got is not None and got != want:
+        flag = {"full": "", "no_dtw": " --no-dtw", "no_semantic_filter": " --no-semantic-filter"}[want]
+        raise ValueError(f"context {context!r} needs a retriever trained with mining variant {want!r} "
+                         f"(`icivla retriever train{flag}`); {ck} was trained as {got!r}")
+    sha = json.loads((ck / CONFIG).read_text()).get("sha256")
+    return emb, {"context": context, "checkpoint": str(ck), "sha256": sha, "mining_variant": got, "dim": emb.dim}
+
+
+def embed_windows(embedder, cache: WindowCache, batch_size: int = EMBED_BATCH, progress=None) -> np.ndarray:
+    """(N, dim) unit vectors of every window from its instructions, images and proprio (never its actions)."""
+    from models.retriever.features import FeatureTable
+
+    missing = [c for c in embedder.config.cameras if c not in cache.images]
+    if missing:
+        raise ValueError(f"the windows have no {missing} images, which the retriever reads (has {sorted(cache.images)})")
+    cams = embedder.config.cameras
+    out = np.zeros((len(cache), embedder.dim), np.float32)
+    for s in range(0, len(cache), batch_size):
+        idx = range(s, min(s + batch_size, len(cache)))
+        table = FeatureTable.build(
+            [(cache.global_instruction[i], cache.subtask_instruction[i]) for i in idx],
+            [{c: np.asarray(cache.images[c][i]) for c in cams} for i in idx],
+            np.asarray(cache.proprio[s: idx.stop], np.float32), embedder.config, embedder.text)
+        out[s: idx.stop] = embedder.embed_table(table, batch_size)
+        if progress:
+            progress(len(idx))
+    return out
+
+
+class RetrieverNeighbours(_Grouped):
+    """Same task + subtask, other episodes, highest RD-Encoder cosine. With ``rng``, n are drawn from the best 2n
+    (as ``PhaseNeighbours`` does, so training sees some variety of contexts).
+
+    Args:
+        pool / queries: the context windows and the query windows.
+        embedder: the retriever (``load_retriever``).
+        pool_vectors / query_vectors: precomputed embeddings (else computed here, once).
+    """
+
+    name = "retriever"
+
+    def __init__(self, pool: WindowCache, queries: WindowCache, embedder, pool_vectors=None, query_vectors=None):
+        super().__init__(pool, queries)
+        self.embedder = embedder
+        self.pool_vectors = embed_windows(embedder, pool) if pool_vectors is None else np.asarray(pool_vectors)
+        if query_vectors is not None:
+            self.query_vectors = np.asarray(query_vectors)
+        elif queries is pool:
+            self.query_vectors = self.pool_vectors
+        else:
+            self.query_vectors = embed_windows(embedder, queries)
+        if self.pool_vectors.shape != (len(pool), embedder.dim) or len(self.query_vectors) != len(queries):
+            raise ValueError("precomputed vectors do not match the pool / queries")
+
+    def scores(self, qi: int, candidates: np.ndarray) -> np.ndarray:
+        return self.pool_vectors[candidates] @ self.query_vectors[qi]
+
+    def __call__(self, qi: int, n: int, rng: np.random.Generator | None = None) -> list[int]:
+        if n == 0:
+            return []
+        c = self.candidates(qi)
+        chosen: list[int] = []
+        if len(c):
+            order = c[np.argsort(-self.scores(qi, c), kind="stable")]
+            if rng is not None and len(order) > n:
+                top = order[: 2 * n]
+                order = top[np.sort(rng.choice(len(top), size=n, replace=False))]
+            chosen = order[:n][::-1].tolist()  # farthest first: the best sits right before the query
+        return self.fill(chosen, n, self.by_task.get(self.queries.task[qi], np.zeros(0, np.int64)), rng)
+
+
+def register_retriever(context: str, path, minilm=None) -> dict:
+    """Load the retriever at ``path`` once and register provider ``context`` to rank with it. Returns its info."""
+    emb, info = load_retriever(path, context, minilm=minilm)
+    register_provider(context, lambda pool, queries: RetrieverNeighbours(pool, queries, emb))
+    return info
+
+
+__all__ = ["EXPECTED_MINING", "RetrieverNeighbours", "embed_windows", "load_retriever", "mining_variant",
+           "register_retriever", "resolve_checkpoint"]
