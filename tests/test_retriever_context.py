@@ -1,0 +1,189 @@
+"""The RD-Encoder as the policy's context: training-time providers (other episodes, same subtask, ranked by the
+retriever from observable inputs only) and ``RetrieverContext`` in the closed loop (recorded ids and scores, the
+confidence trigger re-retrieves), with a tiny retriever trained here by one mining cycle."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from backend.runtime.recording import read_texts
+from backend.runtime.rollout import OracleTracker, RetrieverContext, Rollout, RolloutConfig, run_rollout
+from backend.runtime.rollout import record
+from library_fixtures import builder, cache_dir as _cache_dir, fitted_stats, write_builder_files
+from models.policy.configuration_policy import PolicyConfig
+from models.policy.contexts import make_provider
+from models.policy.data import WindowCache
+from models.policy.policy import TextActionPolicy
+from models.policy.retriever_contexts import embed_windows, load_retriever, register_retriever, resolve_checkpoint
+from models.retriever.checkpoint import save_checkpoint
+from models.retriever.configuration_retriever import MiningConfig, RetrieverConfig
+from models.retriever.data import DemoSet
+from models.retriever.embedder import Embedder
+from models.retriever.train import train_retriever
+from policy_fixtures import episodes
+from retriever_fixtures import toy_demos
+from rollout_fixtures import Spy, SpyContext, first_subtask_tracker
+from sim import EnvConfig, make_env
+
+torch.set_num_threads(1)
+TASK, EVAL_SEED = "SingleArmGrasp", 400_000
+MINING = MiningConfig(top_k=32, n_negatives=7, batch_size=32, epochs_per_cycle=3, max_cycles=1, lr=3e-3, threads=1,
+                      epsilon=0.0)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """A baby RD-Encoder trained by one mining cycle on toy episodes; run dir with cycle_0 and cycle_1."""
+    train = toy_demos(range(0, 8), "retriever_train")
+    emb = Embedder.create(RetrieverConfig.baby(), np.zeros(14), np.ones(14))
+    run = tmp_path_factory.mktemp("retriever") / "full"
+    state = train_retriever(run, emb, DemoSet(train), emb.table(train), MINING, provenance={"mining": MINING.to_dict()},
+                            log=lambda s: None)
+    assert state["completed"] == 1 and state["cycles"][0]["loss_last_epoch"] < state["cycles"][0]["loss_first_epoch"]
+    return run
+
+
+@pytest.fixture(scope="module")
+def toy_windows():
+    cfg = PolicyConfig.baby()
+    return (WindowCache.from_demos(toy_demos(range(100, 106), "library"), cfg),
+            WindowCache.from_demos(toy_demos(range(200, 203), "validation"), cfg))
+
+
+def _nan_actions(cache: WindowCache) -> WindowCache:
+    return dataclasses.replace(cache, actions=np.full_like(np.asarray(cache.actions), np.nan))
+
+
+def test_providers_return_other_episode_same_subtask_windows_ranked_from_observations_only(run_dir, toy_windows):
+    pool, queries = toy_windows
+    info = register_retriever("retriever", run_dir)
+    assert info["checkpoint"] == str(run_dir / "cycle_1") and info["mining_variant"] == "full"
+    assert resolve_checkpoint(run_dir / "cycle_0") == run_dir / "cycle_0"
+    for q in (queries, pool):  # validation queries, and the pool itself (other episodes must then be enforced)
+        prov = make_provider("retriever", pool, q)
+        blind = make_provider("retriever", _nan_actions(pool), _nan_actions(q))  # actions never read
+        gains = []
+        for qi in range(len(q)):
+            idx = prov(qi, 3)
+            assert idx == blind(qi, 3) and len(idx) == 3
+            for i in idx:
+                assert pool.episode_id[i] != q.episode_id[qi]
+                assert (pool.task[i], pool.subtask_name[i]) == (q.task[qi], q.subtask_name[qi])
+            s = prov.scores(qi, np.asarray(idx))
+            assert (np.diff(s) >= -1e-6).all()  # farthest first: the best sits last, right before the query
+            cand = prov.candidates(qi)
+            assert s[-1] == pytest.approx(prov.scores(qi, cand).max(), abs=1e-6)
+            gains.append(np.abs(pool.phase[cand] - q.phase[qi]).mean() - abs(pool.phase[idx[-1]] - q.phase[qi]))
+        assert np.mean(gains) > 0.1, np.mean(gains)  # the retriever's best is far closer in phase than a random pick
+        rng_pick = prov(0, 2, rng=np.random.default_rng(0))
+        assert len(rng_pick) == 2 and set(rng_pick) <= set(prov.candidates(0))
+    assert make_provider("retriever", pool, queries)(0, 0) == []
+
+
+def test_ablation_contexts_need_the_retriever_trained_with_that_flag(run_dir, toy_windows, tmp_path):
+    with pytest.raises(ValueError, match="no_dtw"):
+        register_retriever("retriever-no-dtw", run_dir)
+    emb, _ = load_retriever(run_dir)
+    ablated = MiningConfig(no_dtw=True)
+    save_checkpoint(emb, tmp_path / "no_dtw", {"mining": ablated.to_dict()})
+    info = register_retriever("retriever-no-dtw", tmp_path / "no_dtw")
+    assert info["mining_variant"] == "no_dtw"
+    pool, queries = toy_windows
+    assert len(make_provider("retriever-no-dtw", pool, queries)(1, 3)) == 3
+    with pytest.raises(Exception, match="neither a retriever checkpoint"):
+        load_retriever(tmp_path)
+
+
+# ------------------------------------------------------------------------------------------------ closed loop
+@pytest.fixture(scope="module")
+def eps(pytestconfig, tmp_path_factory):
+    return episodes(_cache_dir(pytestconfig, tmp_path_factory))
+
+
+@pytest.fixture(scope="module")
+def baby(eps):
+    cfg = PolicyConfig.baby()
+    stats, _ = fitted_stats(eps)
+    b = builder(eps)
+    pool = WindowCache.from_demos([d for e in eps for d in b.from_episode(e)], cfg, {"norm_stats": stats.to_json()})
+    return TextActionPolicy.create(cfg, stats, pool.instructions(), seed=0), pool
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = make_env(TASK, EnvConfig())
+    yield e
+    e.close()
+
+
+def test_rollout_with_the_retriever_records_its_ids_and_scores(run_dir, baby, env, tmp_path):
+    policy, pool = baby
+    ctx = SpyContext(RetrieverContext.from_checkpoint(pool, run_dir, cache_dir=tmp_path / "cache"))
+    k_steps = policy.cfg.text.chunk_len * policy.cfg.text.chunk_rate
+    res = run_rollout(env, EVAL_SEED, Rollout(policy, ctx, OracleTracker(), RolloutConfig(max_steps=3 * k_steps)),
+                      recordings_dir=tmp_path)
+    assert res.chunks == 3 and res.retrievals >= 1
+    emb = ctx.source.embedder
+    for r, query in zip(res.retrieval_log, ctx.queries):
+        assert len(r["ids"]) == 3 and set(r["ids"]) <= set(pool.demo_id)
+        rows = [pool.demo_id.index(i) for i in r["ids"]]
+        # the query's subtask, from the instructions (a cube colour the library lacks is matched by the other words)
+        assert set(rows) <= set(ctx.source.index.candidates(query.instruction, query.subtask_instruction).tolist())
+        assert len({pool.subtask_name[i] for i in rows}) == 1
+        q = emb.embed_query(query.instruction, query.subtask_instruction, query.images, query.proprio)
+        np.testing.assert_allclose(r["scores"], ctx.source.vectors[rows] @ q, atol=1e-5)
+        assert r["scores"] == sorted(r["scores"])  # farthest first
+    texts = read_texts(res.recording, record.RETRIEVAL_LOG)
+    assert len(texts) == res.retrievals
+    assert all(i in texts[0] for i in res.retrieval_log[0]["ids"]) and f"({res.retrieval_log[0]['scores'][0]:.3f})" \
+        in texts[0]
+    # the pool's vectors were cached, and a second source reads them back instead of embedding again
+    (cached,) = (tmp_path / "cache").glob("retriever-vectors-*.npy")
+    again = RetrieverContext.from_checkpoint(pool, run_dir, cache_dir=tmp_path / "cache")
+    np.testing.assert_array_equal(again.vectors, np.load(cached))
+    np.testing.assert_allclose(again.vectors, embed_windows(emb, pool), atol=1e-6)
+
+
+def test_low_confidence_re_retrieves_with_the_retriever(run_dir, baby, env):
+    policy, pool = baby
+    ctx = SpyContext(RetrieverContext.from_checkpoint(pool, run_dir))
+    spy = Spy(policy, confidences=[0.3, 0.9, 0.3, 0.9, 0.9])
+    res = run_rollout(env, EVAL_SEED, Rollout(spy, ctx, first_subtask_tracker(), RolloutConfig(max_steps=40)))
+    assert [r["reason"] for r in res.retrieval_log] == ["start", "confidence"]
+    assert [c["refreshed"] for c in res.chunk_log] == [False, False, True, False]
+    assert ctx.queries[1].step == 20 and res.refreshes == 1
+    assert res.retrieval_log[1]["scores"] != res.retrieval_log[0]["scores"]  # ranked for the new observation
+
+
+# ------------------------------------------------------------------------------------------------ CLI
+def test_policy_eval_uses_the_retriever_given_on_the_cli(run_dir, eps, tmp_path, capsys):
+    from app.cli import main
+    from backend.library import Library, LibraryConfig
+    from backend.runtime.rollout.pool import library_pool
+
+    data = tmp_path / "data"
+    write_builder_files(data, eps)
+    lib = Library(LibraryConfig(data_dir=data))
+    for e in eps:
+        lib.add_episode(e)
+    pool = library_pool(data, PolicyConfig.baby())
+    stats, _ = fitted_stats(eps)
+    ck = tmp_path / "ck"
+    TextActionPolicy.create(PolicyConfig.baby(), stats, pool.instructions()).save(ck)
+    out = tmp_path / "e.json"
+    base = ["policy", "eval", "--checkpoint", str(ck), "--task", TASK, "--episodes", "1", "--workers", "1",
+            "--max-steps", "20", "--no-record", "--data-dir", str(data), "--out", str(out)]
+    assert main([*base, "--variant", "no-dtw"]) == 2
+    assert "--retriever" in capsys.readouterr().err
+    assert main([*base, "--variant", "no-dtw", "--retriever", str(run_dir)]) == 2  # trained without the ablation
+    assert "no_dtw" in capsys.readouterr().err and not out.exists()
+    assert main([*base, "--variant", "full", "--retriever", str(run_dir)]) == 0
+    full = json.loads(out.read_text())["variants"]["full"]
+    assert full["retriever"] == str(run_dir)
+    ep = full["episodes"][TASK][0]
+    assert ep["retrievals"] >= 1 and ep["chunks"] == 2
