@@ -26,7 +26,7 @@ from models.retriever.data import DemoSet
 from models.retriever.embedder import Embedder
 from models.retriever.train import train_retriever
 from policy_fixtures import episodes
-from retriever_fixtures import toy_demos
+from retriever_fixtures import toy_builder, toy_demos
 from rollout_fixtures import Spy, SpyContext, first_subtask_tracker
 from sim import EnvConfig, make_env
 
@@ -50,9 +50,10 @@ def run_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def toy_windows():
-    cfg = PolicyConfig.baby()
-    return (WindowCache.from_demos(toy_demos(range(100, 106), "library"), cfg),
-            WindowCache.from_demos(toy_demos(range(200, 203), "validation"), cfg))
+    cfg, b = PolicyConfig.baby(), toy_builder()
+    meta = {"norm_stats": b.codec.stats.to_json()}
+    return (WindowCache.from_demos(toy_demos(range(100, 106), "library", b), cfg, meta),
+            WindowCache.from_demos(toy_demos(range(200, 203), "validation", b), cfg, meta))
 
 
 def _nan_actions(cache: WindowCache) -> WindowCache:
@@ -187,3 +188,24 @@ def test_policy_eval_uses_the_retriever_given_on_the_cli(run_dir, eps, tmp_path,
     assert full["retriever"] == str(run_dir)
     ep = full["episodes"][TASK][0]
     assert ep["retrievals"] >= 1 and ep["chunks"] == 2
+
+
+def test_policy_train_cli_takes_its_contexts_from_the_retriever(run_dir, toy_windows, tmp_path, capsys):
+    from models.policy import checkpoint as ckpt
+    from models.policy.train import main
+    from models.retriever.checkpoint import read_provenance
+
+    pool, queries = toy_windows
+    pool.save(tmp_path / "pool")
+    queries.save(tmp_path / "train")
+    base = ["--config", "baby", "--train-cache", str(tmp_path / "train"), "--pool-cache", str(tmp_path / "pool"),
+            "--steps", "3", "--json"]
+    assert main([*base, "--variant", "no-semantic", "--out", str(tmp_path / "ns")]) == 2
+    assert "needs --retriever" in capsys.readouterr().err
+    assert main([*base, "--variant", "full", "--retriever", str(run_dir), "--out", str(tmp_path / "full")]) == 0
+    prov = ckpt.read_provenance(tmp_path / "full" / "checkpoint")
+    info = prov["data"]["retriever"]
+    assert info["context"] == "retriever" and info["checkpoint"] == str(run_dir / "cycle_1")
+    assert info["sha256"] == json.loads((run_dir / "cycle_1" / "config.json").read_text())["sha256"]
+    assert prov["metrics"]["train_config"]["context"] == "retriever"
+    assert read_provenance(run_dir / "cycle_1")["mining"]["no_dtw"] is False
