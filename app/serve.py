@@ -5,19 +5,22 @@ ExpertSession and one TeleopSession (one of them live at a time) + one library, 
     print(wb.api_url, wb.viser_url)
     wb.stop()
 
-``run()`` is what ``icivla serve`` calls: start, print both URLs, block until Ctrl-C, stop.
+``run()`` is what ``icivla serve`` calls: start, print both URLs, block until Ctrl-C, stop. Both servers share one
+``TrustPolicy`` (``backend/api/trust.py``): loopback Host names and same-origin by default; bound beyond loopback,
+a token (given, ``$ICIVLA_TOKEN``, or generated and printed) on every mutating API request and the viser websocket.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import signal
-import socket
 import threading
 import time
 
-import uvicorn
-
+from app.api_server import ApiServer
 from backend.api import create_app
+from backend.api.trust import DEFAULT_MAX_BODY_BYTES, TOKEN_ENV, TOKEN_QUERY, TrustPolicy, is_loopback
 from backend.library import LibraryProvider
 from backend.runtime import ExpertSession, SessionOwner, TeleopSession
 from backend.runtime.recording import ReplayViewer
@@ -31,13 +34,23 @@ class Workbench:
     env_config: a ``sim.EnvConfig`` for the sessions' envs; speed: × real time (None: unpaced).
     data_dir: the library's data dir for teleop Save (None: ``$ICIVLA_DATA_DIR`` or ``./data``).
     recordings_dir: where expert runs are recorded (None: ``$ICIVLA_DATA_DIR/recordings`` or ``./data/recordings``).
+    token: the token of exposed mode (a non-loopback ``host``); None: ``$ICIVLA_TOKEN``, else a new one. Ignored on
+        loopback unless given (then required there too).
+    allow_hosts / allow_origins: Host names and Origins accepted besides loopback and same-origin.
+    max_body_bytes: the request body limit of the API (413 above it).
     """
 
     def __init__(self, host: str = "127.0.0.1", api_port: int = 0, viser_port: int = 0, task: str | None = None,
-                 seed: int = 0, env_config=None, speed: float | None = 1.0, recordings_dir=None, data_dir=None):
+                 seed: int = 0, env_config=None, speed: float | None = 1.0, recordings_dir=None, data_dir=None,
+                 token: str | None = None, allow_hosts=(), allow_origins=(),
+                 max_body_bytes: int = DEFAULT_MAX_BODY_BYTES):
         from sim import list_tasks
 
         self.host, self._api_port, self._viser_port = host, api_port, viser_port
+        if token is None and not is_loopback(host):
+            token = os.environ.get(TOKEN_ENV) or None
+        self.trust = TrustPolicy.for_bind(host, None, token=token,
+                                          hosts=allow_hosts, origins=allow_origins, max_body_bytes=max_body_bytes)
         self.tasks = list_tasks()
         self.task = task or self.tasks[0]
         self.seed = seed
@@ -50,13 +63,16 @@ class Workbench:
         self.owner = SessionOwner(expert=self.session, teleop=self.teleop)  # one of them drives the robot
         self.replay = ReplayViewer()  # the rerun web viewer for recordings, on 127.0.0.1 (always loopback)
         self.viewer = None
-        self._uvicorn: uvicorn.Server | None = None
-        self._api_thread: threading.Thread | None = None
-        self._sock: socket.socket | None = None
+        self.api: ApiServer | None = None
+
+    @property
+    def token(self) -> str | None:
+        """The token exposed mode requires (None on loopback)."""
+        return self.trust.token
 
     @property
     def api_url(self) -> str:
-        return f"http://{self.host}:{self._sock.getsockname()[1]}/"
+        return self.api.url
 
     @property
     def viser_url(self) -> str:
@@ -72,38 +88,21 @@ class Workbench:
         self.owner.start()
         loading = self.session.load(self.task, self.seed)
         self.viewer = Viewer(self.owner, self.tasks, self.task, self.seed, host=self.host, port=self._viser_port,
-                             replay=self.replay, library=self.library)
-        self._start_api(create_app(viser_url=self.viewer.url, library=self.library, teleop=self.teleop,
-                                   recordings_dir=self.session.recordings_dir, replay=self.replay))
+                             replay=self.replay, library=self.library, trust=self.trust)
+        self.api = ApiServer(lambda port: create_app(
+            viser_url=self.viewer.url, library=self.library, teleop=self.teleop,
+            recordings_dir=self.session.recordings_dir, replay=self.replay,
+            trust=dataclasses.replace(self.trust, port=port)), self.host, self._api_port).start()
         loading.result(timeout=load_timeout)
         self.viewer.refresh()
         self.viewer.start()
         return self
 
-    def _start_api(self, app) -> None:
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._sock.bind((self.host, self._api_port))
-        config = uvicorn.Config(app, log_level="warning", lifespan="off")
-        self._uvicorn = uvicorn.Server(config)
-        self._api_thread = threading.Thread(
-            target=self._uvicorn.run, kwargs={"sockets": [self._sock]}, name="uvicorn", daemon=True
-        )
-        self._api_thread.start()
-        deadline = time.monotonic() + 10.0
-        while not self._uvicorn.started and self._api_thread.is_alive() and time.monotonic() < deadline:
-            time.sleep(0.02)
-        if not self._uvicorn.started:
-            raise RuntimeError(f"the API server did not start on {self.host}:{self._api_port}")
-
     def stop(self) -> None:
         """Stop the API server, the viewer, the rerun replay and the sessions (each only if started)."""
-        if self._uvicorn is not None:
-            self._uvicorn.should_exit = True
-            self._api_thread.join(10.0)
-            self._uvicorn = None
-        if self._sock is not None:
-            self._sock.close()
+        if self.api is not None:
+            self.api.stop()
+            self.api = None
         if self.viewer is not None:
             self.viewer.stop()
             self.viewer = None
@@ -117,16 +116,21 @@ class Workbench:
         self.stop()
 
 
-def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080) -> None:
-    """Serve the workbench until Ctrl-C (or SIGTERM)."""
+def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080, **trust) -> None:
+    """Serve the workbench until Ctrl-C (or SIGTERM); ``trust``: ``Workbench``'s token / allow_hosts /
+    allow_origins / max_body_bytes."""
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
         signal.signal(signal.SIGINT, _raise_keyboard_interrupt)  # also when started with SIGINT ignored
-    wb = Workbench(host=host, api_port=api_port, viser_port=viser_port)
+    wb = Workbench(host=host, api_port=api_port, viser_port=viser_port, **trust)
     try:
         wb.start()
         print(f"API + landing page: {wb.api_url}")
-        print(f"3D viewer (viser):  {wb.viser_url}")
+        if wb.token:
+            print(f"3D viewer (viser):  {wb.viser_url}?{TOKEN_QUERY}={wb.token}")
+            print(f"Exposed beyond loopback: mutating API requests need the header X-ICIVLA-Token: {wb.token}")
+        else:
+            print(f"3D viewer (viser):  {wb.viser_url}")
         print("Ctrl-C to stop.", flush=True)
         while True:
             time.sleep(0.5)

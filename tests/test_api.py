@@ -13,7 +13,7 @@ VISER_URL = "http://127.0.0.1:8080/"
 
 @pytest.fixture(scope="module")
 def client():
-    with TestClient(create_app(viser_url=VISER_URL)) as c:
+    with TestClient(create_app(viser_url=VISER_URL), base_url="http://127.0.0.1") as c:
         yield c
 
 

@@ -16,6 +16,7 @@ from backend.api.schemas.library import EpisodeIn
 from library_fixtures import builder, cache_dir, cached_episode, variant, write_builder_files
 
 BASE = "/api/library"
+LOCAL = "http://127.0.0.1"  # the API answers only to loopback Host names
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +33,7 @@ def payload(episode) -> dict:
 def client(tmp_path_factory, episode):
     data_dir = tmp_path_factory.mktemp("data")
     write_builder_files(data_dir, [episode])  # the server's default micro-demo builder reads these
-    with TestClient(create_app(library=Library(LibraryConfig(data_dir=data_dir)))) as c:
+    with TestClient(create_app(library=Library(LibraryConfig(data_dir=data_dir))), base_url=LOCAL) as c:
         yield c
 
 
@@ -236,7 +237,7 @@ def test_delete_episode(client, added, payload):
 
 def test_without_training_stats_adding_is_503_and_nothing_is_created_early(tmp_path, payload):
     data_dir = tmp_path / "fresh"
-    with TestClient(create_app(data_dir=data_dir)) as c:
+    with TestClient(create_app(data_dir=data_dir), base_url=LOCAL) as c:
         assert not data_dir.exists()  # the library opens on first use
         assert c.get(f"{BASE}/stats").json()["n_demos"] == 0
         assert (data_dir / "library").is_dir()

@@ -66,7 +66,8 @@ def test_an_installed_workbench_serves_its_page_and_finds_its_statistics(wheel, 
         venv = Path({str(venv)!r}).resolve()
         for p in (Path(backend.__file__), assets_dir(), DEFAULTS_DIR):
             assert venv in p.resolve().parents, f"{{p}} is not the installed copy"
-        client = TestClient(create_app(viser_url="http://127.0.0.1:1/", data_dir="data"))
+        client = TestClient(create_app(viser_url="http://127.0.0.1:1/", data_dir="data"),
+                            base_url="http://127.0.0.1")
         page = client.get("/")
         assert page.status_code == 200 and 'href="http://127.0.0.1:1/"' in page.text, page.text[:300]
         assert client.get("/static/style.css").status_code == 200

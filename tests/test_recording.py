@@ -152,7 +152,8 @@ def test_api_lists_recordings(tmp_path):
     first = record_fake(tmp_path, 2)
     os.utime(first, (1000, 1000))
     second = record_fake(tmp_path, 3)
-    with ReplayViewer() as replay, TestClient(create_app(recordings_dir=tmp_path, replay=replay)) as client:
+    with ReplayViewer() as replay, TestClient(create_app(recordings_dir=tmp_path, replay=replay),
+                                               base_url="http://127.0.0.1") as client:
         r = client.get("/api/recordings")
         assert r.status_code == 200
         body = r.json()

@@ -115,7 +115,7 @@ def test_missing_file_is_refused(replay, tmp_path):
 
 
 def test_api_starts_and_stops_the_replay(replay, rrd):
-    with TestClient(create_app(recordings_dir=rrd.parent, replay=replay)) as client:
+    with TestClient(create_app(recordings_dir=rrd.parent, replay=replay), base_url="http://127.0.0.1") as client:
         r = client.post(f"/api/recordings/{rrd.name}/replay")
         assert r.status_code == 200
         body = r.json()

@@ -281,7 +281,7 @@ def test_api_drives_the_session(session, library_dir):
     from backend.api import create_app
 
     app = create_app(data_dir=library_dir, recordings_dir=library_dir / "recordings", teleop=session)
-    with TestClient(app) as client:
+    with TestClient(app, base_url="http://127.0.0.1") as client:
         st = client.get("/api/teleop").json()
         assert st["engaged"] and not st["recording"] and set(st["arms"]) == {"left", "right"}
         assert client.post("/api/teleop/target", json={"arm": "left", "position": [0, 0]}).status_code == 422

@@ -1,18 +1,28 @@
-"""`icivla serve`: the workbench (FastAPI + viser) on 127.0.0.1."""
+"""`icivla serve`: the workbench (FastAPI + viser) on 127.0.0.1 (or, with a token, on another --host)."""
 
 from __future__ import annotations
 
 
 def register(groups) -> None:
     p = groups.add_parser("serve", help="start the workbench (FastAPI + viser UI) on 127.0.0.1")
-    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="interface to bind; anything but loopback requires a token (see --token)")
     p.add_argument("--port", type=int, default=8000, help="FastAPI port")
     p.add_argument("--viser-port", type=int, default=8080, help="viser UI port")
+    p.add_argument("--token", default=None,
+                   help="the token of a non-loopback --host (default: $ICIVLA_TOKEN, else one generated and printed)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="a Host name to accept besides 127.0.0.1/localhost/[::1] (repeatable)")
+    p.add_argument("--allow-origin", action="append", default=[], metavar="URL",
+                   help="a browser Origin (scheme://host:port) to accept besides same-origin (repeatable)")
+    p.add_argument("--max-body-mb", type=float, default=64.0, help="request body limit of the API [MiB] (413 above)")
     p.set_defaults(func=cmd_serve)
 
 
 def cmd_serve(args) -> int:
     from app.serve import run
 
-    run(host=args.host, api_port=args.port, viser_port=args.viser_port)
+    run(host=args.host, api_port=args.port, viser_port=args.viser_port, token=args.token,
+        allow_hosts=tuple(args.allow_host), allow_origins=tuple(args.allow_origin),
+        max_body_bytes=int(args.max_body_mb * 1024 * 1024))
     return 0

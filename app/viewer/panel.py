@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import viser
 
+from backend.library.partitions import SEED_MAX
 from backend.runtime import ExpertSession, Snapshot
 
 CAMERA_LABELS = {"overhead": "Overhead camera", "wrist_left": "Left wrist camera", "wrist_right": "Right wrist camera"}
@@ -64,7 +65,7 @@ class ControlPanel:
         gui = server.gui
         with gui.add_folder("Expert"):
             self.task = gui.add_dropdown("Task", tasks, initial_value=task)
-            self.seed = gui.add_number("Seed", int(seed), min=0, step=1)
+            self.seed = gui.add_number("Seed", int(seed), min=0, max=SEED_MAX, step=1)
             self.run_button = gui.add_button("Run expert", color="green", icon=viser.Icon.PLAYER_PLAY)
             self.stop_button = gui.add_button("Stop", color="red", icon=viser.Icon.PLAYER_STOP)
         self.status = gui.add_markdown(status_markdown(Snapshot()))
@@ -83,7 +84,7 @@ class ControlPanel:
 
     def selection(self) -> tuple[str, int]:
         """The task and seed chosen in the panel (what Run expert, and Start teleop, load)."""
-        return self.task.value, max(0, int(self.seed.value))
+        return self.task.value, min(max(0, int(self.seed.value)), SEED_MAX)
 
     def refresh(self, s: Snapshot) -> None:
         text = status_markdown(s)

@@ -13,6 +13,8 @@ from app.viewer.panel import ControlPanel
 from app.viewer.recordings_panel import RecordingsPanel
 from app.viewer.scene import MjSceneView
 from app.viewer.teleop_panel import TeleopPanel
+from app.viewer.ws_guard import guarded_viser
+from backend.api.trust import TrustPolicy
 from backend.runtime import SessionOwner
 
 log = logging.getLogger(__name__)
@@ -30,15 +32,18 @@ class Viewer:
         ``recordings_dir``.
     library: a ``backend.library.Library`` (or a callable returning one): adds the "Library" folder, which
         reloads within ~2 s of any commit to it (a teleop Save, an API edit).
+    trust: who may open the page and its websocket (``app/viewer/ws_guard.py``; None: ``TrustPolicy()``, loopback
+        Host names and same-origin websockets only).
     """
 
     def __init__(self, owner: SessionOwner, tasks: list[str], task: str, seed: int = 0,
                  host: str = "127.0.0.1", port: int = 0, pose_hz: float = 20.0, panel_hz: float = 5.0,
-                 replay=None, library=None):
+                 replay=None, library=None, trust: TrustPolicy | None = None):
         self.owner = owner
         self.session = session = owner.sessions["expert"]
         teleop = owner.sessions.get("teleop")
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        with guarded_viser(trust or TrustPolicy()):
+            self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
         # The default HDRI environment map stalls software-WebGL browsers; light the scene with plain lights.
         self.server.scene.configure_environment_map(hdri=None)

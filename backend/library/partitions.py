@@ -24,6 +24,11 @@ SEED_RANGES: dict[str, range] = {p: range(i * SEED_BLOCK, (i + 1) * SEED_BLOCK) 
 
 TRAINING_PARTITIONS = (POLICY_TRAIN, RETRIEVER_TRAIN, LIBRARY)  # whatever a model learns from or retrieves
 
+# Any seed an episode (or a teleop session) may use: 0..2**31 - 1. The simulator takes any non-negative integer
+# (``np.random.default_rng``) and ``sim.gym_env`` draws from this range; every partition's range lies inside it, it
+# fits the library's int64 columns and a JavaScript number exactly. The API and the library reject anything else.
+SEED_MAX = 2**31 - 1
+
 
 class SeedOutOfRangeError(ValueError):
     pass
@@ -79,7 +84,7 @@ def check_disjoint(seeds_by_partition: dict[str, list[int] | set[int]]) -> None:
 
 
 __all__ = [
-    "EVALUATION", "LIBRARY", "PARTITIONS", "POLICY_TRAIN", "RETRIEVER_TRAIN", "SEED_BLOCK", "SEED_RANGES",
+    "EVALUATION", "LIBRARY", "PARTITIONS", "POLICY_TRAIN", "RETRIEVER_TRAIN", "SEED_BLOCK", "SEED_MAX", "SEED_RANGES",
     "SeedOutOfRangeError", "TRAINING_PARTITIONS", "VALIDATION", "check_disjoint", "is_noisy", "partition_of",
     "partition_seeds", "seed_range",
 ]

@@ -81,14 +81,19 @@ class Library(CommitLog):
                 raise DuplicateEpisode(f"episode {episode.episode_id!r} is already in the library")
             seq = head["seq"] + 1
             fmt = episode_files.LEROBOT if dataset_path is not None else None
+            frames = None
             if dataset_path is None and self.config.keep_frames:
-                path = self.frames_dir / episode_files.frames_name(episode.episode_id)
-                episode_files.save_npz(episode, path)
-                dataset_path, fmt, episode_index = str(path.relative_to(self.data_dir)), episode_files.NPZ, None
+                frames = self.frames_dir / episode_files.frames_name(episode.episode_id)
+                dataset_path, fmt, episode_index = str(frames.relative_to(self.data_dir)), episode_files.NPZ, None
+            # Both tables' rows are built (and type-checked by pyarrow) before the first byte is written.
+            demo_table = demo_rows(demos, thumbs, seq, self.config.vector_dim, dataset_path, episode_index)
+            episode_table = episode_row(episode, len(demos), seq, dataset_path, fmt, episode_index)
+            if frames is not None:
+                episode_files.save_npz(episode, frames)
             if demos:  # one add = one new version of the demos table, holding all of this episode's micro-demos
-                self._demos.add(demo_rows(demos, thumbs, seq, self.config.vector_dim, dataset_path, episode_index))
+                self._demos.add(demo_table)
             pause_point("after_demos")
-            self._episodes.add(episode_row(episode, len(demos), seq, dataset_path, fmt, episode_index))
+            self._episodes.add(episode_table)
             pause_point("after_episode")
             self._commit(seq, "add", episode.episode_id, f"{len(demos)} micro-demos, {episode.length} frames")
         self._maybe_compact()

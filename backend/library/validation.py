@@ -9,6 +9,7 @@ from typing import Iterable
 import numpy as np
 
 from backend.library.errors import InvalidEpisode
+from backend.library.partitions import SEED_MAX
 from backend.library.schema import EpisodeData, MicroDemo
 from sim.constants import ACTION_DIM, ARMS, PROPRIO_DIM
 
@@ -30,10 +31,16 @@ def span_error(spans: Iterable, t: int) -> str | None:
 
 
 def validate_episode(ep: EpisodeData) -> None:
-    """Checks beyond ``EpisodeData.__post_init__``: id, array shapes, subtask spans inside [0, T) and ordered."""
+    """Checks beyond ``EpisodeData.__post_init__``: id, seed and fps in range (the int64 columns written last must
+    not overflow after the frames are written), array shapes, subtask spans inside [0, T) and ordered."""
     if not EPISODE_ID_RE.match(ep.episode_id or ""):
         raise InvalidEpisode(f"episode_id {ep.episode_id!r}: expected 1-128 characters [A-Za-z0-9._-], "
                              "starting with a letter or digit")
+    if ep.seed is not None and (isinstance(ep.seed, bool) or not isinstance(ep.seed, (int, np.integer))
+                                or not 0 <= int(ep.seed) <= SEED_MAX):
+        raise InvalidEpisode(f"seed {ep.seed!r}: expected an integer in 0..{SEED_MAX}")
+    if isinstance(ep.fps, bool) or not isinstance(ep.fps, (int, np.integer)) or not 1 <= int(ep.fps) <= 1000:
+        raise InvalidEpisode(f"fps {ep.fps!r}: expected an integer in 1..1000")
     t = ep.length
     for name, arr, shape in (("actions", ep.actions, (t, ACTION_DIM)), ("proprio", ep.proprio, (t, PROPRIO_DIM)),
                              ("gripper_pos", ep.gripper_pos, (t, len(ARMS), 3)),

@@ -22,7 +22,7 @@ def create_router(version: str, viser_url: str | None = None) -> APIRouter:
     router = APIRouter(tags=["health"])
     started = time.monotonic()
 
-    @router.get("/healthz", response_model=Health)
+    @router.get("/healthz", response_model=Health, operation_id="healthz")
     def healthz() -> Health:
         return Health(
             version=version, uptime_s=round(time.monotonic() - started, 3),

@@ -8,29 +8,30 @@
     POST   /api/library/episodes        EpisodeIn               → 201 AddEpisodeResponse (atomic: all demos or none)
     PATCH  /api/library/episodes/{episode_id}   RelabelRequest   → EpisodeInfo
     DELETE /api/library/episodes/{episode_id}                    → DeleteResponse
-    POST   /api/library/export          ExportRequest           → ExportResponse (a LeRobot v3 dataset)
     GET    /api/library/stats                                    → LibraryStats
     GET    /api/library/history?limit=                           → HistoryList (the commit log, newest first)
 
-Errors: 404 unknown ids, 409 an episode id that exists (or an export name in use), 422 malformed payloads (with a
-``message`` naming what is wrong), 503 when micro-demos cannot be cut (no training statistics in the library yet).
-Demo ids contain slashes (``<episode>/<subtask>/<start>``); they may be sent as they are or percent-encoded.
+Exports (``POST /api/library/export`` …) are in ``exports.py``. Errors (``backend/api/errors.py``): 404 unknown ids,
+409 an episode id that exists, 422 malformed payloads (``detail`` the documented array, ``message`` one line), 503
+when micro-demos cannot be cut (no training statistics in the library yet). Demo ids contain slashes
+(``<episode>/<subtask>/<start>``); they may be sent as they are or percent-encoded.
 """
 
 from __future__ import annotations
 
 import base64
-from datetime import datetime, timezone
 from typing import Callable
 
 from fastapi import APIRouter, HTTPException, Query, Response
 
+from backend.api.errors import unprocessable
+from backend.api.responses import errors
 from backend.api.schemas.library import (
     AddEpisodeResponse, DeleteResponse, DemoDetail, DemoPage, DemoSummary, EpisodeIn, EpisodeInfo, EpisodePage,
-    ExportRequest, ExportResponse, HistoryEntry, HistoryList, LibraryStats, Partition, RelabelRequest, Source,
+    HistoryEntry, HistoryList, LibraryStats, Partition, RelabelRequest, Source,
 )
+from backend.api.schemas.span import SubtaskSpan
 from backend.library import BuilderUnavailable, DuplicateEpisode, InvalidEpisode, Library, NotFound
-from backend.library.config import EXPORTS_DIR
 from backend.library.schema import EpisodeData, MicroDemo
 
 PREFIX = "/api/library"
@@ -42,7 +43,16 @@ def _b64(data: bytes) -> str:
 
 
 def _episode_info(row: dict) -> EpisodeInfo:
-    return EpisodeInfo(**{k: v for k, v in row.items() if k in EpisodeInfo.model_fields})
+    info = {k: v for k, v in row.items() if k in EpisodeInfo.model_fields}
+    return EpisodeInfo(**{**info, "subtasks": [SubtaskSpan.of(s) for s in row["subtasks"] or []]})
+
+
+def _links(pointer: str, *operations: str) -> dict:
+    """OpenAPI links from a response field (a JSON pointer) to the ``episode_id`` of other operations."""
+    return {op: {"operationId": op, "parameters": {"episode_id": f"$response.body#{pointer}"}} for op in operations}
+
+
+EPISODE_OPS = ("get_episode", "relabel_episode", "delete_episode")
 
 
 def create_router(get_library: Callable[[], Library],
@@ -57,7 +67,11 @@ def create_router(get_library: Callable[[], Library],
     def not_found(e: Exception) -> HTTPException:
         return HTTPException(status_code=404, detail=str(e))
 
-    @router.get("/items", response_model=DemoPage)
+    demo_links = {"get_demo": {"operationId": "get_demo",
+                               "parameters": {"demo_id": "$response.body#/items/0/demo_id"}}}
+
+    @router.get("/items", response_model=DemoPage, operation_id="list_demos",
+                responses={200: {"links": demo_links}})
     def items(task: str | None = None, subtask: str | None = None, partition: Partition | None = None,
               source: Source | None = None, episode_id: str | None = None,
               offset: int = Query(0, ge=0, le=10_000_000), limit: int = Query(50, ge=1, le=MAX_LIMIT)) -> DemoPage:
@@ -65,8 +79,9 @@ def create_router(get_library: Callable[[], Library],
                                                episode_id=episode_id, offset=offset, limit=limit)
         return DemoPage(items=[DemoSummary(**r) for r in rows], total=total, offset=offset, limit=limit)
 
-    @router.get("/items/{demo_id:path}/images/{camera}", response_class=Response,
-                responses={200: {"content": {"image/jpeg": {}}}})
+    @router.get("/items/{demo_id:path}/images/{camera}", response_class=Response, operation_id="get_demo_image",
+                responses={200: {"content": {"image/jpeg": {"schema": {"type": "string", "format": "binary"}}}},
+                           **errors(404)})
     def item_image(demo_id: str, camera: str, full: bool = False) -> Response:
         try:
             data = get_library().image(demo_id, camera, full=full)
@@ -74,7 +89,11 @@ def create_router(get_library: Callable[[], Library],
             raise not_found(e) from e
         return Response(content=data, media_type="image/jpeg", headers={"Cache-Control": "max-age=60"})
 
-    @router.get("/items/{demo_id:path}", response_model=DemoDetail)
+    image_links = {"get_demo_image": {"operationId": "get_demo_image", "parameters": {
+        "demo_id": "$response.body#/demo_id", "camera": "$response.body#/cameras/0"}}}
+
+    @router.get("/items/{demo_id:path}", response_model=DemoDetail, operation_id="get_demo",
+                responses={200: {"links": image_links}, **errors(404)})
     def item(demo_id: str, images: bool = False) -> DemoDetail:
         try:
             d = get_library().get_demo(demo_id, images=images)
@@ -83,12 +102,13 @@ def create_router(get_library: Callable[[], Library],
         return DemoDetail(
             **{k: v for k, v in d.items() if k in DemoSummary.model_fields},
             proprio=d["proprio"].tolist(), actions=d["actions"].tolist(), waypoints=d["waypoints"].tolist(),
-            thumbnails={cam: _b64(j) for cam, j in d["thumbnails"].items()},
+            thumbnails={cam: _b64(j) for cam, j in d["thumbnails"].items()}, cameras=sorted(d["thumbnails"]),
             image_urls={cam: f"{PREFIX}/items/{demo_id}/images/{cam}" for cam in d["thumbnails"]},
             images={cam: _b64(j) for cam, j in d["images"].items()} if images else None,
         )
 
-    @router.get("/episodes", response_model=EpisodePage)
+    @router.get("/episodes", response_model=EpisodePage, operation_id="list_episodes",
+                responses={200: {"links": _links("/items/0/episode_id", *EPISODE_OPS)}})
     def episodes(task: str | None = None, partition: Partition | None = None, source: Source | None = None,
                  offset: int = Query(0, ge=0, le=10_000_000),
                  limit: int = Query(50, ge=1, le=MAX_LIMIT)) -> EpisodePage:
@@ -96,14 +116,18 @@ def create_router(get_library: Callable[[], Library],
                                                   limit=limit)
         return EpisodePage(items=[_episode_info(r) for r in rows], total=total, offset=offset, limit=limit)
 
-    @router.get("/episodes/{episode_id}", response_model=EpisodeInfo)
+    @router.get("/episodes/{episode_id}", response_model=EpisodeInfo, operation_id="get_episode",
+                responses=errors(404))
     def episode(episode_id: str) -> EpisodeInfo:
         try:
             return _episode_info(get_library().get_episode(episode_id))
         except NotFound as e:
             raise not_found(e) from e
 
-    @router.post("/episodes", response_model=AddEpisodeResponse, status_code=201)
+    @router.post("/episodes", response_model=AddEpisodeResponse, status_code=201, operation_id="add_episode",
+                 responses={201: {"links": _links("/episode_id", *EPISODE_OPS)},
+                            **errors(409, 422, 503, e409="An episode with this id is in the library",
+                                     e503="No training statistics yet: micro-demos cannot be cut")})
     def add_episode(payload: EpisodeIn) -> AddEpisodeResponse:
         ep = payload.to_episode()
         try:
@@ -113,11 +137,12 @@ def create_router(get_library: Callable[[], Library],
         except BuilderUnavailable as e:
             raise HTTPException(status_code=503, detail=str(e)) from e
         except (InvalidEpisode, ValueError) as e:
-            raise HTTPException(status_code=422, detail=str(e)) from e
+            raise unprocessable(str(e)) from e
         return AddEpisodeResponse(episode_id=res.episode_id, n_demos=res.n_demos, version=res.seq,
                                   dataset_path=res.dataset_path)
 
-    @router.patch("/episodes/{episode_id}", response_model=EpisodeInfo)
+    @router.patch("/episodes/{episode_id}", response_model=EpisodeInfo, operation_id="relabel_episode",
+                  responses=errors(404, 422))
     def relabel(episode_id: str, req: RelabelRequest) -> EpisodeInfo:
         changes = {s.index: {k: v for k, v in (("name", s.name), ("instruction", s.instruction)) if v is not None}
                    for s in req.subtasks}
@@ -126,10 +151,11 @@ def create_router(get_library: Callable[[], Library],
         except NotFound as e:
             raise not_found(e) from e
         except InvalidEpisode as e:
-            raise HTTPException(status_code=422, detail=str(e)) from e
+            raise unprocessable(str(e)) from e
         return _episode_info(row)
 
-    @router.delete("/episodes/{episode_id}", response_model=DeleteResponse)
+    @router.delete("/episodes/{episode_id}", response_model=DeleteResponse, operation_id="delete_episode",
+                   responses=errors(404))
     def delete(episode_id: str) -> DeleteResponse:
         lib = get_library()
         try:
@@ -138,24 +164,11 @@ def create_router(get_library: Callable[[], Library],
             raise not_found(e) from e
         return DeleteResponse(episode_id=episode_id, n_demos=n, version=lib.history(limit=1)[0]["seq"])
 
-    @router.post("/export", response_model=ExportResponse)
-    def export(req: ExportRequest) -> ExportResponse:
-        lib = get_library()
-        name = req.name or "library-" + datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
-        out = (lib.data_dir / EXPORTS_DIR / name).resolve()
-        if out.exists():
-            raise HTTPException(status_code=409, detail=f"export {name!r} exists already ({out})")
-        try:
-            path, ids = lib.export_lerobot(out, episode_ids=req.episode_ids, partition=req.partition, task=req.task)
-        except NotFound as e:
-            raise not_found(e) from e
-        return ExportResponse(path=str(path), n_episodes=len(ids), episode_ids=ids)
-
-    @router.get("/stats", response_model=LibraryStats)
+    @router.get("/stats", response_model=LibraryStats, operation_id="library_stats")
     def stats() -> LibraryStats:
         return LibraryStats(**get_library().stats())
 
-    @router.get("/history", response_model=HistoryList)
+    @router.get("/history", response_model=HistoryList, operation_id="library_history")
     def history(limit: int = Query(100, ge=1, le=10_000)) -> HistoryList:
         return HistoryList(entries=[HistoryEntry(**h) for h in get_library().history(limit=limit)])
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from fastapi import APIRouter, HTTPException
 
+from backend.api.responses import errors
 from backend.api.schemas.recordings import Recording, RecordingList, ReplayStatus
 from backend.runtime.recording import ReplayViewer, ReplayViewerError, find_recording, list_recordings
 
@@ -29,22 +30,27 @@ def create_router(directory: str | Path, replay: ReplayViewer) -> APIRouter:
     """
     router = APIRouter(prefix="/api/recordings", tags=["recordings"])
 
-    @router.get("", response_model=RecordingList)
+    replay_link = {"replay_recording": {"operationId": "replay_recording",
+                                        "parameters": {"name": "$response.body#/recordings/0/name"}}}
+
+    @router.get("", response_model=RecordingList, operation_id="list_recordings",
+                responses={200: {"links": replay_link}})
     def recordings() -> RecordingList:
         items = [Recording(name=r.name, size_bytes=r.size_bytes, modified=r.modified)
                  for r in list_recordings(directory)]
         return RecordingList(directory=str(directory), recordings=items)
 
-    @router.get("/replay", response_model=ReplayStatus)
+    @router.get("/replay", response_model=ReplayStatus, operation_id="replay_status")
     def status() -> ReplayStatus:
         return replay_status(replay)
 
-    @router.post("/replay/stop", response_model=ReplayStatus)
+    @router.post("/replay/stop", response_model=ReplayStatus, operation_id="stop_replay")
     def stop() -> ReplayStatus:
         replay.stop()
         return replay_status(replay)
 
-    @router.post("/{name}/replay", response_model=ReplayStatus)
+    @router.post("/{name}/replay", response_model=ReplayStatus, operation_id="replay_recording",
+                 responses=errors(404, 503, e503="The rerun viewer could not start"))
     def start(name: str) -> ReplayStatus:
         try:
             path = find_recording(directory, name)

@@ -21,7 +21,7 @@ def task_infos() -> list[TaskInfo]:
 def create_router() -> APIRouter:
     router = APIRouter(prefix="/api/tasks", tags=["tasks"])
 
-    @router.get("", response_model=TaskList)
+    @router.get("", response_model=TaskList, operation_id="list_tasks")
     def tasks() -> TaskList:
         return TaskList(tasks=task_infos())
 

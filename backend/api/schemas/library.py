@@ -11,22 +11,40 @@ import base64
 import binascii
 import uuid
 from datetime import datetime
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
+from pydantic import BaseModel, Field, PrivateAttr, field_validator, model_validator
 
-from backend.api.schemas.span import SubtaskSpan
+from backend.api.schemas.span import MAX_FRAMES, REQUEST_CONFIG, SubtaskSpan
 from backend.library.images import decode_image
-from backend.library.partitions import LIBRARY, PARTITIONS
+from backend.library.partitions import LIBRARY, PARTITIONS, SEED_MAX
 from backend.library.schema import FPS, SOURCES, TELEOP, EpisodeData
 from backend.library.validation import EPISODE_ID_RE, span_error
 from sim.constants import ACTION_DIM, PROPRIO_DIM
 
 Partition = Literal[PARTITIONS]
 Source = Literal[SOURCES]
-MAX_FRAMES = 20_000  # 400 s at 50 Hz
 CAMERA_RE = r"^[a-z][a-z0-9_]{0,63}$"
+EXPORT_NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
+MAX_CAMERAS = 8
+MAX_SUBTASKS = 1000
+MAX_FRAME_CHARS = 8 * 1024 * 1024  # one base64 camera frame
+TASK_NAME = r"^[A-Za-z][A-Za-z0-9_]{0,199}$"
+
+VALUE_MAX = 1e6  # |a number| in a per-frame array: radians, metres, 0..1 gripper openings; far beyond any of them
+
+
+def _rows(*shape: int) -> dict:
+    """The JSON schema of one frame's nested array of ``shape`` (what ``_array`` checks, stated for clients)."""
+    item: dict = {"type": "number", "minimum": -VALUE_MAX, "maximum": VALUE_MAX}
+    for d in reversed(shape):
+        item = {"type": "array", "items": item, "minItems": d, "maxItems": d}
+    return item
+
+
+Frame = Annotated[str, Field(min_length=1, max_length=MAX_FRAME_CHARS)]
+EpisodeId = Annotated[str, Field(pattern=EPISODE_ID_RE.pattern)]
 
 
 def _array(value, name: str, shape: tuple) -> np.ndarray:
@@ -44,29 +62,42 @@ def _array(value, name: str, shape: tuple) -> np.ndarray:
         raise ValueError(f"{name}: {len(arr)} frames, at most {MAX_FRAMES}")
     if not np.isfinite(arr).all():
         raise ValueError(f"{name}: non-finite values")
+    if np.abs(arr).max() > VALUE_MAX:
+        raise ValueError(f"{name}: values beyond ±{VALUE_MAX:g}")
     return arr
 
 
 class EpisodeIn(BaseModel):
-    """A recorded episode (e.g. teleoperated), as ``POST /api/library/episodes`` takes it."""
+    """A recorded episode (e.g. teleoperated), as ``POST /api/library/episodes`` takes it.
 
-    model_config = ConfigDict(extra="forbid")
+    What the schema cannot state and the server checks (422 naming the field): every per-frame array has the same
+    T as ``actions``; the subtask spans lie inside [0, T), in order, without overlap; the task is registered; each
+    image decodes (JPEG/PNG) and all frames of a camera have one size.
+    """
 
-    episode_id: str | None = Field(None, pattern=EPISODE_ID_RE.pattern,
-                                   description="unique id; None: the server assigns 'teleop-<hex>'")
-    task: str = Field(min_length=1, max_length=200, description="a registered task name")
+    model_config = REQUEST_CONFIG
+
+    episode_id: EpisodeId | None = Field(None, description="unique id; omitted: the server assigns 'teleop-<hex>'")
+    task: str = Field(pattern=TASK_NAME, description="a registered task name (GET /api/tasks)")
     source: Source = TELEOP
     partition: Partition = LIBRARY
     instruction: str = Field(min_length=1, max_length=2000)
-    subtasks: list[SubtaskSpan] = Field(description="ordered, non-overlapping spans inside [0, T)")
-    actions: list[list[float]] = Field(description="(T, 14) operator/expert labels")
-    proprio: list[list[float]] = Field(description="(T, 14) before each action")
-    gripper_pos: list[list[list[float]]] = Field(description="(T, 2, 3) [m], robot base frame (left, right)")
-    executed: list[list[float]] | None = Field(None, description="(T, 14) what the robot was sent")
-    images: dict[str, list[str]] | None = Field(
-        None, description="camera key → T base64 JPEG/PNG frames (a 'data:image/...;base64,' prefix is allowed); "
-                          "omitted: no images (and micro-demos without images)")
-    seed: int | None = None
+    subtasks: list[SubtaskSpan] = Field(max_length=MAX_SUBTASKS,
+                                        description="ordered, non-overlapping spans inside [0, T)")
+    # Shapes are checked by ``_array`` (one message per field, not one per frame) and stated in the schema.
+    actions: list[list[float]] = Field(min_length=1, max_length=MAX_FRAMES, json_schema_extra={
+        "items": _rows(ACTION_DIM)}, description="(T, 14) operator/expert labels")
+    proprio: list[list[float]] = Field(min_length=1, max_length=MAX_FRAMES, json_schema_extra={
+        "items": _rows(PROPRIO_DIM)}, description="(T, 14) before each action")
+    gripper_pos: list[list[list[float]]] = Field(min_length=1, max_length=MAX_FRAMES, json_schema_extra={
+        "items": _rows(2, 3)}, description="(T, 2, 3) [m], robot base frame (left, right)")
+    executed: list[list[float]] | None = Field(None, min_length=1, max_length=MAX_FRAMES, json_schema_extra={
+        "items": _rows(ACTION_DIM)}, description="(T, 14) what the robot was sent; omitted: the labels")
+    images: dict[str, Annotated[list[Frame], Field(min_length=1, max_length=MAX_FRAMES)]] | None = Field(
+        None, max_length=MAX_CAMERAS, json_schema_extra={"propertyNames": {"pattern": CAMERA_RE}},
+        description="camera key → T base64 JPEG/PNG frames (a 'data:image/...;base64,' prefix is allowed); "
+                    "omitted: no images (and micro-demos without images)")
+    seed: int | None = Field(None, ge=0, le=SEED_MAX, description="the simulator seed the episode started from")
     success: bool = True
     fps: int = Field(FPS, ge=1, le=1000)
 
@@ -74,7 +105,7 @@ class EpisodeIn(BaseModel):
 
     @field_validator("task")
     @classmethod
-    def _registered(cls, v):
+    def _registered(cls, v):  # not an enum in the schema: tasks are a registry that code may extend
         from sim.tasks import REGISTRY
 
         if v not in REGISTRY:
@@ -173,17 +204,21 @@ class EpisodeIn(BaseModel):
             instruction=ep.instruction, subtasks=[SubtaskSpan.of(s) for s in ep.subtasks],
             actions=ep.actions.tolist(), proprio=ep.proprio.tolist(), gripper_pos=ep.gripper_pos.tolist(),
             executed=None if ep.executed is None else ep.executed.tolist(),
-            images={cam: [b64(f) for f in frames] for cam, frames in ep.images.items()}, seed=ep.seed,
-            success=ep.success, fps=ep.fps,
+            images={cam: [b64(f) for f in frames] for cam, frames in ep.images.items()},
+            seed=None if ep.seed is None else int(ep.seed),
+            success=bool(ep.success), fps=int(ep.fps),
         )
 
 
 class SubtaskLabel(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """One subtask's new name and/or instruction (at least one of them: ``minProperties`` 2 with ``index``)."""
 
-    index: int = Field(ge=0, description="which subtask of the episode (0-based)")
-    name: str | None = Field(None, min_length=1, max_length=200)
-    instruction: str | None = Field(None, min_length=1, max_length=2000)
+    model_config = REQUEST_CONFIG | {"json_schema_extra": {"minProperties": 2}}
+
+    index: int = Field(ge=0, le=MAX_SUBTASKS - 1, description="which subtask of the episode (0-based); "
+                                                                "one past the episode's last is a 422")
+    name: str = Field(None, min_length=1, max_length=200)
+    instruction: str = Field(None, min_length=1, max_length=2000)
 
     @model_validator(mode="after")
     def _something(self) -> "SubtaskLabel":
@@ -193,12 +228,13 @@ class SubtaskLabel(BaseModel):
 
 
 class RelabelRequest(BaseModel):
-    """``PATCH /api/library/episodes/{id}``: new subtask names/instructions and/or a new global instruction."""
+    """``PATCH /api/library/episodes/{id}``: new subtask names/instructions and/or a new global instruction (at
+    least one: ``minProperties`` 1, ``subtasks`` ``minItems`` 1; each index once)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = REQUEST_CONFIG | {"json_schema_extra": {"minProperties": 1}}
 
-    subtasks: list[SubtaskLabel] = Field(default_factory=list)
-    instruction: str | None = Field(None, min_length=1, max_length=2000)
+    subtasks: list[SubtaskLabel] = Field(default_factory=list, min_length=1, max_length=MAX_SUBTASKS)
+    instruction: str = Field(None, min_length=1, max_length=2000)
 
     @model_validator(mode="after")
     def _something(self) -> "RelabelRequest":
@@ -211,15 +247,24 @@ class RelabelRequest(BaseModel):
 
 
 class ExportRequest(BaseModel):
-    """``POST /api/library/export``: which episodes (default all, or by partition/task, or by id) and a name."""
+    """``POST /api/library/export``: which episodes (default all, or by partition/task, or by id, each once) and a
+    name."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = REQUEST_CONFIG
 
-    name: str | None = Field(None, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$",
-                             description="directory under <data dir>/exports; None: 'library-<UTC time>'")
+    name: str | None = Field(None, pattern=EXPORT_NAME_RE,
+                      description="directory under <data dir>/exports; omitted: 'library-<UTC time>'")
     partition: Partition | None = None
-    task: str | None = None
-    episode_ids: list[str] | None = Field(None, min_length=1, max_length=100_000)
+    task: str | None = Field(None, max_length=200)
+    episode_ids: list[EpisodeId] | None = Field(None, min_length=1, max_length=100_000,
+                                         json_schema_extra={"uniqueItems": True})
+
+    @field_validator("episode_ids")
+    @classmethod
+    def _once(cls, v):
+        if v is not None and len(set(v)) != len(v):
+            raise ValueError("episode_ids: an id appears twice")
+        return v
 
 
 # --- responses -------------------------------------------------------------------------------------------------------
@@ -256,6 +301,7 @@ class DemoDetail(DemoSummary):
     actions: list[list[float]] = Field(description="(k, 14)")
     waypoints: list[list[list[float]]] = Field(description="(k, 2, 3), normalised to [0, 1]")
     thumbnails: dict[str, str] = Field(description="camera → base64 JPEG thumbnail")
+    cameras: list[str] = Field(description="the cameras with an image, sorted (for the images endpoint)")
     image_urls: dict[str, str] = Field(description="camera → URL of the thumbnail (add ?full=true for the image)")
     images: dict[str, str] | None = Field(None, description="camera → base64 JPEG at the window start (?images=true)")
 

@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, Field
 
-from backend.api.schemas.span import SubtaskSpan
+from backend.api.schemas.span import REQUEST_CONFIG, SubtaskSpan
+from backend.library.partitions import SEED_MAX
 from backend.runtime.teleop import TeleopSnapshot
+from sim.constants import ARMS
 
-ARM_PATTERN = "^(left|right)$"
+Arm = Literal[ARMS]
+Metres = Annotated[float, Field(ge=-10.0, le=10.0)]
+QuatPart = Annotated[float, Field(ge=-1e6, le=1e6)]
+MAX_LABELS = 1000
 
 
 class ArmState(BaseModel):
@@ -44,25 +49,36 @@ class TeleopStatus(BaseModel):
 
 
 class EngageRequest(BaseModel):
-    task: str
-    seed: int = Field(0, ge=0)
+    model_config = REQUEST_CONFIG
+
+    task: str = Field(max_length=200, description="a registered task (GET /api/tasks); another name is a 404")
+    seed: int = Field(0, ge=0, le=SEED_MAX)
 
 
 class TargetRequest(BaseModel):
-    arm: str = Field(pattern=ARM_PATTERN)
-    position: list[float] = Field(min_length=3, max_length=3, description="[m], world frame")
-    wxyz: list[float] | None = Field(None, min_length=4, max_length=4,
-                                     description="orientation quaternion (None: keep the current one)")
+    model_config = REQUEST_CONFIG
+
+    arm: Arm
+    position: list[Metres] = Field(min_length=3, max_length=3, description="[m], world frame")
+    wxyz: list[QuatPart] | None = Field(
+        None, min_length=4, max_length=4, json_schema_extra={"not": {"items": {"const": 0}}},
+        description="orientation quaternion, any non-zero scale (None: keep the current one)")
 
 
 class GripperRequest(BaseModel):
-    arm: str = Field(pattern=ARM_PATTERN)
-    opening: float = Field(ge=0.0, le=1.0)
+    model_config = REQUEST_CONFIG
+
+    arm: Arm
+    opening: float = Field(ge=0.0, le=1.0, description="0 (closed) .. 1 (open); a number, not a boolean")
 
 
 class SaveRequest(BaseModel):
+    model_config = REQUEST_CONFIG
+
     labels: list[Annotated[str, Field(max_length=2000)]] | None = Field(
-        None, description="one per proposed span; empty: the proposed instruction")
+        None, max_length=MAX_LABELS,
+        description="one per proposed span, in order (more labels than spans is a 409); empty: the proposed "
+                    "instruction")
 
 
 def status_of(s: TeleopSnapshot) -> TeleopStatus:

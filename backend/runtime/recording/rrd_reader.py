@@ -47,7 +47,7 @@ def find_recording(directory: str | Path, name: str) -> Path:
         raise FileNotFoundError(f"not a recording name: {name!r}")
     path = Path(directory) / name
     if not path.is_file():
-        raise FileNotFoundError(f"no recording {name!r} in {directory}")
+        raise FileNotFoundError(f"no recording {name!r}")  # no server path in the message
     return path
 
 
