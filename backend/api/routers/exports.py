@@ -77,7 +77,8 @@ def create_router(get_library: Callable[[], Library], quota: ExportQuota | None 
 
     @router.post("/export", response_model=ExportResponse, operation_id="export_library",
                  responses=errors(404, 409, 422, e404="No episodes match, or one's frames were not kept",
-                                  e409="The name is in use, or the export quota is reached"))
+                                  e409="The name is in use, the export quota is reached, or the episodes cannot "
+                                       "form one dataset (no camera images, different cameras)"))
     def export(req: ExportRequest) -> ExportResponse:
         lib = get_library()
         with lock:
@@ -96,6 +97,8 @@ def create_router(get_library: Callable[[], Library], quota: ExportQuota | None 
                                                task=req.task)
             except NotFound as e:
                 raise HTTPException(404, str(e)) from e
+            except ValueError as e:  # e.g. an episode without camera images, or cameras that differ between them
+                raise HTTPException(409, f"these episodes cannot form one LeRobot v3 dataset: {e}") from e
         return ExportResponse(path=str(path.resolve()), n_episodes=len(ids), episode_ids=ids)
 
     @router.get("/exports", response_model=ExportList, operation_id="list_exports")

@@ -22,13 +22,13 @@ from __future__ import annotations
 import base64
 from typing import Callable
 
-from fastapi import APIRouter, HTTPException, Query, Response
+from fastapi import APIRouter, HTTPException, Path, Query, Response
 
 from backend.api.errors import unprocessable
 from backend.api.responses import errors
 from backend.api.schemas.library import (
     AddEpisodeResponse, DeleteResponse, DemoDetail, DemoPage, DemoSummary, EpisodeIn, EpisodeInfo, EpisodePage,
-    HistoryEntry, HistoryList, LibraryStats, Partition, RelabelRequest, Source,
+    CAMERA_RE, HistoryEntry, HistoryList, LibraryStats, Partition, RelabelRequest, Source,
 )
 from backend.api.schemas.span import SubtaskSpan
 from backend.library import BuilderUnavailable, DuplicateEpisode, InvalidEpisode, Library, NotFound
@@ -53,6 +53,8 @@ def _links(pointer: str, *operations: str) -> dict:
 
 
 EPISODE_OPS = ("get_episode", "relabel_episode", "delete_episode")
+DEMO_ID = Path(description="'<episode_id>/<subtask_index>/<start>', slashes as they are or percent-encoded",
+               examples=["SingleArmGrasp-expert-000000/0/0"])
 
 
 def create_router(get_library: Callable[[], Library],
@@ -82,7 +84,7 @@ def create_router(get_library: Callable[[], Library],
     @router.get("/items/{demo_id:path}/images/{camera}", response_class=Response, operation_id="get_demo_image",
                 responses={200: {"content": {"image/jpeg": {"schema": {"type": "string", "format": "binary"}}}},
                            **errors(404)})
-    def item_image(demo_id: str, camera: str, full: bool = False) -> Response:
+    def item_image(demo_id: str = DEMO_ID, camera: str = Path(pattern=CAMERA_RE), full: bool = False) -> Response:
         try:
             data = get_library().image(demo_id, camera, full=full)
         except NotFound as e:
@@ -94,7 +96,7 @@ def create_router(get_library: Callable[[], Library],
 
     @router.get("/items/{demo_id:path}", response_model=DemoDetail, operation_id="get_demo",
                 responses={200: {"links": image_links}, **errors(404)})
-    def item(demo_id: str, images: bool = False) -> DemoDetail:
+    def item(demo_id: str = DEMO_ID, images: bool = False) -> DemoDetail:
         try:
             d = get_library().get_demo(demo_id, images=images)
         except NotFound as e:

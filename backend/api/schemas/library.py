@@ -16,7 +16,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, Field, PrivateAttr, field_validator, model_validator
 
-from backend.api.schemas.span import MAX_FRAMES, REQUEST_CONFIG, SubtaskSpan
+from backend.api.schemas.span import MAX_FRAMES, REQUEST_CONFIG, Int, SubtaskSpan
 from backend.library.images import decode_image
 from backend.library.partitions import LIBRARY, PARTITIONS, SEED_MAX
 from backend.library.schema import FPS, SOURCES, TELEOP, EpisodeData
@@ -97,9 +97,9 @@ class EpisodeIn(BaseModel):
         None, max_length=MAX_CAMERAS, json_schema_extra={"propertyNames": {"pattern": CAMERA_RE}},
         description="camera key → T base64 JPEG/PNG frames (a 'data:image/...;base64,' prefix is allowed); "
                     "omitted: no images (and micro-demos without images)")
-    seed: int | None = Field(None, ge=0, le=SEED_MAX, description="the simulator seed the episode started from")
+    seed: Int | None = Field(None, ge=0, le=SEED_MAX, description="the simulator seed the episode started from")
     success: bool = True
-    fps: int = Field(FPS, ge=1, le=1000)
+    fps: Int = Field(FPS, ge=1, le=1000)
 
     _frames: dict[str, np.ndarray] = PrivateAttr(default_factory=dict)
 
@@ -215,7 +215,7 @@ class SubtaskLabel(BaseModel):
 
     model_config = REQUEST_CONFIG | {"json_schema_extra": {"minProperties": 2}}
 
-    index: int = Field(ge=0, le=MAX_SUBTASKS - 1, description="which subtask of the episode (0-based); "
+    index: Int = Field(ge=0, le=MAX_SUBTASKS - 1, description="which subtask of the episode (0-based); "
                                                                 "one past the episode's last is a 422")
     name: str = Field(None, min_length=1, max_length=200)
     instruction: str = Field(None, min_length=1, max_length=2000)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from typing import Annotated
+
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from backend.library.schema import SubtaskSpan as SpanRecord
 
@@ -12,6 +14,17 @@ REQUEST_CONFIG = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 MAX_FRAMES = 20_000  # frames in one episode: 400 s at 50 Hz
 
 
+def _integral(v):
+    """JSON Schema's ``integer`` includes ``3.0``: accept a float without a fractional part (never a bool or a
+    string, which strict mode rejects)."""
+    if isinstance(v, float) and v.is_integer():
+        return int(v)
+    return v
+
+
+Int = Annotated[int, BeforeValidator(_integral)]  # an integer field of a request model
+
+
 class SubtaskSpan(BaseModel):
     """A subtask over frames [start, end) of an episode."""
 
@@ -19,8 +32,8 @@ class SubtaskSpan(BaseModel):
 
     name: str = Field(min_length=1, max_length=200)
     instruction: str = Field(min_length=1, max_length=2000)
-    start: int = Field(ge=0, le=MAX_FRAMES - 1, description="first frame (inclusive)")
-    end: int = Field(ge=1, le=MAX_FRAMES, description="last frame (exclusive)")
+    start: Int = Field(ge=0, le=MAX_FRAMES - 1, description="first frame (inclusive)")
+    end: Int = Field(ge=1, le=MAX_FRAMES, description="last frame (exclusive)")
 
     @classmethod
     def of(cls, span) -> "SubtaskSpan":
@@ -33,4 +46,4 @@ class SubtaskSpan(BaseModel):
         return SpanRecord(self.name, self.instruction, self.start, self.end)
 
 
-__all__ = ["MAX_FRAMES", "REQUEST_CONFIG", "SubtaskSpan"]
+__all__ = ["Int", "MAX_FRAMES", "REQUEST_CONFIG", "SubtaskSpan"]

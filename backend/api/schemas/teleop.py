@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, Field
 
-from backend.api.schemas.span import REQUEST_CONFIG, SubtaskSpan
+from backend.api.schemas.span import REQUEST_CONFIG, Int, SubtaskSpan
 from backend.library.partitions import SEED_MAX
 from backend.runtime.teleop import TeleopSnapshot
 from sim.constants import ARMS
@@ -52,7 +52,7 @@ class EngageRequest(BaseModel):
     model_config = REQUEST_CONFIG
 
     task: str = Field(max_length=200, description="a registered task (GET /api/tasks); another name is a 404")
-    seed: int = Field(0, ge=0, le=SEED_MAX)
+    seed: Int = Field(0, ge=0, le=SEED_MAX)
 
 
 class TargetRequest(BaseModel):
