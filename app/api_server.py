@@ -36,11 +36,12 @@ class ApiServer:
     make_app: the bound port → the ASGI app (the app's trust policy names the port the socket got).
     host / port: where to listen (port 0: a free one).
     nodelay: TCP_NODELAY on the connections (False only to measure the difference).
+    http: uvicorn's HTTP implementation: "auto" (httptools, the C parser, when installed), "h11" or "httptools".
     """
 
     def __init__(self, make_app: Callable[[int], object], host: str = "127.0.0.1", port: int = 0,
-                 nodelay: bool = True):
-        self.host = host
+                 nodelay: bool = True, http: str = "auto"):
+        self.host, self.http = host, http
         self.sock = listening_socket(host, port, nodelay)
         self.port = self.sock.getsockname()[1]
         self.app = make_app(self.port)
@@ -52,8 +53,14 @@ class ApiServer:
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"http://{host}:{self.port}/"
 
+    @property
+    def http_implementation(self) -> str | None:
+        """The HTTP protocol class uvicorn chose (e.g. ``HttpToolsProtocol``), once started."""
+        config = self._server.config if self._server is not None else None
+        return config.http_protocol_class.__name__ if config is not None and config.loaded else None
+
     def start(self, timeout: float = 10.0) -> "ApiServer":
-        config = uvicorn.Config(self.app, log_level="warning", lifespan="off")
+        config = uvicorn.Config(self.app, log_level="warning", lifespan="off", http=self.http)
         self._server = uvicorn.Server(config)
         self._thread = threading.Thread(target=self._server.run, kwargs={"sockets": [self.sock]}, name="uvicorn",
                                         daemon=True)

@@ -39,6 +39,9 @@ from backend.library.table_schema import (
 )
 
 PAUSE_ENV, PAUSE_FILE_ENV = "ICIVLA_LIBRARY_PAUSE_AT", "ICIVLA_LIBRARY_PAUSE_FILE"
+# A read trusts its cached head while the history table's versions folder is unchanged and was last changed at least
+# this long ago (file times are coarse: a commit within the same tick would not change them).
+HEAD_SETTLE_NS = 50_000_000
 
 
 @dataclass(frozen=True)
@@ -82,6 +85,8 @@ class CommitLog:
         self._lock_fd: int | None = None
         self._snap_lock = threading.Lock()
         self._snap: Snapshot | None = None
+        self._snap_stamp: tuple | None = None  # the history versions folder's (mtime, inode) when _snap was read
+        self._history_versions = self.root / "lance" / f"{HISTORY}.lance" / "_versions"
         if self._tables_exist():
             self._open_tables()
             with self._write_lock(blocking=False) as got:  # another process mid-write: leave its tables alone
@@ -160,6 +165,8 @@ class CommitLog:
             "demos_version": self._demos.version, "episodes_version": self._episodes.version,
             "n_demos": self._demos.count_rows(), "n_episodes": self._episodes.count_rows(),
         }], schema=HISTORY_SCHEMA))
+        with self._snap_lock:
+            self._snap_stamp = None  # the next read sees this commit
         return seq
 
     def _recover(self) -> dict:
@@ -200,6 +207,10 @@ class CommitLog:
             h = rows[0]
             return Snapshot(seq=h["seq"], demos=self._db.open_table(DEMOS, version=h["demos_version"]),
                             episodes=self._db.open_table(EPISODES, version=h["episodes_version"]))
+        stamp = self._history_stamp()
+        with self._snap_lock:
+            if stamp is not None and self._snap is not None and stamp == self._snap_stamp:
+                return self._snap  # no commit since (by anyone): skip reading the head (~2 ms)
         head = self._head()
         with self._snap_lock:
             if self._snap is None or self._snap.seq != head["seq"]:
@@ -207,7 +218,18 @@ class CommitLog:
                     seq=head["seq"], demos=self._db.open_table(DEMOS, version=head["demos_version"]),
                     episodes=self._db.open_table(EPISODES, version=head["episodes_version"]),
                 )
+            self._snap_stamp = stamp
             return self._snap
+
+    def _history_stamp(self) -> tuple | None:
+        """The history table's versions folder's (mtime, inode) if it has settled, else None (read the head)."""
+        try:
+            st = os.stat(self._history_versions)
+        except OSError:
+            return None
+        if time.time_ns() - st.st_mtime_ns < HEAD_SETTLE_NS:
+            return None
+        return st.st_mtime_ns, st.st_ino
 
     def history(self, limit: int | None = None) -> list[dict]:
         """The commit log, newest first: seq, at, op, episode_id, note, demos_version, episodes_version, counts."""

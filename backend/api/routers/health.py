@@ -23,7 +23,7 @@ def create_router(version: str, viser_url: str | None = None) -> APIRouter:
     started = time.monotonic()
 
     @router.get("/healthz", response_model=Health, operation_id="healthz")
-    def healthz() -> Health:
+    async def healthz() -> Health:  # no I/O: answered in the event loop, no thread hop
         return Health(
             version=version, uptime_s=round(time.monotonic() - started, 3),
             metadata={"viser_url": viser_url, "n_tasks": len(task_infos()), "control_hz": CONTROL_HZ},

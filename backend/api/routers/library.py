@@ -23,8 +23,10 @@ import base64
 from typing import Callable
 
 from fastapi import APIRouter, HTTPException, Path, Query, Response
+from starlette.concurrency import run_in_threadpool
 
 from backend.api.errors import unprocessable
+from backend.api.read_cache import ReadCache
 from backend.api.responses import errors
 from backend.api.schemas.library import (
     AddEpisodeResponse, DeleteResponse, DemoDetail, DemoPage, DemoSummary, EpisodeIn, EpisodeInfo, EpisodePage,
@@ -65,66 +67,93 @@ def create_router(get_library: Callable[[], Library],
         ``MicroDemoBuilder`` with the training split's statistics from the library's data directory).
     """
     router = APIRouter(prefix=PREFIX, tags=["library"])
+    cache = ReadCache()  # reads are pure functions of the committed state: answered once per state
 
     def not_found(e: Exception) -> HTTPException:
         return HTTPException(status_code=404, detail=str(e))
+
+    async def cached(key: tuple, build, headers: dict | None = None) -> Response:
+        """A read route's answer: from the cache in the event loop, else ``build(lib)`` in a worker thread."""
+        lib = get_library()
+        seq = lib.snapshot().seq  # a stat of the commit log unless a commit just happened
+        hit = cache.lookup(seq, key)
+        if hit is not None:
+            return hit
+        value, media = await run_in_threadpool(build, lib)
+        return cache.store(seq, key, value, media, headers)
 
     demo_links = {"get_demo": {"operationId": "get_demo",
                                "parameters": {"demo_id": "$response.body#/items/0/demo_id"}}}
 
     @router.get("/items", response_model=DemoPage, operation_id="list_demos",
                 responses={200: {"links": demo_links}})
-    def items(task: str | None = None, subtask: str | None = None, partition: Partition | None = None,
+    async def items(task: str | None = None, subtask: str | None = None, partition: Partition | None = None,
               source: Source | None = None, episode_id: str | None = None,
               offset: int = Query(0, ge=0, le=10_000_000), limit: int = Query(50, ge=1, le=MAX_LIMIT)) -> DemoPage:
-        rows, total = get_library().list_demos(task=task, subtask=subtask, partition=partition, source=source,
-                                               episode_id=episode_id, offset=offset, limit=limit)
-        return DemoPage(items=[DemoSummary(**r) for r in rows], total=total, offset=offset, limit=limit)
+        def build(lib):
+            rows, total = lib.list_demos(task=task, subtask=subtask, partition=partition, source=source,
+                                         episode_id=episode_id, offset=offset, limit=limit)
+            return DemoPage(items=[DemoSummary(**r) for r in rows], total=total, offset=offset, limit=limit), "json"
+
+        return await cached(("items", task, subtask, partition, source, episode_id, offset, limit), build)
 
     @router.get("/items/{demo_id:path}/images/{camera}", response_class=Response, operation_id="get_demo_image",
                 responses={200: {"content": {"image/jpeg": {"schema": {"type": "string", "format": "binary"}}}},
                            **errors(404)})
-    def item_image(demo_id: str = DEMO_ID, camera: str = Path(pattern=CAMERA_RE), full: bool = False) -> Response:
-        try:
-            data = get_library().image(demo_id, camera, full=full)
-        except NotFound as e:
-            raise not_found(e) from e
-        return Response(content=data, media_type="image/jpeg", headers={"Cache-Control": "max-age=60"})
+    async def item_image(demo_id: str = DEMO_ID, camera: str = Path(pattern=CAMERA_RE),
+                         full: bool = False) -> Response:
+        def build(lib):
+            try:
+                return lib.image(demo_id, camera, full=full), "image/jpeg"
+            except NotFound as e:
+                raise not_found(e) from e
+
+        return await cached(("image", demo_id, camera, full), build, {"Cache-Control": "max-age=60"})
 
     image_links = {"get_demo_image": {"operationId": "get_demo_image", "parameters": {
         "demo_id": "$response.body#/demo_id", "camera": "$response.body#/cameras/0"}}}
 
     @router.get("/items/{demo_id:path}", response_model=DemoDetail, operation_id="get_demo",
                 responses={200: {"links": image_links}, **errors(404)})
-    def item(demo_id: str = DEMO_ID, images: bool = False) -> DemoDetail:
-        try:
-            d = get_library().get_demo(demo_id, images=images)
-        except NotFound as e:
-            raise not_found(e) from e
-        return DemoDetail(
-            **{k: v for k, v in d.items() if k in DemoSummary.model_fields},
-            proprio=d["proprio"].tolist(), actions=d["actions"].tolist(), waypoints=d["waypoints"].tolist(),
-            thumbnails={cam: _b64(j) for cam, j in d["thumbnails"].items()}, cameras=sorted(d["thumbnails"]),
-            image_urls={cam: f"{PREFIX}/items/{demo_id}/images/{cam}" for cam in d["thumbnails"]},
-            images={cam: _b64(j) for cam, j in d["images"].items()} if images else None,
-        )
+    async def item(demo_id: str = DEMO_ID, images: bool = False) -> DemoDetail:
+        def build(lib):
+            try:
+                d = lib.get_demo(demo_id, images=images)
+            except NotFound as e:
+                raise not_found(e) from e
+            return DemoDetail(
+                **{k: v for k, v in d.items() if k in DemoSummary.model_fields},
+                proprio=d["proprio"].tolist(), actions=d["actions"].tolist(), waypoints=d["waypoints"].tolist(),
+                thumbnails={cam: _b64(j) for cam, j in d["thumbnails"].items()}, cameras=sorted(d["thumbnails"]),
+                image_urls={cam: f"{PREFIX}/items/{demo_id}/images/{cam}" for cam in d["thumbnails"]},
+                images={cam: _b64(j) for cam, j in d["images"].items()} if images else None,
+            ), "json"
+
+        return await cached(("item", demo_id, images), build)
 
     @router.get("/episodes", response_model=EpisodePage, operation_id="list_episodes",
                 responses={200: {"links": _links("/items/0/episode_id", *EPISODE_OPS)}})
-    def episodes(task: str | None = None, partition: Partition | None = None, source: Source | None = None,
+    async def episodes(task: str | None = None, partition: Partition | None = None, source: Source | None = None,
                  offset: int = Query(0, ge=0, le=10_000_000),
                  limit: int = Query(50, ge=1, le=MAX_LIMIT)) -> EpisodePage:
-        rows, total = get_library().list_episodes(task=task, partition=partition, source=source, offset=offset,
-                                                  limit=limit)
-        return EpisodePage(items=[_episode_info(r) for r in rows], total=total, offset=offset, limit=limit)
+        def build(lib):
+            rows, total = lib.list_episodes(task=task, partition=partition, source=source, offset=offset,
+                                            limit=limit)
+            page = EpisodePage(items=[_episode_info(r) for r in rows], total=total, offset=offset, limit=limit)
+            return page, "json"
+
+        return await cached(("episodes", task, partition, source, offset, limit), build)
 
     @router.get("/episodes/{episode_id}", response_model=EpisodeInfo, operation_id="get_episode",
                 responses=errors(404))
-    def episode(episode_id: str) -> EpisodeInfo:
-        try:
-            return _episode_info(get_library().get_episode(episode_id))
-        except NotFound as e:
-            raise not_found(e) from e
+    async def episode(episode_id: str) -> EpisodeInfo:
+        def build(lib):
+            try:
+                return _episode_info(lib.get_episode(episode_id)), "json"
+            except NotFound as e:
+                raise not_found(e) from e
+
+        return await cached(("episode", episode_id), build)
 
     @router.post("/episodes", response_model=AddEpisodeResponse, status_code=201, operation_id="add_episode",
                  responses={201: {"links": _links("/episode_id", *EPISODE_OPS)},
@@ -167,12 +196,13 @@ def create_router(get_library: Callable[[], Library],
         return DeleteResponse(episode_id=episode_id, n_demos=n, version=lib.history(limit=1)[0]["seq"])
 
     @router.get("/stats", response_model=LibraryStats, operation_id="library_stats")
-    def stats() -> LibraryStats:
-        return LibraryStats(**get_library().stats())
+    async def stats() -> LibraryStats:
+        return await cached(("stats",), lambda lib: (LibraryStats(**lib.stats()), "json"))
 
     @router.get("/history", response_model=HistoryList, operation_id="library_history")
-    def history(limit: int = Query(100, ge=1, le=10_000)) -> HistoryList:
-        return HistoryList(entries=[HistoryEntry(**h) for h in get_library().history(limit=limit)])
+    async def history(limit: int = Query(100, ge=1, le=10_000)) -> HistoryList:
+        return await cached(("history", limit), lambda lib: (
+            HistoryList(entries=[HistoryEntry(**h) for h in lib.history(limit=limit)]), "json"))
 
     return router
 
