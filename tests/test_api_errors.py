@@ -196,3 +196,13 @@ def test_openapi_documents_every_response(client):
     assert "404" in paths["/api/recordings/{name}/replay"]["post"]["responses"]
     links = paths["/api/library/episodes"]["get"]["responses"]["200"]["links"]
     assert links["get_episode"]["parameters"] == {"episode_id": "$response.body#/items/0/episode_id"}
+
+
+def test_an_episode_that_cannot_be_exported_is_a_409_and_leaves_nothing(client, data_dir, episode):
+    payload = EpisodeIn.from_episode(variant(episode, "no-images")).model_dump()
+    assert client.post("/api/library/episodes", json={**payload, "images": None}).status_code == 201
+    before = sorted(p.name for p in (data_dir / "exports").glob("*")) if (data_dir / "exports").exists() else []
+    err = assert_json_error(client.post("/api/library/export", json={"name": "bad", "episode_ids": ["no-images"]}),
+                            409)
+    assert "camera images" in err["message"]
+    assert sorted(p.name for p in (data_dir / "exports").glob("*")) == before
