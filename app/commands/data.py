@@ -104,7 +104,7 @@ def cmd_export(args) -> int:
 
     from app.commands.output import emit
     from backend.library.generate import MANIFEST
-    from backend.library.lerobot import is_dataset, iter_episodes, list_episodes, read_info, write_dataset
+    from backend.library.lerobot import export_episodes, is_dataset, list_episodes, read_info, write_dataset
 
     src = Path(args.src)
     if not is_dataset(src) and (src / MANIFEST).is_file():
@@ -115,7 +115,8 @@ def cmd_export(args) -> int:
     n = len(list_episodes(src))
     fps = read_info(src)["fps"]
     try:
-        out = write_dataset(tqdm(iter_episodes(src), total=n, desc="export", unit="ep", disable=args.json),
+        # H.264 episodes are copied packet for packet (lossless); other streams are decoded and re-encoded once
+        out = write_dataset(tqdm(export_episodes(src), total=n, desc="export", unit="ep", disable=args.json),
                             args.out, fps=fps, overwrite=args.overwrite)
     except FileExistsError as e:
         print(f"error: {e}", file=sys.stderr)

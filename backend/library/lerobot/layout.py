@@ -11,7 +11,9 @@
 
 Frame columns: ``observation.state`` (14 float32), ``observation.gripper_pos`` (6: left xyz, right xyz [m], robot
 base frame), ``action`` (14, expert labels), ``executed_action`` (14, what the robot was sent; = action when an
-episode has none), ``subtask_index`` (-1 outside every subtask), ``timestamp`` [s], ``frame_index``,
+episode has none), ``subtask_index`` (row of meta/subtasks.parquet; frames outside every subtask point at the
+explicit ``NO_SUBTASK`` entry "none", never at -1, which LeRobot's ``subtasks.iloc[-1]`` would read as the last
+subtask), ``timestamp`` [s], ``frame_index``,
 ``episode_index``, ``index``, ``task_index``.
 
 Episode extras beyond LeRobot's own columns: ``episode_id``, ``task_family``, ``partition``, ``source``, ``seed``,
@@ -49,6 +51,7 @@ OBS_GRIPPER_POS = "observation.gripper_pos"
 ACTION = "action"
 EXECUTED_ACTION = "executed_action"
 SUBTASK_INDEX = "subtask_index"
+NO_SUBTASK = "none"  # the subtask text of frames outside every subtask (meta/subtasks.parquet)
 IMAGE_PREFIX = "observation.images."
 DEFAULT_FEATURES = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 
@@ -96,7 +99,7 @@ def info_features(root: Path, cameras: dict[str, tuple[int, int, int]]) -> dict:
 
 __all__ = [
     "ACTION", "CHUNKS_SIZE", "CHUNK_FILE_PATTERN", "CODEBASE_VERSION", "DATA_FILE_MB", "DATA_PATH",
-    "DEFAULT_FEATURES", "EPISODES_DIR", "EPISODES_PATH", "EXECUTED_ACTION", "IMAGE_PREFIX", "INFO_PATH",
+    "DEFAULT_FEATURES", "EPISODES_DIR", "EPISODES_PATH", "EXECUTED_ACTION", "IMAGE_PREFIX", "INFO_PATH", "NO_SUBTASK",
     "OBS_GRIPPER_POS", "OBS_STATE", "ROBOT_TYPE", "STATS_PATH", "SUBTASKS_PATH", "SUBTASK_INDEX", "TASKS_PATH",
     "VIDEO_FILE_MB", "VIDEO_PATH", "camera_of", "image_key", "info_features",
 ]

@@ -108,6 +108,7 @@ class VideoConcatenator:
         self.frames = 0  # frames written so far = start frame of the next episode
         self._out = None
         self._stream = None
+        self._extradata = b""
 
     def append(self, episode_mp4: str | Path) -> tuple[int, int]:
         """Append one episode; returns (first frame, frame count) of it in this file."""
@@ -115,10 +116,15 @@ class VideoConcatenator:
         start, count = self.frames, 0
         with av.open(str(episode_mp4)) as inp:
             src = inp.streams.video[0]
+            extradata = bytes(src.codec_context.extradata or b"")
             if self._out is None:
                 self._out = av.open(str(self.path), "w")
                 self._stream = self._out.add_stream_from_template(src, opaque=True)
                 self._stream.time_base = src.time_base
+                self._extradata = extradata
+            elif extradata != self._extradata:  # other parameter sets: its packets would decode wrong here
+                raise ValueError(f"{episode_mp4} was encoded with other settings (codec parameters differ) than "
+                                 f"the episodes before it in {self.path}")
             ticks = Fraction(1, self.fps) / src.time_base
             if ticks.denominator != 1:
                 raise ValueError(f"time base {src.time_base} does not hold 1/{self.fps} s exactly")

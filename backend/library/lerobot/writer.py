@@ -20,11 +20,11 @@ import pyarrow.parquet as pq
 from backend.library.atomic_dir import move_into_place, partial_dir, remove_stale_partials
 from backend.library.lerobot.layout import (
     ACTION, CHUNKS_SIZE, CODEBASE_VERSION, DATA_FILE_MB, DATA_PATH, EPISODES_PATH, EXECUTED_ACTION, INFO_PATH,
-    OBS_GRIPPER_POS, OBS_STATE, ROBOT_TYPE, STATS_PATH, SUBTASK_INDEX, SUBTASKS_PATH, TASKS_PATH, VIDEO_FILE_MB,
-    VIDEO_PATH, image_key, info_features,
+    NO_SUBTASK, OBS_GRIPPER_POS, OBS_STATE, ROBOT_TYPE, STATS_PATH, SUBTASK_INDEX, SUBTASKS_PATH, TASKS_PATH,
+    VIDEO_FILE_MB, VIDEO_PATH, image_key, info_features,
 )
 from backend.library.lerobot.stats import aggregate_stats, feature_stats, image_stats
-from backend.library.lerobot.video import VideoConcatenator, VideoConfig, encode_frames
+from backend.library.lerobot.video import VideoConcatenator, VideoConfig, decode_frames, encode_frames
 from backend.library.schema import FPS, EpisodeData
 
 
@@ -53,7 +53,8 @@ def encode_episode(ep: EpisodeData, work_dir: str | Path, video: VideoConfig = V
         frames = np.asarray(frames)
         path = work / f"{cam}.mp4"
         encode_frames(path, frames, ep.fps, video)
-        videos[cam], shapes[cam], stats[cam] = str(path), tuple(frames.shape[1:]), image_stats(frames)
+        decoded = decode_frames(path, 0.0, len(frames) / ep.fps, ep.fps)  # stats of what a reader will decode
+        videos[cam], shapes[cam], stats[cam] = str(path), tuple(frames.shape[1:]), image_stats(decoded)
     return EncodedEpisode(replace(ep, images={}), videos, shapes, stats)
 
 
@@ -192,6 +193,8 @@ class DatasetWriter:
         for s in ep.subtasks:
             sub_idx[max(s.start, 0) : min(s.end, ep.length)] = self._subtasks.setdefault(s.instruction,
                                                                                           len(self._subtasks))
+        if (sub_idx < 0).any():  # frames outside every subtask: the explicit "none" entry, never index -1
+            sub_idx[sub_idx < 0] = self._subtasks.setdefault(NO_SUBTASK, len(self._subtasks))
         row = {"episode_index": index, "tasks": [ep.instruction], "length": ep.length}
         cols = self._frame_columns(ep, index, task_index, sub_idx, self._frames)
         row.update(self._append_frames(cols))
