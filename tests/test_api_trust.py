@@ -216,3 +216,15 @@ def test_exposed_viser_needs_the_token_on_its_websocket(viser_servers):
     with ws_connect(p, f"/?token={TOKEN}", origin=origin) as ws:
         assert ws.subprotocol
     assert request(p, "GET", "/?token=wrong", Host=f"127.0.0.1:{p}", Origin=origin, **UPGRADE)[0] == 401
+
+
+def test_the_workbench_needs_a_token_only_beyond_loopback(monkeypatch, tmp_path):
+    from app.serve import Workbench
+
+    monkeypatch.setenv("ICIVLA_TOKEN", TOKEN)
+    assert Workbench(data_dir=tmp_path).token is None  # loopback: no token, whatever the environment says
+    assert Workbench(host="0.0.0.0", data_dir=tmp_path).token == TOKEN
+    monkeypatch.delenv("ICIVLA_TOKEN")
+    wb = Workbench(host="0.0.0.0", data_dir=tmp_path)
+    assert wb.token and len(wb.token) >= 16 and wb.trust.host_error("box.lan:8000") is None
+    assert Workbench(host="192.0.2.7", data_dir=tmp_path, token="u" * 20).trust.host_error("evil:8000")
