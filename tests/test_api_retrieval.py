@@ -16,6 +16,8 @@ from models.retriever.index import Retriever
 from retrieval_audit_fixtures import DIM, audit_library, trained_run
 from retriever_fixtures import synthetic_episode, toy_builder
 
+LOCAL = "http://127.0.0.1"  # the trust boundary answers loopback Host names only
+
 
 @pytest.fixture(scope="module")
 def data_dir(tmp_path_factory):
@@ -29,7 +31,7 @@ def setup(data_dir, tmp_path):
     lib = audit_library(tmp_path, load_checkpoint(default_checkpoint(data_dir)))  # indexed, no hook yet
     svc = RetrievalService(lib)
     assert svc.load(default_checkpoint(data_dir)), svc.error  # installs embed-on-insert
-    client = TestClient(create_app(library=lib, retrieval=svc, recordings_dir=tmp_path / "rec"))
+    client = TestClient(create_app(library=lib, retrieval=svc, recordings_dir=tmp_path / "rec"), base_url=LOCAL)
     return svc, lib, client
 
 
@@ -130,7 +132,7 @@ def test_no_retriever_and_no_vectors_say_so(tmp_path):
     lib = Library(LibraryConfig(data_dir=tmp_path, vector_dim=DIM, keep_frames=False))
     ep = synthetic_episode(5, "library")
     lib.add_episode(ep, toy_builder().from_episode(ep))
-    client = TestClient(create_app(library=lib, recordings_dir=tmp_path / "rec"))
+    client = TestClient(create_app(library=lib, recordings_dir=tmp_path / "rec"), base_url=LOCAL)
     demo = lib.list_demos()[0][0]["demo_id"]
     r = client.get("/api/retrieval/query", params={"demo_id": demo, "k": 3})
     assert r.status_code == 503 and r.json()["detail"] == NO_RETRIEVER

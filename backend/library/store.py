@@ -116,15 +116,19 @@ class Library(CommitLog):
                 raise DuplicateEpisode(f"episode {episode.episode_id!r} is already in the library")
             seq = head["seq"] + 1
             fmt = episode_files.LEROBOT if dataset_path is not None else None
+            frames = None
             if dataset_path is None and self.config.keep_frames:
-                path = self.frames_dir / episode_files.frames_name(episode.episode_id)
-                episode_files.save_npz(episode, path)
-                dataset_path, fmt, episode_index = str(path.relative_to(self.data_dir)), episode_files.NPZ, None
+                frames = self.frames_dir / episode_files.frames_name(episode.episode_id)
+                dataset_path, fmt, episode_index = str(frames.relative_to(self.data_dir)), episode_files.NPZ, None
+            # Both tables' rows are built (and type-checked by pyarrow) before the first byte is written.
+            demo_table = demo_rows(demos, thumbs, seq, self.config.vector_dim, dataset_path, episode_index, vectors)
+            episode_table = episode_row(episode, len(demos), seq, dataset_path, fmt, episode_index)
+            if frames is not None:
+                episode_files.save_npz(episode, frames)
             if demos:  # one add = one new version of the demos table, holding all of this episode's micro-demos
-                self._demos.add(demo_rows(demos, thumbs, seq, self.config.vector_dim, dataset_path, episode_index,
-                                          vectors))
+                self._demos.add(demo_table)
             pause_point("after_demos")
-            self._episodes.add(episode_row(episode, len(demos), seq, dataset_path, fmt, episode_index))
+            self._episodes.add(episode_table)
             pause_point("after_episode")
             self._commit(seq, "add", episode.episode_id, f"{len(demos)} micro-demos, {episode.length} frames")
         self._maybe_compact()
@@ -342,7 +346,8 @@ class Library(CommitLog):
     def export_lerobot(self, out_dir: str | Path, *, episode_ids: list[str] | None = None,
                        partition: str | None = None, task: str | None = None,
                        overwrite: bool = False) -> tuple[Path, list[str]]:
-        """Write the chosen episodes (default: all) as one LeRobot v3 dataset with ``lerobot.write_dataset``."""
+        """Write the chosen episodes (default: all) as one LeRobot v3 dataset with ``lerobot.write_dataset``; video
+        already stored as LeRobot v3 H.264 is copied packet for packet, not decoded and re-encoded."""
         from backend.library import lerobot
 
         if episode_ids is None:
@@ -355,9 +360,36 @@ class Library(CommitLog):
             if not row["dataset_path"]:
                 raise NotFound(f"episode {e!r}: its frames were not kept")
         out_dir = Path(out_dir)
-        # a generator: one episode's frames in memory at a time; the writer renames the dataset into place at the end
-        lerobot.write_dataset((self.load_episode(e) for e in episode_ids), out_dir, overwrite=overwrite)
+        # a generator: one episode in memory at a time; the writer renames the dataset into place at the end
+        lerobot.write_dataset(self._export_episodes(episode_ids), out_dir, overwrite=overwrite)
         return out_dir, episode_ids
+
+    def _export_episodes(self, episode_ids: list[str]):
+        """What ``export_lerobot`` writes: an episode kept in a LeRobot v3 dataset as its own encoded packets (no
+        re-encode, when its stream allows: ``lerobot.remux``), one kept as raw frames (npz) to be encoded."""
+        import shutil
+        import tempfile
+
+        from backend.library import lerobot
+
+        with tempfile.TemporaryDirectory(prefix="icivla-export-") as tmp:
+            for i, e in enumerate(episode_ids):
+                row = self.get_episode(e)
+                enc = None
+                if row["dataset_format"] == episode_files.LEROBOT:
+                    path = Path(row["dataset_path"])
+                    work = Path(tmp) / f"ep-{i:06d}"
+                    enc = lerobot.copy_encoded(path if path.is_absolute() else self.data_dir / path,
+                                               row["episode_index"] or 0, work)
+                if enc is None:
+                    yield self.load_episode(e)
+                    continue
+                # the library's labels win (they may have been relabelled since the frames were written)
+                ep = enc.episode
+                ep.episode_id, ep.instruction, ep.subtasks = row["episode_id"], row["instruction"], rows_to_spans(
+                    row["subtasks"])
+                yield enc
+                shutil.rmtree(work, ignore_errors=True)
 
 
 __all__ = ["AddResult", "Library"]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Query
 
+from backend.api.responses import errors
 from backend.api.schemas.retrieval import EmbeddingMap, MapPoint, QueryItem, Reference, RetrievalResult
 from backend.library import NotFound
 from backend.runtime.retrieval import NoVectors, RetrievalService, RetrievalUnavailable
@@ -33,7 +34,10 @@ def create_router(service: RetrievalService) -> APIRouter:
             return HTTPException(status_code=409, detail=str(e))
         return HTTPException(status_code=503, detail=str(e))
 
-    @router.get("/query", response_model=RetrievalResult, operation_id="retrieval_query")
+    @router.get("/query", response_model=RetrievalResult, operation_id="retrieval_query",
+                responses=errors(404, 409, 422, 503, e404="No micro-demo with this id",
+                                 e409="The library holds no retriever vectors yet (run `icivla retriever index`)",
+                                 e503="No retriever is loaded and the query item has no stored vector"))
     def query(demo_id: str = Query(..., min_length=1, max_length=512,
                                    description="the query micro-demo, '<episode_id>/<subtask_index>/<start>' (any "
                                                "partition)", examples=["SingleArmGrasp-expert-000000/0/0"]),
@@ -46,7 +50,9 @@ def create_router(service: RetrievalService) -> APIRouter:
                 for r in res["references"]]
         return RetrievalResult(query=QueryItem(**res["query"]), references=refs, version=res["version"])
 
-    @router.get("/map", response_model=EmbeddingMap, operation_id="retrieval_map")
+    @router.get("/map", response_model=EmbeddingMap, operation_id="retrieval_map",
+                responses=errors(409, e409="The library holds no retriever vectors yet (run `icivla retriever "
+                                           "index`, or load a retriever)"))
     def embedding_map() -> EmbeddingMap:
         try:
             m = service.map()
