@@ -135,7 +135,7 @@ def test_no_retriever_and_no_vectors_say_so(tmp_path):
     client = TestClient(create_app(library=lib, recordings_dir=tmp_path / "rec"), base_url=LOCAL)
     demo = lib.list_demos()[0][0]["demo_id"]
     r = client.get("/api/retrieval/query", params={"demo_id": demo, "k": 3})
-    assert r.status_code == 503 and r.json()["detail"] == NO_RETRIEVER
+    assert r.status_code == 409 and r.json()["detail"] == NO_RETRIEVER
     r = client.get("/api/retrieval/map")
     assert r.status_code == 409 and "no retriever loaded" in r.json()["detail"]
     svc = RetrievalService(lib, checkpoint=tmp_path / "missing")

@@ -72,7 +72,7 @@ def create_app(viser_url: str | None = None, recordings_dir: str | Path | None =
     trust: who may call (None: ``TrustPolicy()``, loopback Host names on any port, same-origin, no token).
     export_quota: the limits of ``<data dir>/exports`` (None: ``ExportQuota()``).
     retrieval: the ``backend.runtime.retrieval.RetrievalService`` served under /api/retrieval (None: one on the same
-        library with no retriever loaded: the map and stored vectors still answer, queries needing the encoder 503).
+        library with no retriever loaded: the map and stored vectors still answer, queries needing the encoder 409).
     """
     from backend.library import default_data_dir
 

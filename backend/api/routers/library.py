@@ -82,8 +82,8 @@ def create_router(get_library: Callable[[], Library],
         value, media = await run_in_threadpool(build, lib)
         return cache.store(seq, key, value, media, headers)
 
-    demo_links = {"get_demo": {"operationId": "get_demo",
-                               "parameters": {"demo_id": "$response.body#/items/0/demo_id"}}}
+    demo_links = {op: {"operationId": op, "parameters": {"demo_id": "$response.body#/items/0/demo_id"}}
+                  for op in ("get_demo", "retrieval_query")}  # retrieval_query: routers/retrieval.py
 
     @router.get("/items", response_model=DemoPage, operation_id="list_demos",
                 responses={200: {"links": demo_links}})

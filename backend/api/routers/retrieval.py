@@ -3,8 +3,10 @@
     GET /api/retrieval/query?demo_id=…&k=5   → RetrievalResult (cosine score, offline DTW cost, thumbnail URLs)
     GET /api/retrieval/map                   → EmbeddingMap (2D PCA of every library vector; cached per version)
 
-Errors: 404 an unknown ``demo_id``; 422 a bad ``k`` (1..50) or a missing ``demo_id``; 409 the library holds no
-vectors yet (run ``icivla retriever index``); 503 no retriever is loaded and the query item has no stored vector.
+Errors: 404 an unknown ``demo_id``; 422 a bad ``k`` (1..50) or a missing ``demo_id``; 409 (the server's state cannot
+answer yet, the message says which and what to run) the library holds no vectors (``icivla retriever index``), or no
+retriever is loaded and the query item has no stored vector (``icivla retriever train``, ``serve --retriever``). No
+5xx: a missing retriever is a state of the workbench, not a failure of the server.
 """
 
 from __future__ import annotations
@@ -28,16 +30,12 @@ def create_router(service: RetrievalService) -> APIRouter:
     router = APIRouter(prefix=PREFIX, tags=["retrieval"])
 
     def refused(e: Exception) -> HTTPException:
-        if isinstance(e, NotFound):
-            return HTTPException(status_code=404, detail=str(e))
-        if isinstance(e, NoVectors):
-            return HTTPException(status_code=409, detail=str(e))
-        return HTTPException(status_code=503, detail=str(e))
+        return HTTPException(status_code=404 if isinstance(e, NotFound) else 409, detail=str(e))
 
     @router.get("/query", response_model=RetrievalResult, operation_id="retrieval_query",
-                responses=errors(404, 409, 422, 503, e404="No micro-demo with this id",
-                                 e409="The library holds no retriever vectors yet (run `icivla retriever index`)",
-                                 e503="No retriever is loaded and the query item has no stored vector"))
+                responses=errors(404, 409, 422, e404="No micro-demo with this id",
+                                 e409="No retriever is loaded and the query item has no stored vector, or the "
+                                      "library holds no retriever vectors yet (the message says what to run)"))
     def query(demo_id: str = Query(..., min_length=1, max_length=512,
                                    description="the query micro-demo, '<episode_id>/<subtask_index>/<start>' (any "
                                                "partition)", examples=["SingleArmGrasp-expert-000000/0/0"]),
