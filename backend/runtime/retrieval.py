@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-from backend.library.errors import NotFound
 
 log = logging.getLogger(__name__)
 
