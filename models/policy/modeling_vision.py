@@ -22,6 +22,7 @@ import torch
 import torch.nn as nn
 from torch.nn import functional as F
 
+from models.coord_grid import coord_grid
 from models.policy.configuration_policy import PolicyConfig
 
 
@@ -38,14 +39,6 @@ def prepare_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
 
 
-def coord_channels(h: int, w: int, device=None) -> torch.Tensor:
-    """(2, h, w): x and y pixel-centre coordinates in [-1, 1]."""
-    ys = torch.linspace(-1, 1, h, device=device)
-    xs = torch.linspace(-1, 1, w, device=device)
-    yy, xx = torch.meshgrid(ys, xs, indexing="ij")
-    return torch.stack([xx, yy])
-
-
 class SpatialSoftmax(nn.Module):
     """(N, K, h, w) heat maps → (N, K, 3): expected x, expected y, and the softmax peak (scaled by h*w)."""
 
@@ -56,7 +49,7 @@ class SpatialSoftmax(nn.Module):
     def forward(self, maps):
         N, K, h, w = maps.shape
         attn = F.softmax(maps.reshape(N, K, h * w) / self.log_temperature.exp(), dim=-1)  # (N, K, hw)
-        grid = coord_channels(h, w, maps.device).reshape(2, h * w)  # (2, hw)
+        grid = coord_grid(h, w, maps.device).reshape(2, h * w)  # (2, hw)
         xy = torch.einsum("nkp,cp->nkc", attn, grid)  # (N, K, 2)
         peak = attn.max(dim=-1).values * (h * w) / 100.0  # ~0.01 for a flat map, larger for a sharp one
         return torch.cat([xy, peak.unsqueeze(-1)], dim=-1)
@@ -86,10 +79,10 @@ class CameraEncoder(nn.Module):
         """images (N, 3, H, W) uint8 → (N, tokens, n_embd)."""
         N, _, H, W = images.shape
         x = (images.float() / 255.0 - self.mean) / self.std
-        x = torch.cat([x, coord_channels(H, W, x.device).expand(N, 2, H, W)], dim=1)
+        x = torch.cat([x, coord_grid(H, W, x.device).expand(N, 2, H, W)], dim=1)
         f = self.cnn(x)
         h, w = f.shape[-2:]
-        f = torch.cat([f, coord_channels(h, w, f.device).expand(N, 2, h, w)], dim=1)
+        f = torch.cat([f, coord_grid(h, w, f.device).expand(N, 2, h, w)], dim=1)
         kp = self.softmax(self.keypoints(f))  # (N, tokens * kpt, 3)
         kp = kp.reshape(N, self.tokens, self.kpt * 3)
         return self.proj(kp) + self.token_emb
@@ -121,4 +114,4 @@ class ImageTower(nn.Module):
         return torch.cat(out, dim=2).reshape(B, -1, out[0].shape[-1])  # window-major, then camera, then token
 
 
-__all__ = ["CameraEncoder", "ImageTower", "SpatialSoftmax", "coord_channels", "prepare_image"]
+__all__ = ["CameraEncoder", "ImageTower", "SpatialSoftmax", "prepare_image"]

@@ -129,17 +129,25 @@ class TextActionPolicy:
         t0 = time.perf_counter()
         ids, images = self.prompt_tensors(observation, demos)
         out = generate_numbers(self.model, ids, images, self.n_numbers, self.vocab.number_offset, self.cfg.text.bins)
-        text = " ".join(map(str, out.levels))
-        res = self.codec.decode_actions(text)
-        if not res.exact:  # cannot happen with the constrained decoder; never hand out a silently wrong chunk
-            raise RuntimeError(f"constrained decoding produced an inexact chunk: {res}")
+        result = chunk_result(self.codec, out, len(demos), int(ids.shape[1]), t0)
         self.steps += 1
-        return {"actions": res.actions, "text": text, "confidence": out.confidence,
-                "confidence_min": out.confidence_min, "confidence_near": out.confidence_near,
-                "n_context": len(demos), "prompt_tokens": int(ids.shape[1]),
-                "timing": {"prefill_s": out.prefill_s, "decode_s": out.decode_s,
-                           "total_s": time.perf_counter() - t0}}
+        return result
 
 
-__all__ = ["OBS_IMAGES", "OBS_INSTRUCTION", "OBS_PROPRIO", "OBS_SUBTASK", "TextActionPolicy", "query_window",
-           "window_from_demo"]
+def chunk_result(codec: TextActionCodec, out, n_context: int, prompt_tokens: int, t0: float) -> dict:
+    """The ``infer`` answer both backends give: the decoded chunk, its text, confidences and timing.
+
+    ``out`` is a ``DecodeOutput`` of the constrained decoder; ``t0`` the ``perf_counter`` at the start of ``infer``."""
+    text = " ".join(map(str, out.levels))
+    res = codec.decode_actions(text)
+    if not res.exact:  # cannot happen with the constrained decoder; never hand out a silently wrong chunk
+        raise RuntimeError(f"constrained decoding produced an inexact chunk: {res}")
+    return {"actions": res.actions, "text": text, "confidence": out.confidence,
+            "confidence_min": out.confidence_min, "confidence_near": out.confidence_near,
+            "n_context": n_context, "prompt_tokens": prompt_tokens,
+            "timing": {"prefill_s": out.prefill_s, "decode_s": out.decode_s,
+                       "total_s": time.perf_counter() - t0}}
+
+
+__all__ = ["OBS_IMAGES", "OBS_INSTRUCTION", "OBS_PROPRIO", "OBS_SUBTASK", "TextActionPolicy", "chunk_result",
+           "query_window", "window_from_demo"]

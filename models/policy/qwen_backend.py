@@ -55,7 +55,7 @@ from models.policy.configuration_policy import PolicyConfig
 from models.policy.configuration_qwen import QwenBackendConfig
 from models.policy.decoding import DecodeOutput
 from models.policy.masking import IGNORE, mask_targets
-from models.policy.policy import query_window, window_from_demo
+from models.policy.policy import chunk_result, query_window, window_from_demo
 from models.policy.prompt import MARKERS, Prompt, PromptBuilder, PromptVocab
 from models.normalization import NormStats
 from models.text_actions import SPECIAL_TOKENS, TextActionCodec
@@ -503,16 +503,9 @@ class QwenTextActionPolicy:
         inputs = batch.model_inputs(device=self.device)
         inputs.pop("attention_mask")  # batch 1, no padding: the model's causal mask alone
         out = generate_numbers_hf(self.model, inputs, self.n_numbers, self.number_ids)
-        text = " ".join(map(str, out.levels))
-        res = self.codec.decode_actions(text)
-        if not res.exact:  # cannot happen with the constrained decoder; never hand out a silently wrong chunk
-            raise RuntimeError(f"constrained decoding produced an inexact chunk: {res}")
+        result = chunk_result(self.codec, out, len(demos), int(batch.input_ids.shape[1]), t0)
         self.steps += 1
-        return {"actions": res.actions, "text": text, "confidence": out.confidence,
-                "confidence_min": out.confidence_min, "confidence_near": out.confidence_near,
-                "n_context": len(demos), "prompt_tokens": int(batch.input_ids.shape[1]),
-                "timing": {"prefill_s": out.prefill_s, "decode_s": out.decode_s,
-                           "total_s": time.perf_counter() - t0}}
+        return result
 
 
 # ---------------------------------------------------------------------------------------------- loading helpers

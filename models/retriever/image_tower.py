@@ -16,13 +16,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-
-def coord_grid(h: int, w: int, device=None) -> torch.Tensor:
-    """(2, H, W): x and y pixel-centre coordinates in [-1, 1]."""
-    ys = torch.linspace(-1.0, 1.0, h, device=device)
-    xs = torch.linspace(-1.0, 1.0, w, device=device)
-    gy, gx = torch.meshgrid(ys, xs, indexing="ij")
-    return torch.stack([gx, gy])
+from models.coord_grid import coord_grid
 
 
 class SpatialSoftmax(nn.Module):
@@ -60,4 +54,4 @@ class CameraCNN(nn.Module):
         return torch.cat([self.softmax(self.kp(x)), x.mean(dim=(2, 3))], dim=1)
 
 
-__all__ = ["CameraCNN", "SpatialSoftmax", "coord_grid"]
+__all__ = ["CameraCNN", "SpatialSoftmax"]
