@@ -183,6 +183,26 @@ def test_nn_replay_copies_its_nearest_window_and_solves_the_episode_it_copies(nn
     assert plain.success and plain.retrievals == 0
 
 
+def test_lazy_frames_render_only_what_is_read_and_change_nothing_the_policy_sees(nn, env):
+    """An env that does not render every step (what the evaluation runs): the cameras are rendered at planning
+    steps and on the frame grid only, and the rollout is step-for-step the one of the rendering env."""
+    full = run_rollout(env, 0, Rollout(nn, None, OracleTracker(), RolloutConfig()))
+    lazy_env = make_env(TASK, EnvConfig(render=False))
+    renders = []
+    real_render = lazy_env.render
+    lazy_env.render = lambda: renders.append(lazy_env.step_count) or real_render()
+    try:
+        lazy = run_rollout(lazy_env, 0, Rollout(nn, None, OracleTracker(), RolloutConfig(frame_every=5)))
+    finally:
+        lazy_env.close()
+    assert lazy.success == full.success and lazy.steps == full.steps
+    assert [(c["step"], c["demo_ids"]) for c in lazy.chunk_log] == [(c["step"], c["demo_ids"]) for c in full.chunk_log]
+    plan_steps = {c["step"] for c in lazy.chunk_log}
+    assert plan_steps <= set(renders)  # every chunk was planned from a fresh frame
+    assert all(s % 5 == 0 or s in plan_steps for s in renders)
+    assert len(renders) <= lazy.steps // 5 + len(plan_steps) + 1
+
+
 def test_nn_replay_rejects_a_pool_cut_at_other_image_sizes(nn, baby):
     _, baby_pool = baby
     with pytest.raises(ValueError, match="window_config"):

@@ -24,6 +24,12 @@ class RolloutConfig:
     execute_steps: control steps of each chunk executed before the next is generated (None: all k*r). NOTES: on a
         single-arm pick, re-planning after 2 of 5 actions dropped success from 9/20 to 4/20.
     max_steps: episode limit in control steps (None: the task's own).
+    frame_every: with an env that does not render every step (``EnvConfig(render=False)``, what ``run_rollout``
+        is given by the evaluation), the cameras are rendered only where something reads them: at every step that
+        plans a chunk, and every ``frame_every`` control steps for the subtask tracker and the recording (5: 10 Hz,
+        the chunk rate the data was recorded at). A tracker sees ``images == {}`` on the steps in between.
+        Rendering the three cameras is most of a control step's cost (NOTES), so this is what makes the loop
+        faster than real time; it changes nothing the policy sees.
     """
 
     n_context: int = 3
@@ -32,6 +38,7 @@ class RolloutConfig:
     execution: str = "interpolate"
     execute_steps: int | None = None
     max_steps: int | None = None
+    frame_every: int = 5
 
     def __post_init__(self):
         if not 0 <= self.n_context <= 16:
@@ -45,6 +52,8 @@ class RolloutConfig:
             raise ValueError(f"execution must be one of {EXECUTION_MODES}, got {self.execution!r}")
         if self.execute_steps is not None and self.execute_steps < 1:
             raise ValueError(f"execute_steps must be >= 1 (or None: the whole chunk), got {self.execute_steps}")
+        if self.frame_every < 1:
+            raise ValueError(f"frame_every must be >= 1, got {self.frame_every}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
 

@@ -160,7 +160,7 @@ def _run_one(task: str, seed: int) -> dict:
         for e in envs.values():
             e.close()
         envs.clear()
-        envs[task] = make_env(task, EnvConfig(max_steps=spec.rollout.max_steps))
+        envs[task] = make_env(task, EnvConfig(max_steps=spec.rollout.max_steps, render=False))  # lazy frames
     res = run_rollout(envs[task], seed, _W["rollout"], spec.recordings_dir)
     return res.to_dict() | {"variant": spec.variant}
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +33,7 @@ from backend.runtime.rollout.context import ContextQuery, ContextSource, Retriev
 from backend.runtime.rollout.execution import expand_chunk
 from backend.runtime.rollout.observation import policy_observation
 from backend.runtime.rollout.tracker import OracleTracker, SubtaskState, SubtaskTracker
+from models.policy.policy import OBS_IMAGES, OBS_INSTRUCTION, OBS_PROPRIO, OBS_SUBTASK
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +128,11 @@ class Rollout:
     def act(self, env_obs, info: dict) -> np.ndarray:
         """The action for this control step, from the observation after the last step and the env's ``info``
         (read by an oracle tracker only)."""
-        obs = policy_observation(env_obs, self.instruction, "")
+        if env_obs.images or not self.queue:
+            obs = policy_observation(env_obs, self.instruction, "")  # raises without images: planning needs them
+        else:  # a step between camera frames (``wants_frame``): the tracker holds, nothing plans
+            obs = {OBS_IMAGES: {}, OBS_PROPRIO: np.array(env_obs.proprio, np.float32, copy=True),
+                   OBS_INSTRUCTION: self.instruction, OBS_SUBTASK: ""}
         self.state = self.tracker.update(obs, info)
         if self.state.index >= len(self.subtasks) and self.last_action is not None:
             return self.last_action  # every subtask done: the env ends the episode at this step
@@ -136,6 +141,11 @@ class Rollout:
             self._plan(obs, int(info["step"]))
         self.last_action = self.queue.pop(0)
         return self.last_action
+
+    def wants_frame(self, step: int) -> bool:
+        """Whether the observation after control step ``step`` needs camera images: the next ``act`` plans a chunk
+        (the queue is empty), or ``step`` is on the ``frame_every`` grid (tracker, recording)."""
+        return not self.queue or step % self.config.frame_every == 0
 
     # ------------------------------------------------------------------ one chunk
     def _query(self, obs: dict, step: int) -> ContextQuery:
@@ -244,6 +254,10 @@ class RolloutResult:
         return d
 
 
+def _with_frame(env, obs, lazy: bool):
+    return replace(obs, images=env.render()) if lazy else obs
+
+
 def run_rollout(env, seed: int, rollout: Rollout, recordings_dir: str | Path | None = None, stop=None,
                 kind: str = "policy") -> RolloutResult:
     """Reset ``env`` to ``seed`` and run ``rollout`` until success, failure, the step limit or ``stop`` (a
@@ -253,7 +267,8 @@ def run_rollout(env, seed: int, rollout: Rollout, recordings_dir: str | Path | N
     from sim.errors import InvalidActionError, PhysicsDivergedError
 
     t0 = time.perf_counter()
-    obs = env.reset(seed=seed)
+    lazy = not env.config.render  # render only the frames something reads (RolloutConfig.frame_every)
+    obs = _with_frame(env, env.reset(seed=seed), lazy)
     info = env.info()
     subtasks = [s.instruction for s in env.episode.subtasks]
     rec = None
@@ -272,6 +287,8 @@ def run_rollout(env, seed: int, rollout: Rollout, recordings_dir: str | Path | N
                 break
             try:
                 obs, info = env.step(rollout.act(obs, info))
+                if lazy and rollout.wants_frame(env.step_count):
+                    obs = _with_frame(env, obs, True)
             except PhysicsDivergedError as e:
                 kind_, detail = DIVERGED, str(e)
                 break
