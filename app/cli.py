@@ -10,6 +10,7 @@ import sys
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede any mujoco import
 
 from app.commands import data as data_cmd
+from app.commands import eval as eval_cmd
 from app.commands import library as library_cmd
 from app.commands import policy as policy_cmd
 from app.commands import retriever as retriever_cmd
@@ -25,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     library_cmd.register(groups)
     policy_cmd.register(groups)
     retriever_cmd.register(groups)
+    eval_cmd.register(groups)
     serve_cmd.register(groups)
     return parser
 

@@ -103,3 +103,54 @@ def test_diagnose_reports_error_well_formedness_and_the_swaps(data_dir, tmp_path
         assert len(c[name]["mae_per_dim"]) == 14 and c[name]["mae"] > 0
     assert "another task" in c["wrong-task"]["unavailable"]  # a one-task library
     assert c["reference"]["change_vs_reference"] == 0.0
+
+
+def test_eval_suite_runs_cells_reports_missing_ones_and_resumes(data_dir, tmp_path, capsys):
+    """`icivla eval main`: the cells with a checkpoint run (nn-replay needs none), the others are listed as not run
+    with the command that makes them; JSON + markdown + PNG are written; a rerun skips the finished cells."""
+    root = tmp_path / "runs"
+    pool = library_pool(data_dir, PolicyConfig.baby())
+    TextActionPolicy.create(PolicyConfig.baby(), _stats(data_dir), pool.instructions()).save(
+        root / "policy-full" / "checkpoint")
+    out = tmp_path / "eval"
+    args = ["eval", "main", "--task", "SingleArmGrasp", "--episodes", "2", "--workers", "1", "--max-steps", "40",
+            "--no-record", "--data-dir", str(data_dir), "--checkpoint-root", str(root), "--out-dir", str(out),
+            "--json"]
+    assert main(args) == 0
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    cells = {c["name"]: c for c in doc["cells"]}
+    assert list(cells) == ["no context", "naive ICL", "full ICI-VLA", "nn-replay"]
+    assert "policy-no-context" in cells["no context"]["missing"] and "icivla policy train" in cells["naive ICL"]["missing"]
+    for name in ("full ICI-VLA", "nn-replay"):
+        t = cells[name]["tasks"]["SingleArmGrasp"]
+        assert t["n"] == 2 and 0 <= t["wilson95"][0] <= t["success_rate"] <= t["wilson95"][1] <= 1
+        assert cells[name]["average"]["n"] == 2 and cells[name]["oracle_subtask"] is True
+    md = (out / "main.md").read_text()
+    assert "| full ICI-VLA |" in md and "not run: no policy checkpoint" in md
+    assert (out / "main.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    finished = out / "main" / "nn-replay.json"
+    stamp = finished.stat().st_mtime_ns
+    assert main(args) == 0  # resumes: finished cells are read back, not re-run
+    assert finished.stat().st_mtime_ns == stamp
+    capsys.readouterr()
+    assert main([*args[:-1], "--episodes", "1", "--json"]) == 0  # another setting re-runs the cell
+    assert finished.stat().st_mtime_ns != stamp
+    assert json.loads(finished.read_text())["summary"]["tasks"]["SingleArmGrasp"]["n"] == 1
+
+
+def test_timeline_figure_draws_references_boundaries_and_retrievals(data_dir, tmp_path, capsys):
+    ck = tmp_path / "ck"
+    pool = library_pool(data_dir, PolicyConfig.baby())
+    TextActionPolicy.create(PolicyConfig.baby(), _stats(data_dir), pool.instructions()).save(ck)
+    out = tmp_path / "fig"
+    assert main(["eval", "timeline", "--task", "SingleArmGrasp", "--checkpoint", str(ck), "--data-dir",
+                 str(data_dir), "--out-dir", str(out)]) == 0
+    assert (out / "timeline_SingleArmGrasp.png").read_bytes()[:4] == b"\x89PNG"
+    d = json.loads((out / "timeline_SingleArmGrasp.json").read_text())["rollout"]
+    from backend.runtime.rollout.timeline_figure import reference_spans
+
+    spans = reference_spans(d)
+    used = {i for c in d["chunk_log"] for i in c["demo_ids"]}
+    assert spans and {s[0] for s in spans} == used
+    assert all(0 <= a < b <= d["steps"] for _, a, b in spans)
+    assert d["retrieval_log"][0]["reason"] == "start"

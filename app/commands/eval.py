@@ -1,0 +1,125 @@
+"""`icivla eval main|ablations|context-size|cycles|timeline`: the paper's tables and the long-horizon figure, on
+evaluation seeds, each reproducible by one command (results/eval/<suite>.{json,md,png})."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+
+def register(groups) -> None:
+    g = groups.add_parser("eval", help="the paper's tables (closed loop, evaluation seeds) and the timeline figure")
+    verbs = g.add_subparsers(dest="verb", required=True)
+    for name, help_ in (("main", "no context / naive ICL / full ICI-VLA / nn-replay"),
+                        ("ablations", "full, w/o masking, w/o DTW, w/o semantic filter"),
+                        ("context-size", "N_e in 0..5 with the full policy"),
+                        ("cycles", "the retriever of mining cycle m with the full policy")):
+        p = verbs.add_parser(name, help=help_)
+        _common(p)
+        if name == "context-size":
+            p.add_argument("--sizes", type=int, nargs="+", default=[0, 1, 2, 3, 4, 5])
+        if name == "cycles":
+            p.add_argument("--retriever-run", required=True, help="a retriever run dir (cycle_<m> inside)")
+            p.add_argument("--cycles", type=int, nargs="+", default=[0, 1, 3, 5, 7])
+        p.set_defaults(func=cmd_suite, suite=name)
+    t = verbs.add_parser("timeline", help="one rollout drawn as a figure: references per step, subtask boundaries")
+    t.add_argument("--variant", default="full")
+    t.add_argument("--task", default="DrawerThenSort")
+    t.add_argument("--seed-offset", type=int, default=0)
+    t.add_argument("--checkpoint")
+    t.add_argument("--retriever")
+    t.add_argument("--data-dir")
+    t.add_argument("--out-dir", default="results/eval")
+    t.set_defaults(func=cmd_timeline)
+
+
+def _common(p) -> None:
+    p.add_argument("--task", nargs="+", default=["all"], help="task names, or 'all'")
+    p.add_argument("--episodes", type=int, default=50, help="rollouts per task and cell")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--data-dir", help="library data dir (default: $ICIVLA_DATA_DIR or ./data)")
+    p.add_argument("--out-dir", default="results/eval")
+    p.add_argument("--checkpoint-root", help="policy runs dir (default: <data dir>/runs): "
+                                             "<root>/policy-<variant>/checkpoint per cell")
+    p.add_argument("--retriever", help="RD-Encoder for every cell (default: the one each policy was trained with)")
+    p.add_argument("--max-steps", type=int, help="episode limit in control steps (default: the task's)")
+    p.add_argument("--no-record", action="store_true", help="no .rrd per rollout")
+    p.add_argument("--json", action="store_true")
+
+
+def _data_dir(args) -> Path:
+    return Path(args.data_dir or os.environ.get("ICIVLA_DATA_DIR") or "data")
+
+
+def cmd_suite(args) -> int:
+    from app.commands.policy import _tasks
+    from app.commands.provenance import provenance
+    from backend.library.config import RECORDINGS_DIR
+    from backend.runtime.rollout import suites
+    from models.retriever.errors import RetrieverError
+
+    data_dir = _data_dir(args)
+    try:
+        kw = {"episodes": args.episodes, "data_dir": str(data_dir), "workers": args.workers,
+              "rollout": {"max_steps": args.max_steps} if args.max_steps else {}}
+        tasks = _tasks(args.task)
+        if args.suite == "context-size":
+            suite = suites.context_size_suite(tasks, sizes=tuple(args.sizes), **kw)
+        elif args.suite == "cycles":
+            suite = suites.cycles_suite(tasks, args.retriever_run, cycles=tuple(args.cycles), **kw)
+        else:
+            suite = suites.SUITES[args.suite](tasks, **kw)
+        root = Path(args.checkpoint_root) if args.checkpoint_root else data_dir / "runs"
+        for c in suite.cells:
+            if c.variant != "nn-replay":
+                c.checkpoint = str(root / f"policy-{c.variant}" / "checkpoint")
+            if args.retriever and c.retriever is None and c.variant in ("full", "naive-icl"):
+                c.retriever = args.retriever
+        rec = None if args.no_record else str(data_dir / RECORDINGS_DIR)
+        doc = suites.run_suite(suite, args.out_dir, recordings_dir=rec, progress=not args.json,
+                               provenance=provenance())
+    except (ValueError, FileNotFoundError, LookupError, RetrieverError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(doc, default=float))
+    else:
+        from backend.runtime.rollout.suite_report import render_markdown
+
+        print(render_markdown(doc))
+        print(f"→ {Path(args.out_dir) / suite.name}.{{json,md,png}}")
+    return 0
+
+
+def cmd_timeline(args) -> int:
+    from app.commands.provenance import write_result
+    from backend.runtime.rollout.evaluate import EvalSpec, load_policy
+    from backend.runtime.rollout.rollout import Rollout, run_rollout
+    from backend.runtime.rollout.timeline_figure import draw_timeline
+    from sim import EnvConfig, make_env
+
+    data_dir = _data_dir(args)
+    spec = EvalSpec(variant=args.variant, tasks=[args.task], episodes=1, workers=1, checkpoint=args.checkpoint,
+                    data_dir=str(data_dir), seed_offset=args.seed_offset, retriever=args.retriever)
+    try:
+        seed = spec.seeds()[0]
+        policy, context = load_policy(spec)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    env = make_env(args.task, EnvConfig(render=False))
+    try:
+        res = run_rollout(env, seed, Rollout(policy, context, None, spec.rollout))
+        subtasks = [s.instruction for s in env.episode.subtasks]
+    finally:
+        env.close()
+    d = res.to_dict(logs=True)
+    out = Path(args.out_dir)
+    png = draw_timeline(d, out / f"timeline_{args.task}.png", subtasks, spec.rollout.confidence_threshold)
+    write_result(str(out / f"timeline_{args.task}.json"), {"rollout": d, "subtasks": subtasks,
+                                                           "variant": args.variant, "checkpoint": args.checkpoint})
+    print(f"{args.task} seed {seed}: {'success' if res.success else res.failure_kind}, {res.chunks} chunks, "
+          f"{res.retrievals} retrievals → {png}")
+    return 0
