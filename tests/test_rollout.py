@@ -135,7 +135,7 @@ def test_low_confidence_refreshes_a_stale_context_and_regenerates_the_chunk(baby
     spy = Spy(policy, confidences=[0.3, 0.9, 0.3, 0.9, 0.9])
     ro = Rollout(spy, ctx, first_subtask_tracker(), RolloutConfig(max_steps=40))
     res = run_rollout(env, EVAL_SEED, ro)
-    assert [r["reason"] for r in res.retrieval_log] == ["start", "confidence"]
+    assert [r["reason"] for r in res.retrieval_log] == ["start", "low-confidence"]
     assert [c["refreshed"] for c in res.chunk_log] == [False, False, True, False]
     assert res.retrieval_log[1]["step"] == res.chunk_log[2]["step"] == 20
     assert ctx.queries[1].step == 20 and ctx.queries[1].steps_in_subtask == 20
@@ -177,7 +177,7 @@ def test_nn_replay_copies_its_nearest_window_and_solves_the_episode_it_copies(nn
     assert res.success and res.failure_kind is None and res.subtasks_done == res.n_subtasks == 3, res
     subtasks = [c["subtask_index"] for c in res.chunk_log]
     assert subtasks == sorted(subtasks) and set(subtasks) == {0, 1, 2}
-    assert [r["reason"] for r in res.retrieval_log] == ["start", "subtask", "subtask"]
+    assert [r["reason"] for r in res.retrieval_log] == ["start", "subtask-changed", "subtask-changed"]
     assert [r["subtask_index"] for r in res.retrieval_log] == [0, 1, 2]
     plain = run_rollout(env, 0, Rollout(nn, ctx, None, RolloutConfig()))  # nn-replay itself: never retrieves
     assert plain.success and plain.retrievals == 0

@@ -68,6 +68,10 @@ class EpisodeSession(SessionWorker):
         """The (14,) action for this tick, from ``obs`` (the observation after the last step)."""
         raise NotImplementedError
 
+    def step_limit(self, env) -> int:
+        """Control steps after which a run ends (a time limit): the task's own by default."""
+        return env.max_steps
+
     # --- commands (any thread) ---------------------------------------------------------------------------------
     def load(self, task: str, seed: int = 0) -> Future:
         """Build the task's env if needed and reset it to ``seed`` (ends a run in progress). Future → Snapshot."""
@@ -100,7 +104,7 @@ class EpisodeSession(SessionWorker):
         self._end_run("stopped")
         self.publish(status="loading", task=task, seed=seed, error=None)
         env = self.build_env(task)
-        return self.reset_env(seed, status="ready", max_steps=env.max_steps)
+        return self.reset_env(seed, status="ready", max_steps=self.step_limit(env))
 
     def _do_load(self, task: str, seed: int) -> Snapshot:
         return self._reset(task, seed)
@@ -124,7 +128,7 @@ class EpisodeSession(SessionWorker):
         if rec is not None:
             rec.log_env_step(self.obs, info, env.last_action)
         self.publish(ticks_per_s=self.tick_rate, **self.scene_state(info))
-        if info["terminated"] or env.step_count >= env.max_steps:
+        if info["terminated"] or env.step_count >= self.step_limit(env):
             self._end_run("done", "success" if info["success"] else f"failed: {info['failure'] or 'time limit'}")
 
     def tick_failed(self, e: Exception) -> None:

@@ -4,7 +4,7 @@ and execute its recorded chunk. The baseline that shows what a learned policy ad
     cfg = NNReplayConfig()
     pool = WindowCache.from_demos(library.demos(partition="library"), cfg.window_config())   # at cfg's sizes
     policy = NNReplayPolicy(pool, stats, cfg)          # the TextActionPolicy contract: reset() / infer(obs, demos)
-    out = policy.infer(observation)                    # actions (k, 14), demo_id, distance
+    out = policy.infer(observation)                    # actions (k, 14), demo_id, distance, neighbours
 
 Distance (from observable inputs only, among the windows of the query's subtask — ``InstructionIndex``, from the
 instructions; the subtask comes from the rollout's tracker): ``w_overhead · mse(overhead pixels) + w_wrist · mse(wrist pixels) + w_proprio · mse(proprio)``,
@@ -149,7 +149,8 @@ class NNReplayPolicy:
         best = int(idx[order[0]])
         return {"actions": actions, "text": "", "confidence": None, "confidence_min": None,
                 "demo_id": self.pool.demo_id[best], "distance": float(d[order[0]]), "n_context": 0,
-                "neighbours": [self.pool.demo_id[int(idx[o])] for o in order]}
+                "neighbours": [self.pool.demo_id[int(idx[o])] for o in order],
+                "neighbour_distances": [float(d[o]) for o in order]}
 
 
 __all__ = ["NNReplayConfig", "NNReplayPolicy"]

@@ -20,12 +20,12 @@ from backend.runtime.rollout.observation import POLICY_OBSERVATION_KEYS, policy_
 from backend.runtime.rollout.pool import library_pool
 from backend.runtime.rollout.retriever_context import RetrieverContext
 from backend.runtime.rollout.rollout import Rollout, RolloutResult, run_rollout
-from backend.runtime.rollout.session import PolicyRolloutSession, PolicySnapshot
+from backend.runtime.rollout.session import ContextSwitch, PolicyRolloutSession, PolicySnapshot, RolloutOrder
 from backend.runtime.rollout.tracker import OracleTracker, SubtaskState, SubtaskTracker
 from backend.runtime.rollout.wilson import wilson_interval
 
 __all__ = [
-    "ContextQuery", "ContextSource", "OracleTracker", "POLICY_OBSERVATION_KEYS", "PhaseNNContext", "PolicyRolloutSession",
-    "PolicySnapshot", "Retrieval", "RetrieverContext", "Rollout", "RolloutConfig", "RolloutResult", "SubtaskState", "SubtaskTracker",
+    "ContextQuery", "ContextSource", "ContextSwitch", "OracleTracker", "POLICY_OBSERVATION_KEYS", "PhaseNNContext", "PolicyRolloutSession",
+    "PolicySnapshot", "Retrieval", "RetrieverContext", "Rollout", "RolloutConfig", "RolloutOrder", "RolloutResult", "SubtaskState", "SubtaskTracker",
     "expand_chunk", "library_pool", "policy_observation", "run_rollout", "wilson_interval",
 ]

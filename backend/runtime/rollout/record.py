@@ -9,6 +9,7 @@ import json
 import numpy as np
 import rerun as rr
 
+PLAN = "policy/plan"  # static rr.TextDocument: the operator's instruction and the planner's subtasks (a run's)
 POLICY_INFO = "policy/info"  # static rr.TextDocument: policy, context source, tracker (oracle_subtask), config
 CHUNK_LOG = "policy/chunk"  # rr.TextLog per chunk: index, subtask, context size, confidence, latency, text
 CHUNK_ACTIONS = "policy/chunk_actions"  # rr.Tensor (k, 14) per chunk, joint units
@@ -21,6 +22,18 @@ RETRIEVAL_SCORES = "retrieval/scores"  # rr.BarChart per retrieval: the scores, 
 def log_info(rec, info: dict) -> None:
     lines = [f"**{k}:** {v if not isinstance(v, dict) else json.dumps(v)}  " for k, v in info.items()]
     rec.log(POLICY_INFO, rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def log_plan(rec, plan: dict) -> None:
+    """The run's plan: the operator's text, the instruction given to the policy, the subtasks (numbered)."""
+    lines = []
+    for k, v in plan.items():
+        if isinstance(v, (list, tuple)):
+            lines.append(f"**{k}:**  ")
+            lines += [f"{i + 1}. {x}  " for i, x in enumerate(v)]
+        else:
+            lines.append(f"**{k}:** {v}  ")
+    rec.log(PLAN, rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
 
 
 def log_retrieval(rec, reason: str, ids: list[str], scores: list[float]) -> None:
@@ -45,5 +58,5 @@ def log_chunk(rec, index: int, subtask_index: int, out: dict, confidence: float 
         rec.log(CONFIDENCE_MIN, rr.Scalars(float(out["confidence_min"])))
 
 
-__all__ = ["CHUNK_ACTIONS", "CHUNK_LOG", "CONFIDENCE", "CONFIDENCE_MIN", "POLICY_INFO", "RETRIEVAL_LOG",
-           "RETRIEVAL_SCORES", "log_chunk", "log_info", "log_retrieval"]
+__all__ = ["CHUNK_ACTIONS", "CHUNK_LOG", "CONFIDENCE", "CONFIDENCE_MIN", "PLAN", "POLICY_INFO", "RETRIEVAL_LOG",
+           "RETRIEVAL_SCORES", "log_chunk", "log_info", "log_plan", "log_retrieval"]

@@ -38,6 +38,10 @@ log = logging.getLogger(__name__)
 
 ORDER_VIOLATION, TIME_LIMIT, STOPPED, DIVERGED, INVALID_ACTION = (
     "order violation", "time limit", "stopped", "physics diverged", "invalid action")
+# Why a context was retrieved: the first chunk, the tracker's subtask changed, a chunk's confidence fell below the
+# threshold with a context retrieved for an earlier observation.
+START, SUBTASK_CHANGED, LOW_CONFIDENCE = "start", "subtask-changed", "low-confidence"
+RETRIEVAL_REASONS = (START, SUBTASK_CHANGED, LOW_CONFIDENCE)
 
 
 def chunk_rate_of(policy) -> int:
@@ -66,7 +70,7 @@ class ChunkRecord:
 @dataclass
 class RetrievalRecord:
     step: int
-    reason: str  # "start" | "subtask" | "confidence"
+    reason: str  # START | SUBTASK_CHANGED | LOW_CONFIDENCE
     subtask_index: int
     ids: list[str]
     scores: list[float]
@@ -108,6 +112,7 @@ class Rollout:
         self.retrievals: list[RetrievalRecord] = []
         self.policy_s = 0.0
         self.last_action: np.ndarray | None = None
+        self.last_output: dict | None = None  # the policy's answer for the latest chunk
         self.recorder = None
         if recorder is not None:
             self.attach_recorder(recorder)
@@ -156,17 +161,18 @@ class Rollout:
         t0 = time.perf_counter()
         if self.uses_context:
             if self.retrieval is None:
-                self._retrieve(obs, step, "start")
+                self._retrieve(obs, step, START)
             elif self._retrieved_subtask != self.state.index:
-                self._retrieve(obs, step, "subtask")
+                self._retrieve(obs, step, SUBTASK_CHANGED)
         out = self._infer(obs)
         conf = self._confidence(out)
         refreshed = False
         if (self.uses_context and conf is not None and conf < self.config.confidence_threshold
                 and self._retrieved_at < step):
-            self._retrieve(obs, step, "confidence")
+            self._retrieve(obs, step, LOW_CONFIDENCE)
             out, refreshed = self._infer(obs), True
             conf = self._confidence(out)
+        self.last_output = out
         actions = np.asarray(out["actions"], np.float64)
         steps = expand_chunk(actions, self.rate, self.config.execution)
         if self.config.execute_steps is not None:
@@ -305,5 +311,6 @@ def run_rollout(env, seed: int, rollout: Rollout, recordings_dir: str | Path | N
         chunk_log=[asdict(c) for c in rollout.chunks], retrieval_log=[asdict(r) for r in rollout.retrievals])
 
 
-__all__ = ["ChunkRecord", "DIVERGED", "INVALID_ACTION", "ORDER_VIOLATION", "Rollout", "RolloutResult",
-           "RetrievalRecord", "STOPPED", "TIME_LIMIT", "chunk_rate_of", "run_rollout"]
+__all__ = ["ChunkRecord", "DIVERGED", "INVALID_ACTION", "LOW_CONFIDENCE", "ORDER_VIOLATION", "RETRIEVAL_REASONS",
+           "Rollout", "RolloutResult", "RetrievalRecord", "START", "STOPPED", "SUBTASK_CHANGED", "TIME_LIMIT",
+           "chunk_rate_of", "run_rollout"]
