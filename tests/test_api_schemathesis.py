@@ -3,10 +3,12 @@ server — uvicorn on a real socket, a tiny library of real expert episodes, an 
 on any 5xx, an undocumented status code, a response that breaks its schema, a malformed request that is accepted
 or a well-formed one that is refused. Its own budget: ``--max-time`` seconds of generated requests.
 
-Two operations take bodies whose constraints JSON Schema cannot state, so their 422 counts as accepting the data:
+Three operations take bodies whose constraints JSON Schema cannot state, so their 422 counts as accepting the data:
 ``add_episode`` (every per-frame array has the T of ``actions``, spans inside [0, T), a registered task, images
-that decode) and ``relabel_episode`` (a subtask index inside the episode, each index once). Every other 422 of a
-schema-valid request is a failure.
+that decode), ``relabel_episode`` (a subtask index inside the episode, each index once) and ``create_run`` (free
+text the planner maps to no task is refused; a scene must agree with the plan; a policy must be loaded). Every other
+422 of a schema-valid request is a failure. Runs play on a real rollout session (nearest-neighbour replay over the
+tiny library), capped at 60 control steps.
 """
 
 from __future__ import annotations
@@ -33,12 +35,18 @@ checks.positive_data_acceptance.expected-statuses = ["2xx", "404", "409", "422"]
 [[operations]]
 include-operation-id = "relabel_episode"
 checks.positive_data_acceptance.expected-statuses = ["2xx", "404", "409", "422"]
+
+[[operations]]
+include-operation-id = "create_run"
+checks.positive_data_acceptance.expected-statuses = ["2xx", "409", "422"]
 """
 
 
 @pytest.fixture(scope="module")
 def server(pytestconfig, tmp_path_factory):
     from backend.runtime import TeleopSession
+    from backend.runtime.rollout import PolicyRolloutSession, RolloutConfig
+    from backend.runtime.runs import RunManager, load_policies
 
     ep = cached_episode(cache_dir(pytestconfig, tmp_path_factory), seed=0)
     data = tmp_path_factory.mktemp("st-data")
@@ -51,11 +59,16 @@ def server(pytestconfig, tmp_path_factory):
     session = TeleopSession(EnvConfig(camera_sizes=small), speed=1.0, recordings_dir=data / "recordings",
                             library=lib, max_frames=200).start()
     session.engage("SingleArmGrasp", 0).result(timeout=120)
+    rollouts = PolicyRolloutSession(env_config=EnvConfig(camera_sizes=small), speed=None,
+                                    recordings_dir=data / "recordings").start()
+    runs = RunManager(rollouts, lambda: load_policies(data), library=lib, config=RolloutConfig(max_steps=60)).load()
     api = ApiServer(lambda port: create_app(library=lib, teleop=session, recordings_dir=data / "recordings",
-                                            trust=TrustPolicy(port=port), export_quota=ExportQuota(max_exports=3)))
+                                            trust=TrustPolicy(port=port), export_quota=ExportQuota(max_exports=3),
+                                            runs=runs))
     api.start()
     yield api
     api.stop()
+    rollouts.stop()
     session.stop()
 
 

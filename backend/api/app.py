@@ -1,4 +1,4 @@
-"""The FastAPI app factory: health, tasks, library, exports, retrieval, recordings and teleop routers, the static
+"""The FastAPI app factory: health, tasks, library, exports, retrieval, recordings, teleop and runs routers, the static
 files and the landing page, behind the trust middleware (``backend/api/trust.py``: loopback Host, same-origin, JSON
 bodies, body limit, the token when exposed) and the error handlers (``backend/api/errors.py``: every error JSON
 with a message).
@@ -26,6 +26,7 @@ from backend.api.routers.health import create_router as health_router
 from backend.api.routers.library import create_router as library_router
 from backend.api.routers.recordings import create_router as recordings_router
 from backend.api.routers.retrieval import create_router as retrieval_router
+from backend.api.routers.runs import create_router as runs_router
 from backend.api.routers.tasks import create_router as tasks_router
 from backend.api.routers.teleop import create_router as teleop_router
 from backend.api.trust import TrustPolicy
@@ -59,7 +60,7 @@ def package_version() -> str:
 def create_app(viser_url: str | None = None, recordings_dir: str | Path | None = None, replay=None, *,
                library=None, data_dir: str | Path | None = None, to_microdemos=None, teleop=None,
                trust: TrustPolicy | None = None, export_quota: ExportQuota | None = None,
-               retrieval: RetrievalService | None = None) -> FastAPI:
+               retrieval: RetrievalService | None = None, runs=None) -> FastAPI:
     """Args:
     viser_url: where the viser UI is served (linked from the landing page and reported by /healthz).
     recordings_dir: where the ``.rrd`` recordings are (None: ``backend.runtime.recording.recordings_dir()``).
@@ -73,6 +74,7 @@ def create_app(viser_url: str | None = None, recordings_dir: str | Path | None =
     export_quota: the limits of ``<data dir>/exports`` (None: ``ExportQuota()``).
     retrieval: the ``backend.runtime.retrieval.RetrievalService`` served under /api/retrieval (None: one on the same
         library with no retriever loaded: the map and stored vectors still answer, queries needing the encoder 409).
+    runs: a ``backend.runtime.runs.RunManager`` served under /api/runs (None: no runs endpoints).
     """
     from backend.library import default_data_dir
 
@@ -93,6 +95,8 @@ def create_app(viser_url: str | None = None, recordings_dir: str | Path | None =
     app.include_router(retrieval_router(retrieval or RetrievalService(provider)))
     if teleop is not None:
         app.include_router(teleop_router(teleop))
+    if runs is not None:
+        app.include_router(runs_router(runs))
 
     @app.get("/", response_class=HTMLResponse, operation_id="landing_page")
     def index() -> HTMLResponse:

@@ -1,0 +1,181 @@
+"""The runs API on a real rollout session: a free-text instruction is planned and run in the simulator by a real
+policy over a tiny library of real expert episodes (nearest-neighbour replay, and an untrained baby text-action
+policy whose low confidence triggers refreshes); unknown text is a 422 and nothing runs; state, stop, the rerun log,
+the websocket; two clients see the same run."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+
+from backend.api import create_app
+from backend.runtime.recording import read_summary, read_texts
+from backend.runtime.rollout import PolicyRolloutSession, record
+from backend.runtime.runs import RunManager, load_policies
+from library_fixtures import cache_dir
+from runs_fixtures import SMALL_CAMERAS, baby_choice, tiny_run_library
+from sim import EnvConfig
+
+LIFT = "pick up the cube and lift it"
+
+
+@pytest.fixture(scope="module")
+def stack(pytestconfig, tmp_path_factory):
+    data = tmp_path_factory.mktemp("runs-data")
+    lib = tiny_run_library(cache_dir(pytestconfig, tmp_path_factory), data)
+    session = PolicyRolloutSession(env_config=EnvConfig(camera_sizes=SMALL_CAMERAS), speed=None,
+                                   recordings_dir=data / "recordings").start()
+    manager = RunManager(session, lambda: load_policies(data) + [baby_choice(data)], library=lib).load()
+    app = create_app(library=lib, runs=manager, recordings_dir=data / "recordings")
+    with TestClient(app, base_url="http://127.0.0.1") as client:
+        yield client, manager, session
+    session.stop()
+
+
+def wait_ended(client, run_id, timeout=120.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while True:
+        s = client.get(f"/api/runs/{run_id}").json()
+        if s["status"] in ("succeeded", "failed", "stopped"):
+            return s
+        assert time.monotonic() < deadline, f"run {run_id} still {s['status']}"
+        time.sleep(0.05)
+
+
+def test_unknown_instruction_is_a_422_with_the_planners_message_and_nothing_runs(stack):
+    client, manager, session = stack
+    before = len(client.get("/api/runs").json()["runs"])
+    r = client.post("/api/runs", json={"instruction": "make me a sandwich"})
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert "don't know how to do 'make me a sandwich'" in body["message"]
+    assert body["detail"][0]["loc"] == ["body", "instruction"]
+    assert len(client.get("/api/runs").json()["runs"]) == before
+    assert session.snapshot().status != "running"
+
+
+def test_bad_requests_are_refused_with_a_reason(stack):
+    client, _, _ = stack
+    r = client.post("/api/runs", json={"instruction": LIFT, "task": "DrawerPlace"})  # the plan disagrees
+    assert r.status_code == 422 and "plans a SingleArmGrasp task" in r.json()["message"]
+    assert client.post("/api/runs", json={"instruction": LIFT, "n_context": 6}).status_code == 422
+    r = client.post("/api/runs", json={"instruction": LIFT, "policy": "gpt-9"})
+    assert r.status_code == 422 and "not loaded" in r.json()["message"]
+    for path in ("/api/runs/run-999", "/api/runs/run-999/rrd"):
+        r = client.get(path)
+        assert r.status_code == 404 and "run-999" in r.json()["message"], path
+    assert client.post("/api/runs/run-999/stop").status_code == 404
+
+
+def test_policies_say_what_serves(stack):
+    client, _, _ = stack
+    st = client.get("/api/runs/policies").json()
+    assert st["ready"] and st["default"] == "nn-replay"
+    assert [p["name"] for p in st["policies"]] == ["nn-replay", "baby"]
+    assert not st["policies"][0]["learned"] and "no learning" in st["policies"][0]["description"]
+
+
+def test_a_run_plays_to_its_end_with_plan_references_events_and_its_rerun_log(stack):
+    """nn-replay on the library's own scene (seed 0): it replays its way through all three subtasks."""
+    client, manager, _ = stack
+    r = client.post("/api/runs", json={"instruction": LIFT, "seed": 0})
+    assert r.status_code == 201, r.text
+    run = r.json()
+    assert run["status"] in ("queued", "running") and run["plan"]["task"] == "SingleArmGrasp"
+    assert len(run["plan"]["subtasks"]) == 3 and run["policy"] == "nn-replay" and run["oracle_subtask"]
+    early = client.get(f"/api/runs/{run['id']}/rrd")
+    if client.get(f"/api/runs/{run['id']}").json()["status"] in ("queued", "running"):
+        assert early.status_code == 404 and "when the run ends" in early.json()["message"]
+    s = wait_ended(client, run["id"])
+    assert s["status"] == "succeeded", s["message"]
+    assert s["message"].startswith("success: all 3 subtasks done")
+    assert s["seed"] == 0 and s["plan_matches_scene"] and s["subtask_index"] == 3 and s["step"] > 50
+    assert s["plan"]["subtasks"] == s["subtasks"]  # re-planned with what the scene fixes (the cube's colour)
+    assert s["reference_kind"] == "replayed" and s["confidence"] is None and s["rrd_ready"]
+    [ref] = s["references"]
+    assert ref["rank"] == 1 and ref["distance"] is not None and ref["score"] is None
+    assert ref["episode_id"].startswith("SingleArmGrasp-expert-") and ref["subtask_instruction"]
+    assert ref["image_urls"]["overhead"] == f"/api/library/items/{ref['demo_id']}/images/overhead"
+    assert client.get(ref["image_urls"]["overhead"]).status_code == 200  # the strip's thumbnail
+    assert [e["reason"] for e in s["events"]] == ["start", "subtask-changed", "subtask-changed"]
+    assert [e["subtask_index"] for e in s["events"]] == [0, 1, 2]
+    assert len({e["demo_ids"][0] for e in s["events"]}) == 3
+    listed = client.get("/api/runs").json()["runs"]
+    assert listed[0]["id"] == run["id"] and listed[0] == s
+    rrd = client.get(f"/api/runs/{run['id']}/rrd")
+    assert rrd.status_code == 200 and rrd.headers["content-type"] == "application/x-rerun"
+    path = manager.recording(run["id"])
+    assert rrd.content == path.read_bytes() and s["recording"] == path.name
+    summary = read_summary(path)
+    assert summary.entities["cameras/overhead"] == s["step"] + 1
+    plan = "\n".join(read_texts(path, record.PLAN))
+    assert LIFT in plan and s["subtasks"][0] in plan
+    assert any(t == "success" for t in read_texts(path, "episode/outcome"))
+
+
+def test_low_confidence_refreshes_show_in_the_events_and_references_are_retrieved(stack):
+    """The untrained baby policy's confidence is far below 0.65: each later chunk refreshes its context."""
+    client, _, _ = stack
+    r = client.post("/api/runs", json={"instruction": LIFT, "seed": 1, "policy": "baby", "n_context": 2,
+                                       "max_steps": 40})
+    assert r.status_code == 201, r.text
+    s = wait_ended(client, r.json()["id"])
+    assert s["status"] == "failed" and "time limit" in s["message"] and s["step"] == 40 == s["max_steps"]
+    assert s["reference_kind"] == "retrieved" and s["context"] == "phase-nn" and s["n_context"] == 2
+    assert len(s["references"]) == 2 and all(x["score"] is not None for x in s["references"])
+    reasons = [e["reason"] for e in s["events"]]
+    assert reasons[0] == "start" and "low-confidence" in reasons, reasons
+    assert s["confidence"] is not None and s["confidence"] < 0.65 and s["refreshes"] >= 1
+    low = next(e for e in s["events"] if e["reason"] == "low-confidence")
+    assert low["step"] > 0 and len(low["demo_ids"]) == 2
+
+
+def test_stop_ends_the_run_and_its_log_is_then_complete(stack):
+    client, manager, session = stack
+    session.speed = 0.5  # 25 steps/s: slow enough to stop mid-run
+    try:
+        run = client.post("/api/runs", json={"instruction": LIFT, "seed": 0}).json()
+        deadline = time.monotonic() + 60
+        while client.get(f"/api/runs/{run['id']}").json()["step"] < 3:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        a, b = client.get(f"/api/runs/{run['id']}").json(), client.get(f"/api/runs/{run['id']}").json()
+        assert a["status"] == b["status"] == "running" and a["plan"] == b["plan"]  # two clients, one run
+        s = client.post(f"/api/runs/{run['id']}/stop").json()
+        assert s["status"] == "stopped" and 0 < s["step"] < 150 and s["message"].startswith("stopped after")
+        assert client.post(f"/api/runs/{run['id']}/stop").json() == s  # stopping again changes nothing
+        assert client.get(f"/api/runs/{run['id']}/rrd").status_code == 200
+        assert any("stopped" in t for t in read_texts(manager.recording(run["id"]), "episode/outcome"))
+    finally:
+        session.speed = None
+
+
+def test_a_new_run_stops_the_one_in_progress(stack):
+    client, _, session = stack
+    session.speed = 0.5
+    try:
+        first = client.post("/api/runs", json={"instruction": LIFT, "seed": 0}).json()
+        second = client.post("/api/runs", json={"instruction": LIFT, "seed": 1, "max_steps": 10}).json()
+        assert wait_ended(client, first["id"])["status"] == "stopped"
+        assert wait_ended(client, second["id"])["step"] == 10
+    finally:
+        session.speed = None
+
+
+def test_the_websocket_streams_the_run_until_it_ends(stack):
+    client, _, _ = stack
+    run = client.post("/api/runs", json={"instruction": LIFT, "seed": 1, "max_steps": 30}).json()
+    states = []
+    with client.websocket_connect(f"ws://127.0.0.1/api/runs/{run['id']}/ws") as ws:
+        while True:
+            msg = ws.receive()
+            if msg["type"] == "websocket.close":  # the server closes after the final state
+                break
+            assert "text" in msg, msg
+            states.append(json.loads(msg["text"]))
+    assert states and all(s["id"] == run["id"] for s in states)
+    assert states[-1]["status"] in ("succeeded", "failed") and states[-1]["ended"] is not None
+    assert states[-1] == client.get(f"/api/runs/{run['id']}").json()
