@@ -1,5 +1,6 @@
 """The workbench process: FastAPI (uvicorn, in a thread) + the viser UI + a ``SessionOwner`` holding one
-ExpertSession and one TeleopSession (one of them live at a time) + one library, shared.
+ExpertSession, one TeleopSession and one PolicyRolloutSession (one of them live at a time; the rollouts are the
+``RunManager``'s, shared by the Instruct panel and /api/runs) + one library, shared.
 
     wb = Workbench(api_port=0, viser_port=0).start()   # 0: a free port
     print(wb.api_url, wb.viser_url)
@@ -25,6 +26,9 @@ from backend.library import LibraryProvider
 from backend.runtime import ExpertSession, SessionOwner, TeleopSession
 from backend.runtime.recording import ReplayViewer
 from backend.runtime.retrieval import RetrievalService, default_checkpoint
+from backend.runtime.rollout.session import PolicyRolloutSession
+from backend.runtime.runs.manager import RunManager
+from backend.runtime.runs.policies import load_policies
 
 
 class Workbench:
@@ -41,12 +45,16 @@ class Workbench:
         loopback unless given (then required there too).
     allow_hosts / allow_origins: Host names and Origins accepted besides loopback and same-origin.
     max_body_bytes: the request body limit of the API (413 above it).
+    policy: a trained text-action policy checkpoint dir for the Instruct panel and /api/runs (None: nearest-neighbour
+        replay of the library, which needs no training); its contexts come from ``retriever`` when given, else the
+        retriever it was trained with (if on disk), else the phase-nn stand-in. Loaded in the background at start.
+    rollout_config: the runs' base ``RolloutConfig`` (None: the default: N_e 3, refresh below 0.65).
     """
 
     def __init__(self, host: str = "127.0.0.1", api_port: int = 0, viser_port: int = 0, task: str | None = None,
                  seed: int = 0, env_config=None, speed: float | None = 1.0, recordings_dir=None, data_dir=None,
                  token: str | None = None, allow_hosts=(), allow_origins=(),
-                 max_body_bytes: int = DEFAULT_MAX_BODY_BYTES, retriever=None):
+                 max_body_bytes: int = DEFAULT_MAX_BODY_BYTES, retriever=None, policy=None, rollout_config=None):
         from sim import list_tasks
 
         self.host, self._api_port, self._viser_port = host, api_port, viser_port
@@ -65,10 +73,21 @@ class Workbench:
         # Teleop drives its own env on its own thread; its recordings go next to the expert runs.
         self.teleop = TeleopSession(env_config, speed=speed, recordings_dir=self.session.recordings_dir,
                                     library=self.library)
-        self.owner = SessionOwner(expert=self.session, teleop=self.teleop)  # one of them drives the robot
+        self.policy_session = PolicyRolloutSession(env_config=env_config, speed=speed,
+                                                   recordings_dir=self.session.recordings_dir)
+        self.owner = SessionOwner(expert=self.session, teleop=self.teleop,  # one of them drives the robot
+                                  policy=self.policy_session)
+        self.policy_dir = policy
+        self.runs = RunManager(self.policy_session, self._load_policies, library=self.library, config=rollout_config)
         self.replay = ReplayViewer()  # the rerun web viewer for recordings, on 127.0.0.1 (always loopback)
         self.viewer = None
         self.api: ApiServer | None = None
+
+    def _load_policies(self):
+        from backend.library import default_data_dir
+
+        data_dir = self.data_dir if self.data_dir is not None else default_data_dir()
+        return load_policies(data_dir, self.policy_dir, self.retriever_dir if self.policy_dir else None)
 
     @property
     def token(self) -> str | None:
@@ -95,14 +114,15 @@ class Workbench:
         if checkpoint is not None:  # a failed load is reported in the Retrieval panel and /api/retrieval
             self.retrieval.load(checkpoint)
         self.owner.start()
+        self.runs.load_async()  # the Instruct panel says "loading" until the policy is ready
         loading = self.session.load(self.task, self.seed)
         self.viewer = Viewer(self.owner, self.tasks, self.task, self.seed, host=self.host, port=self._viser_port,
                              replay=self.replay, library=self.library, trust=self.trust,
-                             retrieval=self.retrieval)
+                             retrieval=self.retrieval, runs=self.runs)
         self.api = ApiServer(lambda port: create_app(
             viser_url=self.viewer.url, library=self.library, teleop=self.teleop,
             recordings_dir=self.session.recordings_dir, replay=self.replay,
-            retrieval=self.retrieval, trust=dataclasses.replace(self.trust, port=port)),
+            retrieval=self.retrieval, runs=self.runs, trust=dataclasses.replace(self.trust, port=port)),
             self.host, self._api_port).start()
         loading.result(timeout=load_timeout)
         self.viewer.refresh()
@@ -127,15 +147,15 @@ class Workbench:
         self.stop()
 
 
-def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080, retriever=None,
+def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080, retriever=None, policy=None,
         **trust) -> None:
     """Serve the workbench until Ctrl-C (or SIGTERM); ``trust``: ``Workbench``'s token / allow_hosts /
     allow_origins / max_body_bytes;
-    ``retriever``: a checkpoint dir (see ``Workbench``)."""
+    ``retriever`` / ``policy``: checkpoint dirs (see ``Workbench``)."""
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
         signal.signal(signal.SIGINT, _raise_keyboard_interrupt)  # also when started with SIGINT ignored
-    wb = Workbench(host=host, api_port=api_port, viser_port=viser_port, retriever=retriever, **trust)
+    wb = Workbench(host=host, api_port=api_port, viser_port=viser_port, retriever=retriever, policy=policy, **trust)
     try:
         wb.start()
         print(f"API + landing page: {wb.api_url}")
@@ -145,6 +165,8 @@ def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080, r
         else:
             print(f"3D viewer (viser):  {wb.viser_url}")
         print(f"Retrieval:          {wb.retrieval.status()}")
+        wb.runs.load()  # the policy (what the Instruct panel and /api/runs serve)
+        print(f"Instruct:           {wb.runs.status()['message']}")
         print("Ctrl-C to stop.", flush=True)
         while True:
             time.sleep(0.5)

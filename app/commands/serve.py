@@ -10,8 +10,12 @@ def register(groups) -> None:
     p.add_argument("--port", type=int, default=8000, help="FastAPI port")
     p.add_argument("--viser-port", type=int, default=8080, help="viser UI port")
     p.add_argument("--retriever", metavar="DIR",
-                   help="retriever checkpoint for the Retrieval panel, /api/retrieval and embed-on-insert "
+                   help="retriever checkpoint for the Retrieval panel, /api/retrieval, embed-on-insert and the "
+                        "--policy contexts "
                         "(default: the newest <data dir>/retriever/full/cycle_N, if any)")
+    p.add_argument("--policy", metavar="DIR",
+                   help="trained text-action policy checkpoint for the Instruct panel and /api/runs, with contexts from"
+                        " --retriever (default: nearest-neighbour replay of the library: no training needed)")
     p.add_argument("--token", default=None,
                    help="the token of a non-loopback --host (default: $ICIVLA_TOKEN, else one generated and printed)")
     p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
@@ -27,5 +31,6 @@ def cmd_serve(args) -> int:
 
     run(host=args.host, api_port=args.port, viser_port=args.viser_port, token=args.token,
         allow_hosts=tuple(args.allow_host), allow_origins=tuple(args.allow_origin),
-        max_body_bytes=int(args.max_body_mb * 1024 * 1024), retriever=args.retriever)
+        max_body_bytes=int(args.max_body_mb * 1024 * 1024), retriever=args.retriever,
+        policy=args.policy)
     return 0

@@ -8,6 +8,7 @@ import threading
 
 import viser
 
+from app.viewer.instruct_panel import InstructPanel
 from app.viewer.library_panel import LibraryPanel
 from app.viewer.panel import ControlPanel
 from app.viewer.recordings_panel import RecordingsPanel
@@ -35,13 +36,15 @@ class Viewer:
         reloads within ~2 s of any commit to it (a teleop Save, an API edit).
     retrieval: a ``backend.runtime.retrieval.RetrievalService``: adds the "Retrieval" folder (top-K references of a
         library or validation item, the embedding map), redrawn within ~2 s of any commit to the library.
+    runs: a ``backend.runtime.runs.RunManager``: adds the "Instruct" folder (type an instruction, Run, watch the
+        rollout, its plan, references and timeline); its runs' session is one of ``owner``'s.
     trust: who may open the page and its websocket (``app/viewer/ws_guard.py``; None: ``TrustPolicy()``, loopback
         Host names and same-origin websockets only).
     """
 
     def __init__(self, owner: SessionOwner, tasks: list[str], task: str, seed: int = 0,
                  host: str = "127.0.0.1", port: int = 0, pose_hz: float = 20.0, panel_hz: float = 5.0,
-                 replay=None, library=None, trust: TrustPolicy | None = None, retrieval=None):
+                 replay=None, library=None, trust: TrustPolicy | None = None, retrieval=None, runs=None):
         self.owner = owner
         self.session = session = owner.sessions["expert"]
         teleop = owner.sessions.get("teleop")
@@ -63,6 +66,7 @@ class Viewer:
         self.library_panel = LibraryPanel(self.server, library) if library is not None else None
         self.retrieval_panel = (RetrievalPanel(self.server, retrieval, session.recordings_dir, replay)
                                 if retrieval is not None else None)
+        self.instruct = (InstructPanel(self.server, runs, tasks, library, replay) if runs is not None else None)
         self.scene: MjSceneView | None = None
         self._model_id = self._episode_id = self._frame = -1
         self._pose_period = 1.0 / pose_hz
@@ -122,3 +126,5 @@ class Viewer:
                 self.library_panel.refresh()
             if self.retrieval_panel is not None:
                 self.retrieval_panel.refresh()
+            if self.instruct is not None:
+                self.instruct.refresh()
