@@ -72,7 +72,7 @@ def open_viser(ctx, url: str, timeout_ms: float = 30_000):
 
 
 def click_button(page, name: str) -> None:
-    page.get_by_role("button", name=name).click()
+    page.get_by_role("button", name=name, exact=True).click()
 
 
 def image_locator(page, label: str):

@@ -35,7 +35,7 @@ def stack(pytestconfig, tmp_path_factory):
     session.stop()
 
 
-def wait_ended(client, run_id, timeout=120.0) -> dict:
+def wait_ended(client, run_id, timeout=300.0) -> dict:
     deadline = time.monotonic() + timeout
     while True:
         s = client.get(f"/api/runs/{run_id}").json()

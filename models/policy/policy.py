@@ -30,11 +30,11 @@ from models.policy.data import demo_images
 from models.policy.decoding import generate_numbers
 from models.policy.modeling_policy import TextActionVLM
 from models.policy.modeling_vision import prepare_image
+from models.policy.observation_keys import OBS_IMAGES, OBS_INSTRUCTION, OBS_PROPRIO, OBS_SUBTASK
 from models.policy.prompt import PromptBuilder, PromptVocab, Window
 from models.normalization import NormStats
 from models.text_actions import TextActionCodec
 
-OBS_IMAGES, OBS_PROPRIO, OBS_INSTRUCTION, OBS_SUBTASK = "images", "proprio", "instruction", "subtask_instruction"
 
 
 def window_from_demo(demo, cfg: PolicyConfig) -> Window:

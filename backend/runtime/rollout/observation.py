@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.policy.policy import OBS_IMAGES, OBS_INSTRUCTION, OBS_PROPRIO, OBS_SUBTASK
+from models.policy.observation_keys import OBS_IMAGES, OBS_INSTRUCTION, OBS_PROPRIO, OBS_SUBTASK
 
 POLICY_OBSERVATION_KEYS = frozenset({OBS_IMAGES, OBS_PROPRIO, OBS_INSTRUCTION, OBS_SUBTASK})
 
