@@ -1,7 +1,8 @@
 """The Instruct panel in a real headless Chromium: a workbench on a tiny library (two real SingleArmGrasp expert
 episodes, no trained checkpoint: it serves nearest-neighbour replay). Free text that maps to nothing gets the
 planner's message and nothing runs; an instruction for the three-stage grasp-and-lift task, Run: the rollout plays,
-the references strip changes at least once, and the run ends with a success or failure message."""
+the references strip changes at least once, the run ends with a success or failure message and its rerun log is one
+click away."""
 
 from __future__ import annotations
 
@@ -72,6 +73,7 @@ def test_type_an_instruction_run_and_watch_the_references_switch_to_an_outcome(w
         outcome = page.get_by_text("success: all 3 subtasks", exact=False).or_(
             page.get_by_text("failed: ", exact=False))
         outcome.first.wait_for(timeout=60_000)
+        page.get_by_role("button", name="Open in rerun", exact=True).wait_for(timeout=10_000)  # its log, one click
         maybe_screenshot(page, "instruct_panel")
         refs, srcs = page.evaluate("() => [window.__refs, window.__srcs]")
         text = body_text(page)
