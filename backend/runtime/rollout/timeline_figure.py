@@ -8,7 +8,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-REASON_COLOURS = {"start": "tab:green", "subtask": "tab:blue", "confidence": "tab:red"}
+from backend.runtime.rollout.rollout import LOW_CONFIDENCE, START, SUBTASK_CHANGED
+
+REASON_COLOURS = {START: "tab:green", SUBTASK_CHANGED: "tab:blue", LOW_CONFIDENCE: "tab:red"}
 
 
 def reference_spans(result: dict) -> list[tuple[str, int, int]]:
