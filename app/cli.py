@@ -11,6 +11,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede an
 
 from app.commands import data as data_cmd
 from app.commands import library as library_cmd
+from app.commands import planner as planner_cmd
 from app.commands import policy as policy_cmd
 from app.commands import retriever as retriever_cmd
 from app.commands import serve as serve_cmd
@@ -24,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     data_cmd.register(groups)
     library_cmd.register(groups)
     policy_cmd.register(groups)
+    planner_cmd.register(groups)
     retriever_cmd.register(groups)
     serve_cmd.register(groups)
     return parser

@@ -39,6 +39,11 @@ def register(groups) -> None:
     e.add_argument("--execution", choices=["interpolate", "hold"], default="interpolate",
                    help="how 10 Hz chunk labels become 50 Hz actions")
     e.add_argument("--max-steps", type=int, help="episode limit in control steps (default: the task's)")
+    e.add_argument("--tracker", choices=["oracle", "visual"], default="oracle",
+                   help="what advances the subtask: the simulator's predicates, or the learned completion detector")
+    e.add_argument("--tracker-checkpoint", metavar="FILE",
+                   help="the completion detector for --tracker visual (`icivla planner train`; default "
+                        "data/planner/detector.safetensors)")
     e.add_argument("--seed-offset", type=int, default=0, help="first evaluation seed, counted into the range")
     e.add_argument("--no-record", action="store_true", help="do not write an .rrd per rollout")
     e.add_argument("--out", default="results/policy_eval.json", help="results JSON (a .md is written beside it)")
@@ -87,6 +92,7 @@ def cmd_eval(args) -> int:
     from backend.library.config import RECORDINGS_DIR
     from backend.runtime.rollout.config import RolloutConfig
     from backend.runtime.rollout.evaluate import EvalSpec, evaluate, summarize, write_results
+    from models.planner.errors import DetectorCheckpointError
     from models.retriever.errors import RetrieverError
 
     try:
@@ -95,12 +101,15 @@ def cmd_eval(args) -> int:
             variant=args.variant, tasks=_tasks(args.task), episodes=args.episodes, workers=args.workers,
             checkpoint=args.checkpoint, data_dir=str(data_dir),
             rollout=RolloutConfig(n_context=args.n_context, confidence_threshold=args.confidence_threshold,
-                                  execution=args.execution, max_steps=args.max_steps),
+                                  execution=args.execution, max_steps=args.max_steps, tracker=args.tracker,
+                                  tracker_checkpoint=(args.tracker_checkpoint or "data/planner/detector.safetensors")
+                                  if args.tracker == "visual" else None),
             recordings_dir=None if args.no_record else str(data_dir / RECORDINGS_DIR), seed_offset=args.seed_offset,
             retriever=args.retriever)
         spec.seeds()
         results = evaluate(spec, progress=not args.json)
-    except (ValueError, FileNotFoundError, NotImplementedError, LookupError, RetrieverError) as e:
+    except (ValueError, FileNotFoundError, NotImplementedError, LookupError, RetrieverError,
+            DetectorCheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     summary = summarize(results)

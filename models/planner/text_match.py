@@ -32,8 +32,13 @@ def similarities(text: str, candidates: list[str]) -> np.ndarray:
     return cache.get([normalise(c) for c in candidates]) @ q
 
 
+def text_vectors(texts: list[str]) -> np.ndarray:
+    """(len(texts), 384) MiniLM vectors of the texts as written (the detector's subtask code)."""
+    return _cache().get(list(texts))
+
+
 def normalise(text: str) -> str:
     return " ".join(text.lower().split())
 
 
-__all__ = ["normalise", "similarities"]
+__all__ = ["normalise", "similarities", "text_vectors"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 EXECUTION_MODES = ("interpolate", "hold")
+TRACKERS = ("oracle", "visual")
 
 
 @dataclass
@@ -24,6 +25,10 @@ class RolloutConfig:
     execute_steps: control steps of each chunk executed before the next is generated (None: all k*r). NOTES: on a
         single-arm pick, re-planning after 2 of 5 actions dropped success from 9/20 to 4/20.
     max_steps: episode limit in control steps (None: the task's own).
+    tracker: what advances the subtask. "oracle": the simulator's subtask predicates (results say
+        ``oracle_subtask: true``); "visual": the learned completion detector on images + proprio
+        (``VisualTracker``; ``oracle_subtask: false``).
+    tracker_checkpoint: the completion detector's checkpoint (.safetensors), for tracker "visual".
     """
 
     n_context: int = 3
@@ -32,6 +37,8 @@ class RolloutConfig:
     execution: str = "interpolate"
     execute_steps: int | None = None
     max_steps: int | None = None
+    tracker: str = "oracle"
+    tracker_checkpoint: str | None = None
 
     def __post_init__(self):
         if not 0 <= self.n_context <= 16:
@@ -47,9 +54,15 @@ class RolloutConfig:
             raise ValueError(f"execute_steps must be >= 1 (or None: the whole chunk), got {self.execute_steps}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.tracker not in TRACKERS:
+            raise ValueError(f"tracker must be one of {TRACKERS}, got {self.tracker!r}")
+        if self.tracker == "visual" and not self.tracker_checkpoint:
+            raise ValueError("tracker 'visual' needs tracker_checkpoint (train one with `icivla planner train`)")
+        if self.tracker == "oracle" and self.tracker_checkpoint:
+            raise ValueError("tracker_checkpoint is only read by tracker 'visual'")
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-__all__ = ["EXECUTION_MODES", "RolloutConfig"]
+__all__ = ["EXECUTION_MODES", "RolloutConfig", "TRACKERS"]

@@ -7,8 +7,9 @@ as success rates with 95% Wilson intervals, failure reasons and mean steps.
     write_results(summary, results, spec, "results/policy_eval.json")     # + .md; other variants' rows are kept
 
 Seeds come from the evaluation partition only (``backend.library.partitions``): no evaluation initial state is ever
-recorded into the library the policy retrieves from. The subtask advances by the simulator's predicates
-(``OracleTracker``): every result says ``oracle_subtask: true``.
+recorded into the library the policy retrieves from. The subtask advances by the tracker ``spec.rollout.tracker``
+names: the simulator's predicates ("oracle", ``oracle_subtask: true``) or the learned completion detector
+("visual", ``VisualTracker``, ``oracle_subtask: false``).
 """
 
 from __future__ import annotations
@@ -146,9 +147,10 @@ def _init_worker(spec_dict: dict) -> None:
     spec = EvalSpec(**spec_dict)
     torch.set_num_threads(spec.threads)
     from backend.runtime.rollout.rollout import Rollout
+    from backend.runtime.rollout.tracker import make_tracker
 
     policy, context = load_policy(spec)
-    _W.update(spec=spec, rollout=Rollout(policy, context, None, spec.rollout), envs={})
+    _W.update(spec=spec, rollout=Rollout(policy, context, make_tracker(spec.rollout), spec.rollout), envs={})
 
 
 def _run_one(task: str, seed: int) -> dict:
@@ -172,7 +174,10 @@ def evaluate(spec: EvalSpec, progress: bool = True) -> list[dict]:
 
     from tqdm import tqdm
 
+    from backend.runtime.rollout.tracker import make_tracker
+
     load_policy(spec)  # fail fast, and build the pool cache once before the workers read it
+    make_tracker(spec.rollout)  # fail fast on a missing or corrupt completion detector
     jobs = [(t, s) for t in spec.tasks for s in spec.seeds()]
     spec_dict = asdict(spec)
     out: list[dict] = []
@@ -236,13 +241,15 @@ def write_results(summary: dict, results: list[dict], spec: EvalSpec, path: str 
     entry["episodes"].update({t: [r for r in results if r["task"] == t] for t in summary["tasks"]})
     rates = [v["success_rate"] for v in entry["tasks"].values()]
     entry.update(average_success_rate=float(np.mean(rates)), oracle_subtask=summary["oracle_subtask"],
+                 tracker=spec.rollout.tracker, tracker_checkpoint=spec.rollout.tracker_checkpoint,
                  checkpoint=str(spec.checkpoint_dir) if spec.checkpoint_dir else None, retriever=spec.retriever,
                  rollout_config=spec.rollout.to_dict(), data_dir=str(spec.data_dir),
                  seeds={"partition": "evaluation", "offset": spec.seed_offset, "per_task": spec.episodes},
                  provenance=provenance or {}, date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
     variants[spec.variant] = entry
-    doc = {"what": "closed-loop success per task and variant (icivla policy eval); subtask advanced by the "
-                   "simulator's predicates (oracle_subtask)", "oracle_subtask": True, "variants": variants}
+    doc = {"what": "closed-loop success per task and variant (icivla policy eval); each variant says what advanced "
+                   "the subtask: the simulator's predicates (oracle_subtask: true) or the visual tracker (false)",
+           "oracle_subtask": all(v.get("oracle_subtask", True) for v in variants.values()), "variants": variants}
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(doc, indent=2, default=float) + "\n")
@@ -254,15 +261,20 @@ def write_results(summary: dict, results: list[dict], spec: EvalSpec, path: str 
 
 def render_markdown(doc: dict) -> str:
     lines = ["# Closed-loop policy evaluation", "",
-             "Success rate on evaluation seeds with the 95% Wilson interval. The current subtask advances by the "
-             "simulator's own subtask predicates (**oracle subtask**; a learned planner replaces it later).", "",
-             "| variant | task | success | rate | 95% CI | mean steps | failures |", "|---|---|---|---|---|---|---|"]
+             "Success rate on evaluation seeds with the 95% Wilson interval. *subtask*: what advanced the current "
+             "subtask — **oracle subtask** (the simulator's own subtask predicates) or **visual** (the learned "
+             "completion detector on images + proprio, `--tracker visual`).", "",
+             "| variant | task | success | rate | 95% CI | mean steps | failures | subtask |",
+             "|---|---|---|---|---|---|---|---|"]
     for v, e in doc["variants"].items():
+        how = "oracle" if e.get("oracle_subtask", True) else "visual"
         for t, s in e["tasks"].items():
             fails = ", ".join(f"{k}: {n}" for k, n in s["failure_reasons"].items()) or "-"
             lines.append(f"| {v} | {t} | {s['successes']}/{s['n']} | {s['success_rate']:.0%} | "
-                         f"[{s['wilson95'][0]:.2f}, {s['wilson95'][1]:.2f}] | {s['mean_steps']:.0f} | {fails} |")
-        lines.append(f"| {v} | *average over {len(e['tasks'])} tasks* | | {e['average_success_rate']:.0%} | | | |")
+                         f"[{s['wilson95'][0]:.2f}, {s['wilson95'][1]:.2f}] | {s['mean_steps']:.0f} | {fails} | "
+                         f"{how} |")
+        lines.append(f"| {v} | *average over {len(e['tasks'])} tasks* | | {e['average_success_rate']:.0%} | | | | "
+                     f"{how} |")
     return "\n".join(lines) + "\n"
 
 

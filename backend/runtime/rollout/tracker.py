@@ -7,8 +7,9 @@ subtask predicates).
     state.index, state.instruction, state.changed, tracker.oracle
 
 The oracle reads ``info`` (the env's subtask progress): it knows exactly when a subtask is done, which a deployed
-robot does not. Every result of a rollout that uses it says ``oracle_subtask: true``. A learned visual planner (a
-later issue) implements the same interface from the observation alone (``oracle = False``).
+robot does not. Every result of a rollout that uses it says ``oracle_subtask: true``. ``VisualTracker``
+(``visual_tracker.py``) implements the same interface from the observation alone (``oracle = False``);
+``make_tracker(rollout_config)`` gives the one a ``RolloutConfig.tracker`` names.
 """
 
 from __future__ import annotations
@@ -65,4 +66,15 @@ class OracleTracker(SubtaskTracker):
         return int(info["subtask_index"])
 
 
-__all__ = ["OracleTracker", "SubtaskState", "SubtaskTracker"]
+def make_tracker(config) -> SubtaskTracker:
+    """The tracker a ``RolloutConfig`` names: "oracle" or "visual" (its detector loaded here, torch with it)."""
+    if config.tracker == "visual":
+        from backend.runtime.rollout.visual_tracker import VisualTracker
+
+        return VisualTracker.from_checkpoint(config.tracker_checkpoint)
+    if config.tracker != "oracle":
+        raise ValueError(f"unknown tracker {config.tracker!r}")
+    return OracleTracker()
+
+
+__all__ = ["OracleTracker", "SubtaskState", "SubtaskTracker", "make_tracker"]

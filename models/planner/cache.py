@@ -1,0 +1,34 @@
+"""The detector's frames: a training cache (``backend/library/training_cache.py``) of a generated directory's
+partitions, at the detector's image sizes, built on first use beside the planner's data.
+
+    caches = partition_caches("data/episodes/full", "data/planner/cache/full", ["retriever_train"], config)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from models.planner.configuration_detector import DetectorConfig
+
+
+def default_planner_cache(episodes_dir: str | Path, data_dir: str | Path = "data") -> Path:
+    """``<data dir>/planner/cache/<name of the episodes dir>``: never inside the (maybe read-only) episodes dir."""
+    return Path(data_dir) / "planner" / "cache" / Path(episodes_dir).resolve().name
+
+
+def partition_caches(episodes_dir: str | Path, cache_dir: str | Path, partitions: list[str], config: DetectorConfig,
+                     progress=None) -> list:
+    """One opened ``TrainingCache`` per partition, building the missing ones (10 Hz rows, the config's cameras at
+    its image sizes)."""
+    from backend.library.training_cache import TrainingCache, TrainingCacheConfig, build_cache
+
+    cache_dir = Path(cache_dir)
+    missing = [p for p in partitions if not (cache_dir / p / "index.json").is_file()]
+    if missing:
+        build_cache(episodes_dir, TrainingCacheConfig(partitions=tuple(missing), cameras=config.cameras,
+                                                      sizes=dict(config.image_sizes)), out=cache_dir,
+                    progress=progress)
+    return [TrainingCache.open(cache_dir / p) for p in partitions]
+
+
+__all__ = ["default_planner_cache", "partition_caches"]
