@@ -154,3 +154,38 @@ def test_episode_source_from_a_library_row():
     assert episode_source(row) == EpisodePlanSource("e1", "T", "do it", ("first", "second"))
     with pytest.raises(ValueError, match="no subtasks"):
         EpisodePlanSource("e2", "T", "x", ())
+
+
+def test_cli_plan(tmp_path, capsys):
+    import json
+
+    from app.cli import main
+
+    assert main(["planner", "plan", "grab the green cube with the left hand", "--data-dir", str(tmp_path),
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["task"] == "SingleArmGrasp" and out["subtasks"][0] == "move the left gripper above the green cube"
+    assert main(["planner", "plan", "make me a sandwich", "--data-dir", str(tmp_path)]) == 2
+    assert "make me a sandwich" in capsys.readouterr().err
+
+
+def test_library_sources_read_a_real_library(pytestconfig, tmp_path_factory, tmp_path):
+    """A teleoperated-style episode of a new task saved in a real library plans through ``library_sources``."""
+    from backend.library import Library, LibraryConfig
+    from backend.library.schema import SubtaskSpan
+    from library_fixtures import cache_dir, cached_episode, variant
+    from models.planner.library_sources import library_sources
+
+    ep = variant(cached_episode(cache_dir(pytestconfig, tmp_path_factory), seed=0), "teleop-stack-1", frames=60,
+                 source="teleop")
+    ep.task, ep.instruction = "StackCubes", "stack the red cube on top of the blue cube"
+    ep.subtasks = [SubtaskSpan("grasp_red", "grasp the red cube with the right gripper", 0, 30),
+                   SubtaskSpan("place_red", "place the red cube on the blue cube", 30, 60)]
+    lib = Library(LibraryConfig(data_dir=tmp_path, compact_every=0))
+    lib.add_episode(ep, demos=[])
+    sources = library_sources(lib)
+    assert sources == [EpisodePlanSource("teleop-stack-1", "StackCubes", ep.instruction,
+                                         ("grasp the red cube with the right gripper",
+                                          "place the red cube on the blue cube"))]
+    plan = plan_instruction("put the red cube on top of the blue one", sources)
+    assert plan.source == LIBRARY and plan.matched == "teleop-stack-1"

@@ -42,6 +42,8 @@ def register(groups) -> None:
 
     q = verbs.add_parser("plan", help="the ordered subtasks of an instruction")
     q.add_argument("instruction")
+    q.add_argument("--data-dir", help="library data dir whose episodes may also be planned from (default: "
+                                      "$ICIVLA_DATA_DIR or ./data; skipped when it holds no library)")
     q.add_argument("--json", action="store_true")
     q.set_defaults(func=cmd_plan)
 
@@ -163,12 +165,25 @@ def cmd_plan(args) -> int:
     from app.commands.output import emit
     from models.planner.instruction import UnknownInstructionError, plan_instruction
 
+    import os
+    from pathlib import Path
+
+    from backend.library.config import library_root
+
+    data_dir = Path(args.data_dir or os.environ.get("ICIVLA_DATA_DIR") or "data")
+    sources = []
+    if library_root(data_dir).is_dir():
+        from backend.library import Library, LibraryConfig
+        from models.planner.library_sources import library_sources
+
+        sources = library_sources(Library(LibraryConfig(data_dir=data_dir)))
     try:
-        plan = plan_instruction(args.instruction)
+        plan = plan_instruction(args.instruction, sources)
     except UnknownInstructionError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    emit(plan.to_dict(), args.json, f"{plan.task} ({plan.source}, score {plan.score:.2f}):\n" +
+    emit(plan.to_dict(), args.json, f"{plan.task or plan.library_task} ({plan.source} {plan.matched!r}, score "
+                                    f"{plan.score:.2f}):\n" +
          "\n".join(f"  {i + 1}. {s}" for i, s in enumerate(plan.subtasks)))
     return 0
 

@@ -37,6 +37,7 @@ def save_detector(det: CompletionDetector, path: str | Path, provenance: dict | 
             "provenance": json.dumps(provenance or {}, default=str)}
     tmp = path.with_name(f".{path.name}.tmp")
     save_file(state, str(tmp), metadata=meta)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
     return path
 
