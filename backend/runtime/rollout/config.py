@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 EXECUTION_MODES = ("interpolate", "hold")
+TRACKERS = ("oracle", "visual")
 
 
 @dataclass
@@ -30,6 +31,10 @@ class RolloutConfig:
         the chunk rate the data was recorded at). A tracker sees ``images == {}`` on the steps in between.
         Rendering the three cameras is most of a control step's cost (NOTES), so this is what makes the loop
         faster than real time; it changes nothing the policy sees.
+    tracker: what advances the subtask. "oracle": the simulator's subtask predicates (results say
+        ``oracle_subtask: true``); "visual": the learned completion detector on images + proprio
+        (``VisualTracker``; ``oracle_subtask: false``).
+    tracker_checkpoint: the completion detector's checkpoint (.safetensors), for tracker "visual".
     """
 
     n_context: int = 3
@@ -39,6 +44,8 @@ class RolloutConfig:
     execute_steps: int | None = None
     max_steps: int | None = None
     frame_every: int = 5
+    tracker: str = "oracle"
+    tracker_checkpoint: str | None = None
 
     def __post_init__(self):
         if not 0 <= self.n_context <= 16:
@@ -56,9 +63,15 @@ class RolloutConfig:
             raise ValueError(f"frame_every must be >= 1, got {self.frame_every}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.tracker not in TRACKERS:
+            raise ValueError(f"tracker must be one of {TRACKERS}, got {self.tracker!r}")
+        if self.tracker == "visual" and not self.tracker_checkpoint:
+            raise ValueError("tracker 'visual' needs tracker_checkpoint (train one with `icivla planner train`)")
+        if self.tracker == "oracle" and self.tracker_checkpoint:
+            raise ValueError("tracker_checkpoint is only read by tracker 'visual'")
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-__all__ = ["EXECUTION_MODES", "RolloutConfig"]
+__all__ = ["EXECUTION_MODES", "RolloutConfig", "TRACKERS"]
