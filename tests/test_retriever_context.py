@@ -155,7 +155,7 @@ def test_low_confidence_re_retrieves_with_the_retriever(run_dir, baby, env):
     ctx = SpyContext(RetrieverContext.from_checkpoint(pool, run_dir))
     spy = Spy(policy, confidences=[0.3, 0.9, 0.3, 0.9, 0.9])
     res = run_rollout(env, EVAL_SEED, Rollout(spy, ctx, first_subtask_tracker(), RolloutConfig(max_steps=40)))
-    assert [r["reason"] for r in res.retrieval_log] == ["start", "confidence"]
+    assert [r["reason"] for r in res.retrieval_log] == ["start", "low-confidence"]
     assert [c["refreshed"] for c in res.chunk_log] == [False, False, True, False]
     assert ctx.queries[1].step == 20 and res.refreshes == 1
     assert res.retrieval_log[1]["scores"] != res.retrieval_log[0]["scores"]  # ranked for the new observation
