@@ -237,6 +237,11 @@ class CommitLog:
         rows.sort(key=lambda r: r["seq"], reverse=True)
         return rows[:limit] if limit is not None else rows
 
+    def history_between(self, after: int, upto: int) -> list[dict]:
+        """History entries with ``after < seq <= upto``, oldest first (what a follower of the log applies)."""
+        rows = self._history.search().where(f"seq > {int(after)} AND seq <= {int(upto)}").limit(None).to_arrow()
+        return sorted(rows.to_pylist(), key=lambda r: r["seq"])
+
     def compact(self) -> None:
         """Merge the small per-add files of all tables (old versions older than LanceDB's default 7 days go)."""
         with self._write_lock():

@@ -40,6 +40,7 @@ from backend.library.table_schema import (
     rows_to_spans, spans_to_rows, sql_str,
 )
 from backend.library.images import thumbnails
+from backend.library.live_index import LiveIndex
 from backend.library.validation import validate_demos, validate_episode
 from sim.constants import ACTION_DIM
 
@@ -65,6 +66,10 @@ class Library(CommitLog):
     """
 
     embedder: Callable[[list[MicroDemo]], np.ndarray] | None = None
+
+    def __init__(self, config=None):
+        super().__init__(config)
+        self.live_index = LiveIndex(self.config.vector_dim)  # what ``search`` reads (backend/library/live_index.py)
 
     def set_embedder(self, embedder: Callable[[list[MicroDemo]], np.ndarray] | None) -> None:
         """Install (or with None remove) the embed-on-insert hook."""
@@ -223,7 +228,8 @@ class Library(CommitLog):
                              "vector": pa.FixedSizeListArray.from_arrays(pa.array(vectors.reshape(-1)),
                                                                          self.config.vector_dim)})
             self._demos.merge_insert("demo_id").when_matched_update_all().execute(data)
-            self._commit(head["seq"] + 1, "set_vectors", None, note or f"{len(demo_ids)} vectors")
+            seq = self._commit(head["seq"] + 1, "set_vectors", None, note or f"{len(demo_ids)} vectors")
+            self.live_index.note_vectors(seq, demo_ids)  # so the search index re-reads only these
         return len(demo_ids)
 
     # ---------------------------------------------------------------- reads (all from the committed snapshot)
@@ -289,16 +295,18 @@ class Library(CommitLog):
     def search(self, vector: np.ndarray, k: int = 5, *, task: str | None = None, subtask: str | None = None,
                partition: str | None = None, source: str | None = None,
                exclude_episode: str | None = None) -> list[dict]:
-        """The ``k`` nearest micro-demos with a vector (L2), as summaries with ``_distance``."""
-        f = Filters(task, subtask, partition, source)
-        if exclude_episode is not None:
-            f.extra.append(f"episode_id != {sql_str(exclude_episode)}")
-        q = self.snapshot().demos.search(np.asarray(vector, np.float32), vector_column_name="vector").select(
-            SUMMARY_COLUMNS + ["_distance"]).limit(k)
-        where = f.where()
-        if where:
-            q = q.where(where, prefilter=True)
-        return q.to_arrow().to_pylist()
+        """The ``k`` nearest micro-demos with a vector (squared L2 in ``_distance``), as summaries, nearest first.
+
+        Exact, from the in-memory ``LiveIndex`` (partitioned by task and subtask, branch and bound over small
+        cells: ``vector_index.py``), which follows every commit: an item added a moment ago is found, a deleted
+        one is not, and nothing is rebuilt."""
+        vector = np.asarray(vector, np.float32).reshape(-1)
+        if vector.shape != (self.config.vector_dim,):
+            raise ValueError(f"vector must have {self.config.vector_dim} values, got {vector.shape[0]}")
+        with self.live_index.at(self) as index:
+            hits = index.search(vector, k, task=task, subtask=subtask, partition=partition, source=source,
+                                exclude_episode=exclude_episode)
+        return [{**row, "_distance": dist} for row, dist in hits]
 
     def list_episodes(self, *, task: str | None = None, partition: str | None = None, source: str | None = None,
                       offset: int = 0, limit: int = 50) -> tuple[list[dict], int]:

@@ -5,10 +5,12 @@
     r = Retriever(library, embedder)
     r.retrieve(Query(...), k=3, task=None, subtask=None, exclude_episode=None)   # [(demo_id, cosine score), ...]
 
-Vectors are unit length, and LanceDB ranks by squared L2 distance d² = 2 − 2 cos, so its order is the cosine
-order and the score returned is cos = 1 − d²/2. Nothing is rebuilt when an item is added: LanceDB searches the
-column as it is (exact scan; an ANN index is for sizes far beyond this library, see bench/retrieval_bench.py).
-Deleting an episode deletes its rows, vectors included (``Library.delete_episode``).
+Vectors are unit length, and ``Library.search`` ranks by squared L2 distance d² = 2 − 2 cos, so its order is the
+cosine order and the score returned is cos = 1 − d²/2. ``Library.search`` is exact: an in-memory index partitioned
+by (task, subtask) and searched by branch and bound over small cells (``backend/library/vector_index.py``; speed
+against faiss in bench/retrieval_bench.py). Nothing is rebuilt when an item is added: the index follows the
+library's commit log (``backend/library/live_index.py``), so an item is searchable the moment its add commits, and
+deleting an episode (``Library.delete_episode``) removes its rows, vectors included, from the next search.
 
 Embed on insert: ``library.set_embedder(embedder.embed_demos)`` (the workbench's ``RetrievalService`` does it when
 a checkpoint is loaded) makes every later ``add_episode`` write the vectors in the add's own commit; without it a
