@@ -97,7 +97,14 @@ def test_structureless_vectors_are_still_exact():
     lab = rng.integers(0, 6, len(v))
     index = VectorIndex(D, VectorIndexConfig(cell_size=32, max_cell=128))
     fill(index, v, lab, np.arange(len(v)))
-    check(index, v, lab, np.ones(len(v), bool), rng, queries=15)
+    alive = np.ones(len(v), bool)
+    check(index, v, lab, alive, rng, queries=15)
+    index.search(v[0], 3)
+    assert index.last_cells_read == -1  # the bounds could not prune: it fell back to one full product
+    for e in range(0, 150, 3):
+        index.remove_episode(f"e{e}")
+        alive[e * 10:(e + 1) * 10] = False
+    check(index, v, lab, alive, rng, queries=15)
 
 
 def test_bad_input_is_refused_and_loses_nothing():

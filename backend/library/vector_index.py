@@ -88,46 +88,27 @@ def _grow(arr: np.ndarray, need: int) -> np.ndarray:
 
 
 class _Cell:
-    __slots__ = ("key", "centre", "radius", "min_norm2", "vecs", "half", "rows", "n", "dead")
+    """A cell: a fixed centre, a radius and min |v|² covering its members, and its slab of the arena
+    (slots ``start .. start + cap``, the first ``n`` in use)."""
 
-    def __init__(self, key, centre: np.ndarray, dim: int, cap: int = 16):
-        self.key, self.centre = key, centre.astype(np.float32)
+    __slots__ = ("key", "centre", "radius", "min_norm2", "start", "cap", "n", "dead")
+
+    def __init__(self, key, centre: np.ndarray):
+        self.key, self.centre = key, np.asarray(centre, np.float32)
         self.radius, self.min_norm2 = 0.0, math.inf
-        self.vecs = np.empty((cap, dim), np.float32)
-        self.half = np.empty(cap, np.float32)  # |v|² / 2
-        self.rows = np.empty(cap, np.int64)
-        self.n, self.dead = 0, 0
-
-    def append(self, vecs: np.ndarray, rows: np.ndarray) -> None:
-        m = len(rows)
-        if self.n + m > len(self.rows):
-            cap = max(2 * len(self.rows), self.n + m)
-            for name in ("vecs", "half", "rows"):
-                old = getattr(self, name)
-                new = np.empty((cap,) + old.shape[1:], old.dtype)
-                new[:self.n] = old[:self.n]
-                setattr(self, name, new)
-        norm2 = np.einsum("ij,ij->i", vecs, vecs)
-        self.vecs[self.n:self.n + m] = vecs
-        self.half[self.n:self.n + m] = 0.5 * norm2
-        self.rows[self.n:self.n + m] = rows
-        self.n += m
-        self.radius = max(self.radius, float(np.sqrt(((vecs - self.centre) ** 2).sum(1)).max()))
-        self.min_norm2 = min(self.min_norm2, float(norm2.min()))
-
-    def keep(self, alive: np.ndarray) -> None:
-        """Drop the rows whose ``alive`` flag is off (the bound's radius and m stay valid: they only cover less)."""
-        m = alive[self.rows[:self.n]]
-        k = int(m.sum())
-        self.vecs[:k], self.half[:k], self.rows[:k] = self.vecs[:self.n][m], self.half[:self.n][m], \
-            self.rows[:self.n][m]
-        self.n, self.dead = k, 0
+        self.start, self.cap, self.n, self.dead = 0, 0, 0, 0
 
 
 class VectorIndex:
     """Args:
     dim: the vectors' width.
     config: cell sizes and clustering (``VectorIndexConfig``).
+
+    Storage: one float32 arena of slots; each cell owns a contiguous slab of it (so a cell's scan is one matrix-vector
+    product over a view), an unused slot has |v|²/2 = +inf (it can never score), and a full scan of the arena is one
+    product too — the fallback when the bounds cannot prune (structureless vectors), so that case costs about what a
+    flat scan costs. A cell that outgrows its slab moves to the arena's end (its old slots become holes); the arena
+    is compacted when holes pass half of it.
     """
 
     def __init__(self, dim: int, config: VectorIndexConfig | None = None):
@@ -138,6 +119,11 @@ class VectorIndex:
         self._centres = np.empty((0, self.dim), np.float32)  # a cell's centre, row = cell id
         self._radius = np.empty(0, np.float32)
         self._min_half = np.empty(0, np.float32)
+        self._vecs = np.empty((0, self.dim), np.float32)  # the arena
+        self._half = np.empty(0, np.float32)
+        self._slot_row = np.empty(0, np.int64)
+        self._used = 0  # arena slots handed out to slabs
+        self._holes = 0
         self._codes: dict[str, dict] = {"episode": {}, "partition": {}, "source": {}}
         self._row_cell = np.empty(0, np.int64)
         self._meta = np.empty((0, 3), np.int64)  # episode, partition, source codes
@@ -145,10 +131,55 @@ class VectorIndex:
         self.payload: list = []
         self._episode_rows: dict[int, list[int]] = {}
         self.n_alive = 0
-        self.last_cells_read = 0  # cells the last search read (how well the bound pruned)
+        self.n_dead = 0  # removed rows still in some slab
+        self.last_cells_read = 0  # cells the last search read (how well the bound pruned); -1: a full scan
 
     def __len__(self) -> int:
         return self.n_alive
+
+    # ------------------------------------------------------------------ the arena
+
+    def _slab(self, need: int) -> int:
+        """Hand out ``need`` fresh slots at the arena's end; returns the first."""
+        start = self._used
+        end = start + need
+        if end > len(self._half):
+            cap = max(end, 2 * len(self._half), 64)
+            self._vecs, self._half, self._slot_row = _grow(self._vecs, cap), _grow(self._half, cap), \
+                _grow(self._slot_row, cap)
+        self._vecs[start:end] = 0.0  # finite, so an unused slot scores exactly -inf
+        self._half[start:end] = np.inf
+        self._slot_row[start:end] = -1
+        self._used = end
+        return start
+
+    def _move(self, c: _Cell, cap: int) -> None:
+        """Give cell ``c`` a slab of ``cap`` slots at the arena's end (its rows copied, the old slots holes)."""
+        start = self._slab(cap)
+        old = slice(c.start, c.start + c.n)
+        new = slice(start, start + c.n)
+        self._vecs[new], self._half[new], self._slot_row[new] = self._vecs[old], self._half[old], \
+            self._slot_row[old]
+        self._half[c.start:c.start + c.cap] = np.inf
+        self._slot_row[c.start:c.start + c.cap] = -1
+        self._holes += c.cap
+        c.start, c.cap = start, cap
+
+    def _compact_arena(self) -> None:
+        """Rewrite every cell's rows contiguously (slabs with a little room); linear time, no re-clustering."""
+        vecs, half, slot_row = self._vecs, self._half, self._slot_row
+        total = sum(c.n + max(4, c.n // 8) for c in self.cells)
+        self._vecs, self._half, self._slot_row = (np.zeros((total, self.dim), np.float32),
+                                                  np.full(total, np.inf, np.float32), np.full(total, -1, np.int64))
+        at = 0
+        for c in self.cells:
+            cap = c.n + max(4, c.n // 8)
+            self._vecs[at:at + c.n] = vecs[c.start:c.start + c.n]
+            self._half[at:at + c.n] = half[c.start:c.start + c.n]
+            self._slot_row[at:at + c.n] = slot_row[c.start:c.start + c.n]
+            c.start, c.cap = at, cap
+            at += cap
+        self._used, self._holes = at, 0
 
     # ------------------------------------------------------------------ writes
 
@@ -158,20 +189,42 @@ class VectorIndex:
             codes[value] = len(codes)
         return codes[value]
 
-    def _new_cell(self, key, centre: np.ndarray) -> int:
+    def _new_cell(self, key, centre: np.ndarray, cap: int) -> int:
         cid = len(self.cells)
-        self.cells.append(_Cell(key, centre, self.dim))
+        c = _Cell(key, centre)
+        c.start, c.cap = self._slab(cap), cap
+        self.cells.append(c)
         self.by_key.setdefault(key, []).append(cid)
         self._centres = _grow(self._centres, cid + 1)
         self._radius, self._min_half = _grow(self._radius, cid + 1), _grow(self._min_half, cid + 1)
-        self._centres[cid], self._radius[cid], self._min_half[cid] = centre, 0.0, np.inf
+        self._centres[cid], self._radius[cid], self._min_half[cid] = c.centre, 0.0, np.inf
         return cid
 
     def _fill(self, cid: int, vecs: np.ndarray, rows: np.ndarray) -> None:
         c = self.cells[cid]
-        c.append(vecs, rows)
+        m = len(rows)
+        if c.n + m > c.cap:
+            self._move(c, max(2 * c.cap, c.n + m, 8))
+        norm2 = np.einsum("ij,ij->i", vecs, vecs)
+        at = slice(c.start + c.n, c.start + c.n + m)
+        self._vecs[at], self._half[at], self._slot_row[at] = vecs, 0.5 * norm2, rows
+        c.n += m
+        c.radius = max(c.radius, float(np.sqrt(((vecs - c.centre) ** 2).sum(1)).max()))
+        c.min_norm2 = min(c.min_norm2, float(norm2.min()))
         self._radius[cid], self._min_half[cid] = c.radius, 0.5 * c.min_norm2
         self._row_cell[rows] = cid
+
+    def _keep(self, c: _Cell) -> None:
+        """Drop a cell's removed rows from its slab (its radius and m stay valid: they only cover less)."""
+        sl = slice(c.start, c.start + c.n)
+        m = self._alive[self._slot_row[sl]]
+        k = int(m.sum())
+        self._vecs[c.start:c.start + k], self._half[c.start:c.start + k], self._slot_row[c.start:c.start + k] = \
+            self._vecs[sl][m], self._half[sl][m], self._slot_row[sl][m]
+        self._half[c.start + k:c.start + c.n] = np.inf
+        self._slot_row[c.start + k:c.start + c.n] = -1
+        self.n_dead -= c.n - k
+        c.n, c.dead = k, 0
 
     def _cluster(self, key, vecs: np.ndarray, rows: np.ndarray) -> None:
         """New cells for a batch of one partition: recursive k-means down to ``cell_size`` rows a cell."""
@@ -182,7 +235,7 @@ class VectorIndex:
             if len(idx) <= cfg.cell_size:
                 if len(idx):
                     x = vecs[idx]
-                    self._fill(self._new_cell(key, x.mean(0)), x, rows[idx])
+                    self._fill(self._new_cell(key, x.mean(0), len(idx) + max(4, len(idx) // 8)), x, rows[idx])
                 continue
             k = min(cfg.branch, math.ceil(len(idx) / cfg.cell_size))
             lab = _kmeans(vecs[idx], k, cfg.kmeans_iters, self._rng)
@@ -194,18 +247,18 @@ class VectorIndex:
     def _split(self, cid: int) -> None:
         """Split a cell grown past ``max_cell`` in two (that cell only); its id keeps one half."""
         c = self.cells[cid]
-        c.keep(self._alive)
-        vecs, rows = c.vecs[:c.n].copy(), c.rows[:c.n].copy()
-        lab = _kmeans(vecs, 2, self.config.kmeans_iters, self._rng)
+        self._keep(c)
+        sl = slice(c.start, c.start + c.n)
+        vecs, rows = self._vecs[sl].copy(), self._slot_row[sl].copy()
+        lab = _kmeans(vecs, 2, self.config.kmeans_iters, self._rng).astype(bool)
         if lab.all() or not lab.any():
             lab = np.arange(len(rows)) >= len(rows) // 2
-        a, b = ~lab.astype(bool), lab.astype(bool)
-        fresh = _Cell(c.key, vecs[a].mean(0), self.dim)
-        self.cells[cid] = fresh
-        self._centres[cid] = fresh.centre
-        self._radius[cid], self._min_half[cid] = 0.0, np.inf
-        self._fill(cid, vecs[a], rows[a])
-        self._fill(self._new_cell(c.key, vecs[b].mean(0)), vecs[b], rows[b])
+        self._half[sl], self._slot_row[sl] = np.inf, -1
+        c.n, c.centre = 0, vecs[~lab].mean(0).astype(np.float32)
+        c.radius, c.min_norm2 = 0.0, math.inf
+        self._centres[cid] = c.centre
+        self._fill(cid, vecs[~lab], rows[~lab])
+        self._fill(self._new_cell(c.key, vecs[lab].mean(0), int(lab.sum()) * 2), vecs[lab], rows[lab])
 
     def add(self, vectors: np.ndarray, keys: list[tuple], episodes: list, partitions: list, sources: list,
             payload: list) -> None:
@@ -238,11 +291,8 @@ class VectorIndex:
         for key, idx in groups.items():
             idx = np.asarray(idx)
             cids = self.by_key.get(key, [])
-            if len(idx) >= self.config.min_batch_cluster or not cids:
-                if not cids and len(idx) < self.config.min_batch_cluster:
-                    self._fill(self._new_cell(key, v[idx].mean(0)), v[idx], rows[idx])
-                else:
-                    self._cluster(key, v[idx], rows[idx])
+            if not cids or len(idx) >= self.config.min_batch_cluster:  # a new partition, or a big batch
+                self._cluster(key, v[idx], rows[idx])
                 continue
             cent = self._centres[cids]
             near = np.argmin(np.einsum("ij,ij->i", cent, cent)[None] - 2.0 * (v[idx] @ cent.T), 1)
@@ -252,31 +302,40 @@ class VectorIndex:
                 self._fill(cid, v[sel], rows[sel])
                 if self.cells[cid].n - self.cells[cid].dead > self.config.max_cell:
                     self._split(cid)
+        if self._holes > max(1024, self._used // 2):
+            self._compact_arena()
 
     def remove_episode(self, episode) -> int:
         """Remove every row of ``episode``; returns how many were alive."""
         code = self._codes["episode"].get(episode)
         if code is None:
             return 0
-        rows = [r for r in self._episode_rows.pop(code, []) if self._alive[r]]
-        if not rows:
+        rows = np.array([r for r in self._episode_rows.pop(code, []) if self._alive[r]], np.int64)
+        if not len(rows):
             return 0
         self._alive[rows] = False
         self.n_alive -= len(rows)
-        for cid in set(self._row_cell[rows].tolist()):
+        self.n_dead += len(rows)
+        cells, counts = np.unique(self._row_cell[rows], return_counts=True)
+        for cid, m in zip(cells.tolist(), counts.tolist()):
             c = self.cells[cid]
-            c.dead += int((self._row_cell[rows] == cid).sum())
+            c.dead += m
             if 2 * c.dead >= c.n:
-                c.keep(self._alive)
+                self._keep(c)
         return len(rows)
 
     # ------------------------------------------------------------------ reads
 
     def _cells_for(self, task, subtask) -> list[int]:
-        if task is None and subtask is None:
-            return list(range(len(self.cells)))
         return [cid for key, cids in self.by_key.items()
                 if (task is None or key[0] == task) and (subtask is None or key[1] == subtask) for cid in cids]
+
+    def _row_masks(self, rows: np.ndarray, want: list, dead: bool) -> np.ndarray | None:
+        ok = self._alive[rows] if dead else None
+        for col, code, eq in want:
+            m = (self._meta[rows, col] == code) if eq else (self._meta[rows, col] != code)
+            ok = m if ok is None else ok & m
+        return ok
 
     def search(self, query: np.ndarray, k: int = 3, *, task=None, subtask=None, partition=None, source=None,
                exclude_episode=None) -> list[tuple]:
@@ -293,7 +352,7 @@ class VectorIndex:
         self.last_cells_read = 0
         if not len(cids) or not self.n_alive:
             return []
-        want = []  # (column, code) masks on the rows of a cell
+        want = []  # (meta column, code, equal?) masks on a cell's rows
         for col, kind, value in ((1, "partition", partition), (2, "source", source)):
             if value is not None:
                 code = self._codes[kind].get(value)
@@ -312,32 +371,44 @@ class VectorIndex:
         best_s = np.empty(0, np.float32)
         best_r = np.empty(0, np.int64)
         kth = -np.inf
-        for j in order:
+        dead = self.n_dead > 0
+        for step, j in enumerate(order):
             if ub[j] < kth:
                 break
+            if every and step == 1 and len(order) > 16 and (ub >= kth).sum() > len(order) // 4:
+                return self._full_scan(q, qn, k, want, dead)  # the bound will not prune: one product instead
             c = self.cells[cids[j]]
             if c.n == 0:
                 continue
             self.last_cells_read += 1
-            rows = c.rows[:c.n]
-            s = c.vecs[:c.n] @ q - c.half[:c.n]
-            ok = self._alive[rows] if c.dead else None
-            for col, code, eq in want:
-                m = (self._meta[rows, col] == code) if eq else (self._meta[rows, col] != code)
-                ok = m if ok is None else ok & m
+            sl = slice(c.start, c.start + c.n)
+            rows = self._slot_row[sl]
+            s = self._vecs[sl] @ q - self._half[sl]
+            ok = self._row_masks(rows, want, dead and c.dead > 0)
             if ok is not None:
                 s, rows = s[ok], rows[ok]
             if not len(s):
                 continue
-            if len(s) > k:
-                top = np.argpartition(-s, k - 1)[:k]
-                s, rows = s[top], rows[top]
             best_s, best_r = np.concatenate([best_s, s]), np.concatenate([best_r, rows])
             if len(best_s) > k:
                 top = np.argpartition(-best_s, k - 1)[:k]
                 best_s, best_r = best_s[top], best_r[top]
             if len(best_s) == k:
                 kth = float(best_s.min())
+        return self._answer(best_s, best_r, qn)
+
+    def _full_scan(self, q, qn, k, want, dead) -> list[tuple]:
+        self.last_cells_read = -1
+        s = self._vecs[:self._used] @ q - self._half[:self._used]  # unused slots score -inf
+        if want or dead:
+            live = np.nonzero(s > -np.inf)[0]
+            ok = self._row_masks(self._slot_row[live], want, dead)
+            s[live[~ok]] = -np.inf
+        top = np.argpartition(-s, min(k, len(s)) - 1)[:k]
+        top = top[s[top] > -np.inf]
+        return self._answer(s[top], self._slot_row[top], qn)
+
+    def _answer(self, best_s, best_r, qn) -> list[tuple]:
         o = np.lexsort((best_r, -best_s))
         return [(self.payload[int(r)], max(0.0, qn * qn - 2.0 * float(s))) for s, r in zip(best_s[o], best_r[o])]
 
