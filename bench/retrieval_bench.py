@@ -315,7 +315,7 @@ def mining_scaled(data_dir: str | None, n: int, rng, centres, embed_rate: float 
     ds.waypoints = base.waypoints[idx]
     ds.episode = base.episode[idx] + rep * (base.episode.max() + 1)  # each copy is its own set of episodes
     ds.subtask, ds.phase, ds.task = base.subtask[idx], base.phase[idx], base.task[idx]
-    e = clustered(n, rng, centres)
+    e, _ = clustered(n, rng, centres)
     cfg = MiningConfig()
     out = {"anchors": n}
     t = time.perf_counter()

@@ -1,5 +1,7 @@
 """The Retrieval panel in a real headless Chromium: a workbench started on a data dir holding a trained (tiny)
-retriever at the default location and an indexed library; "Random" shows K reference thumbnails and the map."""
+retriever at the default location and an indexed library; "Random" shows K reference thumbnails and the map, "Show #1"
+offers "Open in rerun" for the reference's episode, and "Query this frame" runs a live query from a validation
+frame."""
 
 from __future__ import annotations
 
@@ -54,3 +56,11 @@ def test_retrieval_panel_shows_k_thumbnails_and_the_map(workbench):
         q = panel.result["query"]["demo_id"]
         assert q in text and "(offline)" in text and "cos " in text
         assert panel.result["references"][0]["subtask_instruction"] in text
+
+        page.get_by_role("button", name="Show #1").click()
+        page.get_by_role("button", name="Open in rerun").wait_for(timeout=20_000)  # frames stored: writable
+        assert panel.shown_episode == panel.result["references"][0]["episode_id"]
+        page.get_by_role("button", name="Query this frame").click()
+        page.wait_for_function("() => document.body.innerText.includes('(frame 0)')", timeout=20_000)
+        assert panel.result["query"].get("live"), panel.message.content
+        assert len(panel.result["references"]) == K

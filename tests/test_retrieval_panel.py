@@ -21,7 +21,7 @@ def service(tmp_path_factory):
     d = tmp_path_factory.mktemp("audit-panel")
     trained_run(d)
     lib = audit_library(d, load_checkpoint(default_checkpoint(d)))
-    return RetrievalService(lib, default_checkpoint(d))
+    return RetrievalService(lib, default_checkpoint(d), builder=toy_builder())
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +80,7 @@ def test_show_reference_episode_and_unknown_query(panel, service):
     click(show, True)
     assert panel.shown_episode == ref["episode_id"]
     assert panel.episode_md.content.startswith(f"**{ref['episode_id']}**") and panel.episode_sheet.visible
-    assert "No rerun recording" in panel.rerun_md.content and not panel.rerun_button.visible
+    assert "No rerun viewer" in panel.rerun_md.content and not panel.rerun_button.visible
     click(panel.demo_id, "nope/0/0")
     assert panel.search() is None and "not found" in panel.message.content and panel._ref_handles == []
 
@@ -108,3 +108,58 @@ def test_without_a_retriever_the_panel_says_how_to_get_one(server, tmp_path):
         assert p.result is None and NO_RETRIEVER.split(":")[0] in p.message.content
     finally:
         p.folder.remove()
+
+
+def test_live_query_from_a_validation_frame(panel, service):
+    ep = service.library().list_episodes(partition="validation")[0][0]["episode_id"]
+    assert ep in panel.live_episode.options
+    click(panel.live_episode, ep)
+    click(panel.live_step, 7)  # not a micro-demo start (the toy builder's stride is 5)
+    before = panel.map.image.copy()
+    click(panel.live_button, True)
+    res = panel.result
+    assert res["query"]["live"] and res["query"]["demo_id"] == f"{ep}@7" and res["query"]["start"] == 7
+    assert len(res["references"]) == 3 and all(r["episode_id"] != ep for r in res["references"])
+    assert all(r["dtw"] is not None and r["offline"] for r in res["references"])  # its recorded future, offline
+    assert "Live query" in panel.query_md.content
+    assert sum(isinstance(h, viser.GuiImageHandle) for h in panel._ref_handles) == 3
+    assert not np.array_equal(panel.map.image, before)  # the star moved to the live query
+    q = service.embedder.embed_query(res["query"]["global_instruction"], res["query"]["subtask_instruction"],
+                                     {c: service.library().load_episode(ep).images[c][7]
+                                      for c in service.embedder.config.cameras},
+                                     service.library().load_episode(ep).proprio[7])
+    np.testing.assert_allclose(res["vector"], q, atol=1e-5)  # exactly the robot's query path
+    click(panel.k, 4)  # a new K re-runs the live query
+    assert panel.result["query"]["live"] and len(panel.result["references"]) == 4
+    with pytest.raises(ValueError, match="step must be"):
+        service.live_query(ep, 10_000, 3)
+
+
+def test_open_in_rerun_writes_the_episode_once_and_replays_it(server, service, tmp_path):
+    from backend.runtime.recording import ReplayViewer, read_summary, read_texts
+    from backend.runtime.recording.episode_rrd import REFERENCE_LOG
+
+    with ReplayViewer() as replay:
+        p = rp.RetrievalPanel(server, service, recordings_dir=tmp_path, replay=replay, poll_s=0.05, k=3)
+        try:
+            p.refresh(force=True)
+            click(p.partition, "validation")
+            click(p.actions, "Random")
+            ref = p.result["references"][0]
+            show = [h for h in p._ref_handles if isinstance(h, viser.GuiButtonHandle)][0]
+            click(show, True)
+            assert p.shown_episode == ref["episode_id"] and p.rerun_button.visible  # frames stored: can write one
+            url = p.open_rerun()
+            assert url and url.startswith("http://127.0.0.1:") and replay.running
+            assert "open the rerun viewer" in p.rerun_md.content
+            rec = p.episode_recording()
+            assert rec.parent == tmp_path / "library_episodes" and ref["episode_id"].split("-")[0] in rec.name
+            ep = service.library().load_episode(ref["episode_id"])
+            summary = read_summary(rec)
+            assert summary.steps == list(range(ep.length)) and summary.entities["retrieval/reference"] == ep.length
+            texts = read_texts(rec, REFERENCE_LOG)
+            assert len(texts) == 1 and ref["demo_id"] in texts[0] and f"frames {ref['start']}" in texts[0]
+            mtime = rec.stat().st_mtime_ns
+            assert p.open_rerun() and p.episode_recording() == rec and rec.stat().st_mtime_ns == mtime  # cached
+        finally:
+            p.folder.remove()

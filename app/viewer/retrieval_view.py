@@ -20,7 +20,8 @@ def _e(text) -> str:
 
 
 def query_markdown(q: dict) -> str:
-    return (f"**Query** {_e(q['demo_id'])} · {_e(q['partition'])} · phase {q['phase']:.2f}  \n"
+    kind = "**Live query** (frame " + str(q["start"]) + ")" if q.get("live") else "**Query**"
+    return (f"{kind} {_e(q['demo_id'])} · {_e(q['partition'])} · phase {q['phase']:.2f}  \n"
             f"*{_e(q['global_instruction'])}* → {_e(q['subtask_instruction'])} ({_e(q['subtask_name'])})")
 
 

@@ -11,9 +11,9 @@ from backend.library.errors import BuilderUnavailable
 from backend.library.schema import EpisodeData, MicroDemo
 
 
-def default_to_microdemos(data_dir: str | Path) -> Callable[[EpisodeData], list[MicroDemo]]:
-    """``MicroDemoBuilder.from_episode`` with the training split's action statistics and workspace bounds, read from
-    ``<data_dir>/library/norm_stats.json`` (``models.normalization.NormStats``) and ``.../workspace.json``
+def default_builder(data_dir: str | Path):
+    """The ``MicroDemoBuilder`` the library cuts with: the training split's action statistics and workspace bounds,
+    read from ``<data_dir>/library/norm_stats.json`` (``models.normalization.NormStats``) and ``.../workspace.json``
     (``models.normalization.WorkspaceBounds``), with the default ``MicroDemoConfig``."""
     from backend.library.microdemo import MicroDemoBuilder, MicroDemoConfig
     from models.normalization import NormStats, WorkspaceBounds
@@ -23,9 +23,13 @@ def default_to_microdemos(data_dir: str | Path) -> Callable[[EpisodeData], list[
     if missing:
         raise BuilderUnavailable(f"cannot cut micro-demos: missing {', '.join(missing)} (fit them on the "
                                  "training split first)")
-    builder = MicroDemoBuilder(MicroDemoConfig(), NormStats.load(root / NORM_STATS_FILE),
-                               WorkspaceBounds.load(root / WORKSPACE_FILE))
-    return builder.from_episode
+    return MicroDemoBuilder(MicroDemoConfig(), NormStats.load(root / NORM_STATS_FILE),
+                            WorkspaceBounds.load(root / WORKSPACE_FILE))
 
 
-__all__ = ["default_to_microdemos"]
+def default_to_microdemos(data_dir: str | Path) -> Callable[[EpisodeData], list[MicroDemo]]:
+    """``default_builder(data_dir).from_episode``."""
+    return default_builder(data_dir).from_episode
+
+
+__all__ = ["default_builder", "default_to_microdemos"]

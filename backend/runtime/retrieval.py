@@ -3,10 +3,15 @@
     svc = RetrievalService(library_provider, checkpoint="data/retriever/full/cycle_5")  # or None: none loaded
     svc.load("data/retriever/full/cycle_5")     # installs embed-on-insert on the library (Library.set_embedder)
     svc.query("ep-3/1/20", k=5)                 # {"query": ..., "references": [...]} (cosine, offline DTW)
+    svc.live_query("ep-7", step=132, k=5)       # the same for any frame of a stored episode (a live query)
     svc.map()                                   # 2D PCA of the library's vectors, cached per library version
 
 The default checkpoint is the newest ``cycle_N`` of ``<data dir>/retriever/full`` (what ``icivla retriever train``
 writes by default); ``default_checkpoint(data_dir)`` finds it.
+
+A live query is what the robot would send at one frame of a recorded episode (a validation episode, or any
+other): the global and active subtask's instruction, that frame's camera images and proprio, embedded by the
+encoder's query path (``Embedder.embed_query``), whatever the frame (not only a micro-demo's start).
 
 References are library-partition items only, never from the query's own episode. The DTW cost (the paper's local
 cost, over both grippers' normalised waypoints) uses the query's *recorded* future, so it is an offline audit
@@ -50,10 +55,13 @@ class RetrievalService:
     library: a ``Library`` or a callable returning one (e.g. the workbench's ``LibraryProvider``).
     checkpoint: a retriever checkpoint dir to load now (None: none; ``load`` later).
     embedder: an already built ``models.retriever.embedder.Embedder`` (tests), instead of ``checkpoint``.
+    builder: the ``MicroDemoBuilder`` whose workspace bounds normalise a live query's recorded future for its
+        offline DTW (None: the library's own, ``default_builder(data dir)``; without one the DTW is left out).
     """
 
-    def __init__(self, library, checkpoint: str | Path | None = None, embedder=None):
+    def __init__(self, library, checkpoint: str | Path | None = None, embedder=None, builder=None):
         self._library_src = library
+        self._builder = builder
         self._lib = None
         self._lock = threading.RLock()
         self.embedder = None
@@ -121,8 +129,6 @@ class RetrievalService:
 
     def query(self, demo_id: str, k: int = 5) -> dict:
         """The top-``k`` library references of micro-demo ``demo_id`` (any partition), best first."""
-        from models.retriever.dtw import dtw
-
         if not isinstance(k, int) or not 1 <= k <= 50:
             raise ValueError(f"k must be an integer in 1..50, got {k!r}")
         lib = self.library()
@@ -134,20 +140,76 @@ class RetrievalService:
             rows = lib.search(vec, k, partition=LIBRARY, exclude_episode=q["episode_id"])
             if not rows:
                 raise NoVectors("no library item has a vector: run `icivla retriever index`")
-            qwp = np.asarray(q["waypoints"], np.float32)
-            has_future = qwp.size > 0 and bool(np.isfinite(qwp).all())
-            refs = []
-            for r in rows:
-                ref = {key: r[key] for key in ("demo_id", "episode_id", "task", "global_instruction", "subtask_name",
-                                                "subtask_instruction", "subtask_index", "start", "phase")}
-                ref["score"] = float(1.0 - r["_distance"] / 2.0)
-                ref["dtw"] = float(dtw(qwp, lib.get_demo(r["demo_id"])["waypoints"])) if has_future else None
-                ref["offline"] = has_future
-                refs.append(ref)
             summary = {key: q[key] for key in ("demo_id", "episode_id", "task", "partition", "global_instruction",
                                                 "subtask_name", "subtask_instruction", "subtask_index", "start",
                                                 "phase")}
-            return {"query": summary, "references": refs, "version": lib.snapshot().seq}
+            return {"query": summary, "references": self._references(rows, q["waypoints"]),
+                    "version": lib.snapshot().seq}
+
+    def _references(self, rows: list[dict], query_waypoints) -> list[dict]:
+        from models.retriever.dtw import dtw
+
+        lib = self.library()
+        qwp = None if query_waypoints is None else np.asarray(query_waypoints, np.float32)
+        has_future = qwp is not None and qwp.size > 0 and bool(np.isfinite(qwp).all())
+        refs = []
+        for r in rows:
+            ref = {key: r[key] for key in ("demo_id", "episode_id", "task", "global_instruction", "subtask_name",
+                                            "subtask_instruction", "subtask_index", "start", "horizon", "phase")}
+            ref["score"] = float(1.0 - r["_distance"] / 2.0)
+            ref["dtw"] = float(dtw(qwp, lib.get_demo(r["demo_id"])["waypoints"])) if has_future else None
+            ref["offline"] = has_future
+            refs.append(ref)
+        return refs
+
+    def builder(self):
+        """The micro-demo builder of live queries (None: the library has no statistics to build one)."""
+        if self._builder is None:
+            from backend.library.default_builder import default_builder
+            from backend.library.errors import BuilderUnavailable
+
+            try:
+                self._builder = default_builder(self.library().data_dir)
+            except BuilderUnavailable:
+                return None
+        return self._builder
+
+    def live_query(self, episode_id: str, step: int, k: int = 5) -> dict:
+        """The top-``k`` library references for frame ``step`` of stored episode ``episode_id``, queried as the
+        robot would query then (instructions, that frame's images and proprio). Returns ``query`` / ``references``
+        / ``version`` as ``query`` does, plus ``vector`` (the query's embedding, for the map)."""
+        from backend.library.schema import SubtaskSpan
+
+        if not isinstance(k, int) or not 1 <= k <= 50:
+            raise ValueError(f"k must be an integer in 1..50, got {k!r}")
+        if not self.loaded:
+            raise RetrievalUnavailable(NO_RETRIEVER)
+        lib = self.library()
+        with self._lock:
+            ep = lib.load_episode(episode_id)  # NotFound
+            if not isinstance(step, int) or not 0 <= step < ep.length:
+                raise ValueError(f"step must be an integer in 0..{ep.length - 1}, got {step!r}")
+            spans = ep.subtasks or [SubtaskSpan("episode", ep.instruction, 0, ep.length)]
+            index = next((i for i, sp in enumerate(spans) if sp.start <= step < sp.end),
+                         max(i for i, sp in enumerate(spans) if sp.start <= step) if spans[0].start <= step else 0)
+            span = spans[index]
+            images = {cam: ep.images[cam][step] for cam in self.embedder.config.cameras if cam in ep.images}
+            missing = [c for c in self.embedder.config.cameras if c not in images]
+            if missing:
+                raise ValueError(f"episode {episode_id!r} has no {missing} camera frames the retriever needs")
+            vec = self.embedder.embed_query(ep.instruction, span.instruction, images, ep.proprio[step])
+            rows = lib.search(vec, k, partition=LIBRARY, exclude_episode=episode_id)
+            if not rows:
+                raise NoVectors("no library item has a vector: run `icivla retriever index`")
+            b = self.builder()  # the recorded future, normalised as the library's waypoints are (offline only)
+            future = b.bounds.normalize(ep.gripper_pos[b.waypoint_frames(step, ep.length)]) if b else None
+            summary = {"demo_id": f"{episode_id}@{step}", "episode_id": episode_id, "task": ep.task,
+                       "partition": ep.partition, "global_instruction": ep.instruction, "subtask_name": span.name,
+                       "subtask_instruction": span.instruction, "subtask_index": index, "start": step,
+                       "phase": float(np.clip((step - span.start) / max(span.end - span.start - 1, 1), 0, 1)),
+                       "live": True}
+            return {"query": summary, "references": self._references(rows, future), "version": lib.snapshot().seq,
+                    "vector": vec}
 
     def map(self) -> dict:
         """{"version", "explained", "points": [{demo_id, x, y, task, subtask, phase}], "projection"} of every
@@ -173,6 +235,10 @@ class RetrievalService:
             out = {"version": seq, "explained": list(proj.explained), "points": points, "projection": proj}
             self._map_cache = (seq, out)
             return out
+
+    def project_vector(self, vector: np.ndarray) -> tuple[float, float]:
+        """Where an embedding (e.g. a live query's) falls on the current map."""
+        return tuple(float(x) for x in self.map()["projection"].transform(np.asarray(vector, np.float32))[0])
 
     def project(self, demo_ids: list[str]) -> dict[str, tuple[float, float]]:
         """Where ``demo_ids`` (any partition) fall on the current map."""
