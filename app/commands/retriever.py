@@ -23,6 +23,9 @@ def register(groups) -> None:
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--no-dtw", action="store_true", help="ablation: positive = semantic nearest neighbour")
     t.add_argument("--no-semantic-filter", action="store_true", help="ablation: DTW over the whole same-task pool")
+    t.add_argument("--hard-negatives", action="store_true",
+                   help="negatives the encoder confuses: semantic top-k items of the subtask with ≥ 2× the positive's "
+                        "DTW, most similar first (then the phase-misaligned sample)")
     t.add_argument("--no-val", action="store_true", help="skip Recall@K on validation after each cycle")
     t.add_argument("--overwrite", action="store_true", help="start the run dir afresh")
     t.add_argument("--json", action="store_true")
@@ -78,7 +81,8 @@ def cmd_train(args) -> int:
     try:
         cfg = MiningConfig(max_cycles=args.max_cycles, epsilon=args.epsilon, epochs_per_cycle=args.epochs,
                            batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads,
-                           no_dtw=args.no_dtw, no_semantic_filter=args.no_semantic_filter)
+                           no_dtw=args.no_dtw, no_semantic_filter=args.no_semantic_filter,
+                           hard_negatives=args.hard_negatives)
         lib = _library(args.data_dir)
         run_dir = Path(args.run_dir) if args.run_dir else lib.data_dir / "retriever" / cfg.variant
         stats = NormStats.load(lib.root / NORM_STATS_FILE)

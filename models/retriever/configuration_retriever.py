@@ -131,6 +131,11 @@ class MiningConfig:
         max_cycles: training cycles at most.
         no_dtw: ablation "without DTW": the positive is the semantic nearest neighbour (top-1 cosine, other episode).
         no_semantic_filter: ablation "without the semantic filter": DTW over the whole same-task pool.
+        hard_negatives: negatives the current encoder confuses (``mining.hard_negatives``): of the semantic top-k,
+            the same-subtask items whose DTW cost is at least ``hard_cost_ratio`` × the positive's, most cosine-
+            similar first; the phase-misaligned sample fills the slots left. Off (the paper's recipe) by default.
+        hard_cost_ratio: how much worse than the positive's DTW a hard negative's must be (> 1, so that no
+            near-equal motion is pushed away as a false negative).
         dtw_batch: candidates per numba DTW call.
         recall_ks: K of the Recall@K logged on validation after each cycle.
         seed: seeds the sampling of negatives and the batch order (cycle m uses seed + m).
@@ -151,6 +156,8 @@ class MiningConfig:
     max_cycles: int = 5
     no_dtw: bool = False
     no_semantic_filter: bool = False
+    hard_negatives: bool = False
+    hard_cost_ratio: float = 2.0
     dtw_batch: int = 4096
     recall_ks: tuple[int, ...] = (1, 5, 10)
     seed: int = 0
@@ -170,16 +177,23 @@ class MiningConfig:
             raise ValueError(f"epsilon must be in [0, 1), got {self.epsilon}")
         if self.max_cycles < 0 or self.epochs_per_cycle < 1:
             raise ValueError("max_cycles must be ≥ 0 and epochs_per_cycle ≥ 1")
+        if self.hard_negatives and (self.no_dtw or self.no_semantic_filter):
+            raise ValueError("hard_negatives needs both the semantic filter and DTW (it reads the top-k's DTW costs)")
+        if self.hard_cost_ratio <= 1.0:
+            raise ValueError(f"hard_cost_ratio must be > 1, got {self.hard_cost_ratio}")
         if self.lr <= 0 or self.threads < 1 or self.dtw_batch < 1:
             raise ValueError("lr must be > 0, threads and dtw_batch ≥ 1")
 
     @property
     def variant(self) -> str:
-        return "no_dtw" if self.no_dtw else "no_semantic_filter" if self.no_semantic_filter else "full"
+        return ("no_dtw" if self.no_dtw else "no_semantic_filter" if self.no_semantic_filter
+                else "hard_negatives" if self.hard_negatives else "full")
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["recall_ks"] = list(self.recall_ks)
+        if not self.hard_negatives:  # the paper's recipe: written as before, so older runs still resume
+            d.pop("hard_negatives"), d.pop("hard_cost_ratio")
         return d
 
     @classmethod

@@ -44,6 +44,7 @@ class Mined:
     positive_cost: np.ndarray  # (N,) DTW cost of the positive (nan under no_dtw)
     negatives: np.ndarray  # (N, n_negatives) int64, −1 = empty slot
     timings: dict = field(default_factory=dict)  # [s] per step
+    info: dict = field(default_factory=dict)  # counts worth logging (e.g. hard negatives per anchor)
 
     @property
     def usable(self) -> np.ndarray:
@@ -71,9 +72,9 @@ def semantic_topk(emb: np.ndarray, episode: np.ndarray, k: int) -> tuple[np.ndar
 
 
 def dtw_argmin(ds: DemoSet, cand: np.ndarray, anchors: np.ndarray | None = None,
-               batch: int = 1 << 16) -> tuple[np.ndarray, np.ndarray]:
+               batch: int = 1 << 16, all_costs: bool = False):
     """For each row i of ``cand`` (n, C) (−1 padded): the candidate of least DTW to anchor ``anchors[i]`` (default:
-    item i), and that cost (inf and −1 where a row has no candidate)."""
+    item i), and that cost (inf and −1 where a row has no candidate); ``all_costs``: also the (n, C) costs."""
     n, c = cand.shape
     anchors = np.arange(n) if anchors is None else np.asarray(anchors, np.int64)
     costs = np.full((n, c), np.inf)
@@ -83,7 +84,36 @@ def dtw_argmin(ds: DemoSet, cand: np.ndarray, anchors: np.ndarray | None = None,
         costs[a, j] = dtw_pairs(ds.waypoints, ds.waypoints, anchors[a], cand[a, j])
     best = np.argmin(costs, axis=1)
     cost = costs[np.arange(n), best]
-    return np.where(np.isfinite(cost), cand[np.arange(n), best], -1), cost
+    pos = np.where(np.isfinite(cost), cand[np.arange(n), best], -1)
+    return (pos, cost, costs) if all_costs else (pos, cost)
+
+
+def hard_negatives(ds: DemoSet, cand: np.ndarray, costs: np.ndarray, positive: np.ndarray, cost: np.ndarray,
+                   n_neg: int, ratio: float) -> np.ndarray:
+    """(N, n_neg) negatives the current encoder confuses (−1 padded): of each anchor's semantic top-k ``cand``
+    (ranked by cosine, best first) with their DTW ``costs``, the items of the anchor's subtask whose cost is at
+    least ``ratio`` × the positive's, in cosine order. Why: the phase-misaligned sample is easy once the encoder
+    reads the phase from proprio; what keeps Recall@1 down are same-subtask, same-looking windows whose motion
+    differs (the cube elsewhere). The ratio keeps near-equal motions out (they would be false negatives)."""
+    n = len(cand)
+    ok = (cand >= 0) & (cand != positive[:, None]) & np.isfinite(costs)
+    ok &= ds.subtask[np.maximum(cand, 0)] == ds.subtask[:n, None]  # row i is anchor i
+    ok &= costs >= ratio * np.where(positive >= 0, cost, np.inf)[:, None]
+    rank = np.argsort(~ok, axis=1, kind="stable")[:, :n_neg]  # kept entries first, in cosine order
+    out = np.where(np.take_along_axis(ok, rank, 1), np.take_along_axis(cand, rank, 1), -1)
+    if out.shape[1] < n_neg:
+        out = np.concatenate([out, np.full((n, n_neg - out.shape[1]), -1, np.int64)], 1)
+    return out
+
+
+def merge_negatives(first: np.ndarray, fill: np.ndarray) -> np.ndarray:
+    """Per row, the valid entries of ``first``, then those of ``fill`` not already taken, to the same width."""
+    n_neg = first.shape[1]
+    both = np.concatenate([first, fill], 1)
+    valid = both >= 0
+    valid[:, n_neg:] &= ~(fill[:, :, None] == first[:, None, :]).any(2)
+    rank = np.argsort(~valid, axis=1, kind="stable")[:, :n_neg]
+    return np.where(np.take_along_axis(valid, rank, 1), np.take_along_axis(both, rank, 1), -1)
 
 
 def dtw_argmin_same_task(ds: DemoSet, batch: int = 1 << 16) -> tuple[np.ndarray, np.ndarray]:
@@ -166,7 +196,7 @@ def phase_negatives(ds: DemoSet, positive: np.ndarray, n_neg: int, gap: float,
 
 def mine(emb: np.ndarray, ds: DemoSet, cfg: MiningConfig, rng: np.random.Generator) -> Mined:
     """One mining pass over every anchor of ``ds`` with embeddings ``emb`` (N, dim) of the current encoder."""
-    t = {}
+    t, info = {}, {}
     t0 = time.perf_counter()
     emb = np.ascontiguousarray(emb, np.float32)
     if cfg.no_semantic_filter:
@@ -179,13 +209,17 @@ def mine(emb: np.ndarray, ds: DemoSet, cfg: MiningConfig, rng: np.random.Generat
             pos, cost = top[:, 0].copy(), np.full(len(ds), np.nan)
         else:
             t1 = time.perf_counter()
-            pos, cost = dtw_argmin(ds, top, batch=cfg.dtw_batch)
+            pos, cost, costs = dtw_argmin(ds, top, batch=cfg.dtw_batch, all_costs=True)
             t["dtw_s"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     neg = phase_negatives(ds, pos, cfg.n_negatives, cfg.phase_gap, rng)
+    if cfg.hard_negatives:
+        hard = hard_negatives(ds, top, costs, pos, cost, cfg.n_negatives, cfg.hard_cost_ratio)
+        info["hard_negatives_per_anchor"] = float((hard >= 0).sum(1).mean())
+        neg = merge_negatives(hard, neg)
     t["negatives_s"] = time.perf_counter() - t2
     t["mine_s"] = time.perf_counter() - t0
-    return Mined(pos, cost, neg, t)
+    return Mined(pos, cost, neg, t, info)
 
 
 def fraction_changed(previous: np.ndarray, current: np.ndarray) -> float:
@@ -206,5 +240,6 @@ def should_stop(changed: float | None, cycles_done: int, cfg: MiningConfig) -> s
     return None
 
 
-__all__ = ["Mined", "dtw_argmin", "dtw_argmin_same_task", "fraction_changed", "mine", "phase_negatives",
+__all__ = ["Mined", "dtw_argmin", "dtw_argmin_same_task", "fraction_changed", "hard_negatives", "merge_negatives",
+           "mine", "phase_negatives",
            "semantic_topk", "should_stop"]

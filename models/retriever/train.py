@@ -169,7 +169,8 @@ def train_retriever(run_dir: str | Path, embedder: Embedder, ds: DemoSet, table:
                  "mean_positive_dtw": float(np.nanmean(np.where(mined.positive >= 0, mined.positive_cost, np.nan)))
                  if not cfg.no_dtw else None,
                  "wall_s": round(time.perf_counter() - t0, 2), "embed_s": round(embed_s, 2),
-                 "mine_timings_s": {k: round(v, 3) for k, v in mined.timings.items()}}
+                 "mine_timings_s": {k: round(v, 3) for k, v in mined.timings.items()}, **(
+                     {"mine_info": mined.info} if mined.info else {})}
         save_checkpoint(embedder, run / f"cycle_{m + 1}", {**(provenance or {}), "cycle": m + 1, "metrics": entry})
         state["cycles"].append(entry)
         state["completed"] = m + 1
