@@ -114,7 +114,7 @@ def test_eval_suite_runs_cells_reports_missing_ones_and_resumes(data_dir, tmp_pa
         root / "policy-full" / "checkpoint")
     out = tmp_path / "eval"
     args = ["eval", "main", "--task", "SingleArmGrasp", "--episodes", "2", "--workers", "1", "--max-steps", "40",
-            "--no-record", "--data-dir", str(data_dir), "--checkpoint-root", str(root), "--out-dir", str(out),
+            "--tracker", "oracle", "--no-record", "--data-dir", str(data_dir), "--checkpoint-root", str(root), "--out-dir", str(out),
             "--json"]
     assert main(args) == 0
     doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -154,3 +154,14 @@ def test_timeline_figure_draws_references_boundaries_and_retrievals(data_dir, tm
     assert spans and {s[0] for s in spans} == used
     assert all(0 <= a < b <= d["steps"] for _, a, b in spans)
     assert d["retrieval_log"][0]["reason"] == "start"
+
+
+def test_eval_suite_with_the_visual_planner_needs_its_detector(data_dir, tmp_path, capsys):
+    """The tables default to the learned planner; without its detector checkpoint the command says so and writes no
+    table."""
+    out = tmp_path / "eval"
+    assert main(["eval", "main", "--task", "SingleArmGrasp", "--episodes", "1", "--workers", "1", "--no-record",
+                 "--data-dir", str(data_dir), "--checkpoint-root", str(tmp_path / "none"), "--out-dir", str(out),
+                 "--tracker-checkpoint", str(tmp_path / "missing.safetensors")]) == 2
+    assert "no completion-detector checkpoint" in capsys.readouterr().err
+    assert not (out / "main.json").exists()

@@ -32,6 +32,8 @@ def register(groups) -> None:
     t.add_argument("--retriever")
     t.add_argument("--data-dir")
     t.add_argument("--out-dir", default="results/eval")
+    t.add_argument("--tracker", choices=["oracle", "visual"], default="oracle")
+    t.add_argument("--tracker-checkpoint", metavar="FILE", default="data/planner/detector.safetensors")
     t.set_defaults(func=cmd_timeline)
 
 
@@ -45,6 +47,11 @@ def _common(p) -> None:
                                              "<root>/policy-<variant>/checkpoint per cell")
     p.add_argument("--retriever", help="RD-Encoder for every cell (default: the one each policy was trained with)")
     p.add_argument("--max-steps", type=int, help="episode limit in control steps (default: the task's)")
+    p.add_argument("--tracker", choices=["oracle", "visual"], default="visual",
+                   help="what advances the subtask: the learned completion detector (default, the paper's tables) "
+                        "or the simulator's predicates (marked oracle_subtask in the results)")
+    p.add_argument("--tracker-checkpoint", metavar="FILE", default="data/planner/detector.safetensors",
+                   help="the completion detector for --tracker visual (`icivla planner train`)")
     p.add_argument("--no-record", action="store_true", help="no .rrd per rollout")
     p.add_argument("--json", action="store_true")
 
@@ -58,12 +65,15 @@ def cmd_suite(args) -> int:
     from app.commands.provenance import provenance
     from backend.library.config import RECORDINGS_DIR
     from backend.runtime.rollout import suites
+    from models.planner.errors import DetectorCheckpointError
     from models.retriever.errors import RetrieverError
 
     data_dir = _data_dir(args)
     try:
         kw = {"episodes": args.episodes, "data_dir": str(data_dir), "workers": args.workers,
-              "rollout": {"max_steps": args.max_steps} if args.max_steps else {}}
+              "rollout": {"tracker": args.tracker,
+                          "tracker_checkpoint": args.tracker_checkpoint if args.tracker == "visual" else None}
+              | ({"max_steps": args.max_steps} if args.max_steps else {})}
         tasks = _tasks(args.task)
         if args.suite == "context-size":
             suite = suites.context_size_suite(tasks, sizes=tuple(args.sizes), **kw)
@@ -80,7 +90,7 @@ def cmd_suite(args) -> int:
         rec = None if args.no_record else str(data_dir / RECORDINGS_DIR)
         doc = suites.run_suite(suite, args.out_dir, recordings_dir=rec, progress=not args.json,
                                provenance=provenance())
-    except (ValueError, FileNotFoundError, LookupError, RetrieverError) as e:
+    except (ValueError, FileNotFoundError, LookupError, RetrieverError, DetectorCheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.json:
@@ -101,17 +111,25 @@ def cmd_timeline(args) -> int:
     from sim import EnvConfig, make_env
 
     data_dir = _data_dir(args)
-    spec = EvalSpec(variant=args.variant, tasks=[args.task], episodes=1, workers=1, checkpoint=args.checkpoint,
-                    data_dir=str(data_dir), seed_offset=args.seed_offset, retriever=args.retriever)
+    from backend.runtime.rollout.config import RolloutConfig
+    from backend.runtime.rollout.tracker import make_tracker
+    from models.planner.errors import DetectorCheckpointError
+
     try:
+        rollout = RolloutConfig(tracker=args.tracker,
+                                tracker_checkpoint=args.tracker_checkpoint if args.tracker == "visual" else None)
+        spec = EvalSpec(variant=args.variant, tasks=[args.task], episodes=1, workers=1, checkpoint=args.checkpoint,
+                        data_dir=str(data_dir), seed_offset=args.seed_offset, retriever=args.retriever,
+                        rollout=rollout)
         seed = spec.seeds()[0]
         policy, context = load_policy(spec)
-    except (ValueError, FileNotFoundError) as e:
+        tracker = make_tracker(spec.rollout)
+    except (ValueError, FileNotFoundError, OSError, DetectorCheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     env = make_env(args.task, EnvConfig(render=False))
     try:
-        res = run_rollout(env, seed, Rollout(policy, context, None, spec.rollout))
+        res = run_rollout(env, seed, Rollout(policy, context, tracker, spec.rollout))
         subtasks = [s.instruction for s in env.episode.subtasks]
     finally:
         env.close()

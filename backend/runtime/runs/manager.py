@@ -283,10 +283,15 @@ class RunManager:
             s = self.session.snapshot()
             if not run.future.cancel() and getattr(s, "run_id", None) == run.id:
                 self.session.stop_run()
+            deadline = time.monotonic() + timeout
             try:
                 run.future.exception(timeout=timeout)
             except Exception:  # cancelled or still running: the state says which
                 pass
+            # the future's waiters wake before its done-callback (``_finish``) has frozen the state and closed the
+            # .rrd: wait for that too, so the answer to a stop is the final state
+            while run.final is None and run.future.done() and time.monotonic() < deadline:
+                time.sleep(0.01)
         return self.get(run_id)
 
     def recording(self, run_id: str) -> Path | None:
