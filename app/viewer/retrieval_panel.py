@@ -153,12 +153,7 @@ class RetrievalPanel:
                 self._show_references([])
                 self.draw_map()
                 return None
-            self.result = res
-            self.query_md.content = query_markdown(res["query"])
-            self._show_references(res["references"])
-            self._say("")
-            self.draw_map()
-            return res
+            return self._show_result(res)
 
     # --- live queries ------------------------------------------------------------------------------------------
     def _refresh_live_episodes(self) -> None:
@@ -189,12 +184,16 @@ class RetrievalPanel:
             except (LibraryError, RuntimeError, ValueError) as e:  # no frames kept, no retriever, no vectors
                 self._say(str(e))
                 return None
-            self.result = res
-            self.query_md.content = query_markdown(res["query"])
-            self._show_references(res["references"])
-            self._say("")
-            self.draw_map()
-            return res
+            return self._show_result(res)
+
+    def _show_result(self, res: dict) -> dict:
+        """A query's answer on the panel: the query, its references and the map."""
+        self.result = res
+        self.query_md.content = query_markdown(res["query"])
+        self._show_references(res["references"])
+        self._say("")
+        self.draw_map()
+        return res
 
     def _show_references(self, refs: list[dict]) -> None:
         for h in self._ref_handles:
