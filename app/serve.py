@@ -148,14 +148,22 @@ class Workbench:
 
 
 def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080, retriever=None, policy=None,
-        **trust) -> None:
+        tracker_checkpoint=None, **trust) -> None:
     """Serve the workbench until Ctrl-C (or SIGTERM); ``trust``: ``Workbench``'s token / allow_hosts /
     allow_origins / max_body_bytes;
     ``retriever`` / ``policy``: checkpoint dirs (see ``Workbench``)."""
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
         signal.signal(signal.SIGINT, _raise_keyboard_interrupt)  # also when started with SIGINT ignored
-    wb = Workbench(host=host, api_port=api_port, viser_port=viser_port, retriever=retriever, policy=policy, **trust)
+    rollout_config = None
+    if tracker_checkpoint:
+        from backend.runtime.rollout.config import RolloutConfig
+        from backend.runtime.rollout.tracker import make_tracker
+
+        rollout_config = RolloutConfig(tracker="visual", tracker_checkpoint=str(tracker_checkpoint))
+        make_tracker(rollout_config)  # a missing or corrupt detector stops the start with its message
+    wb = Workbench(host=host, api_port=api_port, viser_port=viser_port, retriever=retriever, policy=policy,
+                   rollout_config=rollout_config, **trust)
     try:
         wb.start()
         print(f"API + landing page: {wb.api_url}")

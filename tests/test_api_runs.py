@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import time
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
@@ -88,7 +89,7 @@ def test_a_run_plays_to_its_end_with_plan_references_events_and_its_rerun_log(st
     assert len(run["plan"]["subtasks"]) == 3 and run["policy"] == "nn-replay" and run["oracle_subtask"]
     early = client.get(f"/api/runs/{run['id']}/rrd")
     if client.get(f"/api/runs/{run['id']}").json()["status"] in ("queued", "running"):
-        assert early.status_code == 404 and "when the run ends" in early.json()["message"]
+        assert early.status_code == 409 and "when the run ends" in early.json()["message"]
     s = wait_ended(client, run["id"])
     assert s["status"] == "succeeded", s["message"]
     assert s["message"].startswith("success: all 3 subtasks done")
@@ -179,3 +180,23 @@ def test_the_websocket_streams_the_run_until_it_ends(stack):
     assert states and all(s["id"] == run["id"] for s in states)
     assert states[-1]["status"] in ("succeeded", "failed") and states[-1]["ended"] is not None
     assert states[-1] == client.get(f"/api/runs/{run['id']}").json()
+
+
+def test_a_run_with_the_visual_planner_is_not_marked_oracle(stack, tmp_path):
+    """With a completion detector in the runs' config, the subtask comes from the learned tracker: states and
+    snapshots say oracle_subtask false (an untrained baby detector: the wiring, not its accuracy)."""
+    from backend.runtime.rollout.config import RolloutConfig
+    from models.planner.checkpoint import save_detector
+    from models.planner.configuration_detector import DetectorConfig
+    from models.planner.detector import CompletionDetector
+
+    _, manager, session = stack
+    det = save_detector(CompletionDetector.create(DetectorConfig.baby(), np.zeros(14, np.float32),
+                                                  np.ones(14, np.float32)), tmp_path / "det.safetensors")
+    visual = RunManager(session, manager._choices, library=manager._library,
+                        config=RolloutConfig(tracker="visual", tracker_checkpoint=str(det)))
+    run = visual.start(LIFT, seed=0, max_steps=30)
+    assert run.oracle_subtask is False
+    end = visual.wait(run.id, timeout=300)
+    assert end.status in ("succeeded", "failed") and end.oracle_subtask is False
+    assert session.snapshot().oracle_subtask is False

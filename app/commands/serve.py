@@ -16,6 +16,9 @@ def register(groups) -> None:
     p.add_argument("--policy", metavar="DIR",
                    help="trained text-action policy checkpoint for the Instruct panel and /api/runs, with contexts from"
                         " --retriever (default: nearest-neighbour replay of the library: no training needed)")
+    p.add_argument("--tracker-checkpoint", metavar="FILE",
+                   help="the learned completion detector (`icivla planner train`): runs advance their subtask when it "
+                        "sees the subtask done (default: the simulator's predicates, shown as 'oracle subtask')")
     p.add_argument("--token", default=None,
                    help="the token of a non-loopback --host (default: $ICIVLA_TOKEN, else one generated and printed)")
     p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
@@ -32,5 +35,5 @@ def cmd_serve(args) -> int:
     run(host=args.host, api_port=args.port, viser_port=args.viser_port, token=args.token,
         allow_hosts=tuple(args.allow_host), allow_origins=tuple(args.allow_origin),
         max_body_bytes=int(args.max_body_mb * 1024 * 1024), retriever=args.retriever,
-        policy=args.policy)
+        policy=args.policy, tracker_checkpoint=args.tracker_checkpoint)
     return 0

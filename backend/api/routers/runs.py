@@ -6,7 +6,7 @@ the viser Instruct panel shows (both are clients of one ``backend.runtime.runs.R
     GET  /api/runs                   → RunList (newest first)
     GET  /api/runs/{run_id}          → RunOut (status, step, subtask, plan, confidence, references, events)
     POST /api/runs/{run_id}/stop     → RunOut (once it has ended, or still "running" if it did not stop in 10 s)
-    GET  /api/runs/{run_id}/rrd      → the run's .rrd (404 until the run has ended and its log is complete)
+    GET  /api/runs/{run_id}/rrd      → the run's .rrd (409 until the run has ended and its log is complete)
     WS   /api/runs/{run_id}/ws       → RunOut JSON at every change (~5 Hz at most) until the run ends
 
 Errors: 422 an instruction that maps to no known task or library episode (the message says what the planner knows;
@@ -85,14 +85,16 @@ def create_router(manager: RunManager) -> APIRouter:
 
     @router.get("/{run_id}/rrd", response_class=FileResponse, operation_id="get_run_rrd",
                 responses={200: {"content": {RRD_MEDIA_TYPE: {}}, "description": "The run's rerun recording"},
-                           **errors(404, e404="No run with this id, or its log is not complete yet (the run has "
-                                              "not ended, or it was not recorded)")})
+                           **errors(404, 409, e404="No run with this id",
+                                    e409="The run exists but its log is not complete (it is written when the run "
+                                         "ends), or the run was not recorded")})
     def rrd(run_id: str) -> FileResponse:
-        get(run_id)
+        state = get(run_id)
         path = manager.recording(run_id)
-        if path is None:
-            raise HTTPException(404, f"run {run_id!r} has no complete rerun log yet (it is written when the run "
-                                     "ends)")
+        if path is None:  # the run is there, its log is not (yet): a state of the run, not a missing resource
+            ended = state.status not in ("queued", "running")
+            raise HTTPException(409, f"run {run_id!r} " + ("was not recorded" if ended else
+                                "has no complete rerun log yet (it is written when the run ends)"))
         return FileResponse(path, media_type=RRD_MEDIA_TYPE, filename=path.name)
 
     @router.websocket("/{run_id}/ws")

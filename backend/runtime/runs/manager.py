@@ -11,8 +11,9 @@ known task or library episode raises ``UnknownInstructionError`` and nothing run
 no seed given, the first candidate seed (the evaluation partition's, never recorded into the library) whose episode
 has exactly the plan's subtasks once the planner is told what the scene fixes (``slot_hints``: which arm is on which
 side, the cube's colour), so the scene is what the words asked for. The policy is given the scene's own global
-instruction (the planned task's template) and the subtasks advance by the simulator's predicates
-(``OracleTracker``: every state says ``oracle_subtask``). Only one run drives the robot: a new run, Run expert or
+instruction (the planned task's template) and the subtasks advance as ``RolloutConfig.tracker`` says: by the
+simulator's predicates (every state then says ``oracle_subtask``) or by the learned visual planner. Only one run
+drives the robot: a new run, Run expert or
 Start teleop stops the one in progress (it ends "stopped").
 """
 
@@ -30,7 +31,7 @@ from pathlib import Path
 from backend.runtime.rollout.config import RolloutConfig
 from backend.runtime.rollout.rollout import Rollout
 from backend.runtime.rollout.session import PolicyRolloutSession, PolicySnapshot, RolloutOrder
-from backend.runtime.rollout.tracker import OracleTracker
+from backend.runtime.rollout.tracker import make_tracker
 from backend.runtime.runs.errors import RunNotFound, RunsUnavailable
 from backend.runtime.runs.policies import PolicyChoice
 from backend.runtime.runs.state import (
@@ -230,9 +231,10 @@ class RunManager:
             return {"operator instruction": instruction, "plan source": f"{p.source} ({p.matched}, score "
                     f"{p.score:.2f})", "planned subtasks": list(p.subtasks),
                     "scene instruction (given to the policy)": episode.instruction,
-                    "scene subtasks (tracked by the oracle)": [s.instruction for s in episode.subtasks]}
+                    "scene subtasks (tracked by the " + ("oracle" if cfg.tracker == "oracle" else "visual planner") + ")":
+                        [s.instruction for s in episode.subtasks]}
 
-        order = RolloutOrder(lambda: Rollout(choice.policy, choice.context, OracleTracker(), cfg), scene, seed,
+        order = RolloutOrder(lambda: Rollout(choice.policy, choice.context, make_tracker(cfg), cfg), scene, seed,
                              self.seeds, fits, on_episode, None, run.id)
         run.future = self.session.start_rollout(order)
         run.future.add_done_callback(lambda f, run=run: self._finish(run, f))
@@ -343,7 +345,7 @@ class RunManager:
         base = RunState(id=run.id, status=QUEUED, message="queued: loading the scene", instruction=run.instruction,
                         plan=run.plan, task=run.task, plan_matches_scene=run.plan_matches, policy=c.name,
                         policy_description=c.description, context=getattr(c.context, "name", None),
-                        n_context=run.n_context, oracle_subtask=True, created=run.created)
+                        n_context=run.n_context, oracle_subtask=self.config.tracker == "oracle", created=run.created)
         if s is None or s.status in ("idle", "loading", "ready"):
             return replace(base, seed=s.seed if s is not None else None) if s is not None else base
         refs = tuple(self._reference(c, i, d, sc, s.reference_kind)
