@@ -338,7 +338,11 @@ def test_sigkill_mid_run_then_rerun_equals_an_uninterrupted_run(tmp_path):
         for x, y in zip(a, b):
             assert x.episode_id == y.episode_id and np.array_equal(x.actions, y.actions)
             assert x.camera_every == 5 and all(len(v) == x.length for v in x.images.values())
-            assert np.abs(x.images["overhead"].astype(int) - y.images["overhead"]).max() <= 2
+            # the same rendered frames through a lossy H.264 round trip, encoded in another process: a clean-clone
+            # run once saw a max difference of 4/255, so bound the codec noise, not bit equality; a wrong frame,
+            # episode or order differs by far more
+            diff = np.abs(x.images["overhead"].astype(int) - y.images["overhead"])
+            assert diff.max() <= 8 and diff.mean() <= 0.5
         ts = pq.read_table(out / p / "data").to_pydict()
         assert np.allclose(ts["timestamp"], np.asarray(ts["frame_index"]) / info["fps"])
 
