@@ -64,3 +64,17 @@ def first_subtask_tracker():
             return 0
 
     return FirstSubtask()
+
+
+def baby_policy_and_pool(eps):
+    """An untrained baby text-action policy and its pool: the library windows of ``eps`` at its image sizes."""
+    from library_fixtures import builder, fitted_stats
+    from models.policy.configuration_policy import PolicyConfig
+    from models.policy.data import WindowCache
+    from models.policy.policy import TextActionPolicy
+
+    cfg = PolicyConfig.baby()
+    stats, _ = fitted_stats(eps)
+    b = builder(eps)
+    pool = WindowCache.from_demos([d for e in eps for d in b.from_episode(e)], cfg, {"norm_stats": stats.to_json()})
+    return TextActionPolicy.create(cfg, stats, pool.instructions(), seed=0), pool

@@ -14,7 +14,7 @@ import torch
 from backend.runtime.recording import read_texts
 from backend.runtime.rollout import OracleTracker, RetrieverContext, Rollout, RolloutConfig, run_rollout
 from backend.runtime.rollout import record
-from library_fixtures import builder, cache_dir as _cache_dir, fitted_stats, write_builder_files
+from library_fixtures import cache_dir as _cache_dir, fitted_stats, write_builder_files
 from models.policy.configuration_policy import PolicyConfig
 from models.policy.contexts import make_provider
 from models.policy.data import WindowCache
@@ -27,7 +27,7 @@ from models.retriever.embedder import Embedder
 from models.retriever.train import train_retriever
 from policy_fixtures import episodes
 from retriever_fixtures import toy_builder, toy_demos
-from rollout_fixtures import Spy, SpyContext, first_subtask_tracker
+from rollout_fixtures import Spy, SpyContext, baby_policy_and_pool, first_subtask_tracker
 from sim import EnvConfig, make_env
 
 torch.set_num_threads(1)
@@ -108,11 +108,7 @@ def eps(pytestconfig, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def baby(eps):
-    cfg = PolicyConfig.baby()
-    stats, _ = fitted_stats(eps)
-    b = builder(eps)
-    pool = WindowCache.from_demos([d for e in eps for d in b.from_episode(e)], cfg, {"norm_stats": stats.to_json()})
-    return TextActionPolicy.create(cfg, stats, pool.instructions(), seed=0), pool
+    return baby_policy_and_pool(eps)
 
 
 @pytest.fixture(scope="module")

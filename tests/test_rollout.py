@@ -20,12 +20,10 @@ from backend.runtime.rollout import (
 )
 from backend.runtime.rollout import record
 from library_fixtures import builder, cache_dir as _cache_dir, fitted_stats
-from models.policy.configuration_policy import PolicyConfig
 from models.policy.data import WindowCache
 from models.policy.nn_replay import NNReplayConfig, NNReplayPolicy
-from models.policy.policy import TextActionPolicy
 from policy_fixtures import episodes
-from rollout_fixtures import Spy, SpyContext, Untouchable, first_subtask_tracker
+from rollout_fixtures import Spy, SpyContext, Untouchable, baby_policy_and_pool, first_subtask_tracker
 from sim import EnvConfig, make_env
 from sim.constants import CAMERA_KEYS
 
@@ -42,11 +40,7 @@ def eps(pytestconfig, tmp_path_factory):
 @pytest.fixture(scope="module")
 def baby(eps):
     """An untrained baby policy and its pool: the library windows of both episodes at its image sizes."""
-    cfg = PolicyConfig.baby()
-    stats, _ = fitted_stats(eps)
-    b = builder(eps)
-    pool = WindowCache.from_demos([d for e in eps for d in b.from_episode(e)], cfg, {"norm_stats": stats.to_json()})
-    return TextActionPolicy.create(cfg, stats, pool.instructions(), seed=0), pool
+    return baby_policy_and_pool(eps)
 
 
 @pytest.fixture(scope="module")

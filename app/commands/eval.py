@@ -4,7 +4,6 @@ evaluation seeds, each reproducible by one command (results/eval/<suite>.{json,m
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -56,12 +55,8 @@ def _common(p) -> None:
     p.add_argument("--json", action="store_true")
 
 
-def _data_dir(args) -> Path:
-    return Path(args.data_dir or os.environ.get("ICIVLA_DATA_DIR") or "data")
-
-
 def cmd_suite(args) -> int:
-    from app.commands.policy import _tasks
+    from app.commands.policy import _data_dir, _tasks
     from app.commands.provenance import provenance
     from backend.library.config import RECORDINGS_DIR
     from backend.runtime.rollout import suites
@@ -81,10 +76,9 @@ def cmd_suite(args) -> int:
             suite = suites.cycles_suite(tasks, args.retriever_run, cycles=tuple(args.cycles), **kw)
         else:
             suite = suites.SUITES[args.suite](tasks, **kw)
-        root = Path(args.checkpoint_root) if args.checkpoint_root else data_dir / "runs"
-        for c in suite.cells:
-            if c.variant != "nn-replay":
-                c.checkpoint = str(root / f"policy-{c.variant}" / "checkpoint")
+        for c in suite.cells:  # no root: EvalSpec's default, <data dir>/runs/policy-<variant>/checkpoint
+            if args.checkpoint_root and c.variant != "nn-replay":
+                c.checkpoint = str(Path(args.checkpoint_root) / f"policy-{c.variant}" / "checkpoint")
             if args.retriever and c.retriever is None and c.variant in ("full", "naive-icl"):
                 c.retriever = args.retriever
         rec = None if args.no_record else str(data_dir / RECORDINGS_DIR)
@@ -104,6 +98,7 @@ def cmd_suite(args) -> int:
 
 
 def cmd_timeline(args) -> int:
+    from app.commands.policy import _data_dir
     from app.commands.provenance import write_result
     from backend.runtime.rollout.evaluate import EvalSpec, load_policy
     from backend.runtime.rollout.rollout import Rollout, run_rollout

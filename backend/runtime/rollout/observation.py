@@ -17,10 +17,11 @@ from models.policy.observation_keys import OBS_IMAGES, OBS_INSTRUCTION, OBS_PROP
 POLICY_OBSERVATION_KEYS = frozenset({OBS_IMAGES, OBS_PROPRIO, OBS_INSTRUCTION, OBS_SUBTASK})
 
 
-def policy_observation(env_obs, instruction: str, subtask_instruction: str) -> dict:
-    """The policy's observation from an ``sim.Observation`` (images and proprio copied; nothing else read)."""
+def policy_observation(env_obs, instruction: str, subtask_instruction: str, require_images: bool = True) -> dict:
+    """The policy's observation from an ``sim.Observation`` (images and proprio copied; nothing else read).
+    ``require_images=False``: a step between camera frames (``RolloutConfig.frame_every``) gives ``images == {}``."""
     images = {k: np.array(v, copy=True) for k, v in env_obs.images.items()}
-    if not images:
+    if not images and require_images:
         raise ValueError("the env renders no camera images (EnvConfig(render=False)?): a policy needs its cameras")
     return {
         OBS_IMAGES: images,

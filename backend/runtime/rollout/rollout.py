@@ -33,7 +33,6 @@ from backend.runtime.rollout.context import ContextQuery, ContextSource, Retriev
 from backend.runtime.rollout.execution import expand_chunk
 from backend.runtime.rollout.observation import policy_observation
 from backend.runtime.rollout.tracker import OracleTracker, SubtaskState, SubtaskTracker
-from models.policy.observation_keys import OBS_IMAGES, OBS_INSTRUCTION, OBS_PROPRIO, OBS_SUBTASK
 
 log = logging.getLogger(__name__)
 
@@ -133,11 +132,8 @@ class Rollout:
     def act(self, env_obs, info: dict) -> np.ndarray:
         """The action for this control step, from the observation after the last step and the env's ``info``
         (read by an oracle tracker only)."""
-        if env_obs.images or not self.queue:
-            obs = policy_observation(env_obs, self.instruction, "")  # raises without images: planning needs them
-        else:  # a step between camera frames (``wants_frame``): the tracker holds, nothing plans
-            obs = {OBS_IMAGES: {}, OBS_PROPRIO: np.array(env_obs.proprio, np.float32, copy=True),
-                   OBS_INSTRUCTION: self.instruction, OBS_SUBTASK: ""}
+        # planning needs the cameras (raises without them); between camera frames (``wants_frame``) the tracker holds
+        obs = policy_observation(env_obs, self.instruction, "", require_images=not self.queue)
         self.state = self.tracker.update(obs, info)
         if self.state.index >= len(self.subtasks) and self.last_action is not None:
             return self.last_action  # every subtask done: the env ends the episode at this step
