@@ -188,6 +188,9 @@ def test_shortfall_when_an_expert_keeps_failing(tmp_path):
 
 def _boom(job: RecordJob) -> dict:
     if job.partition == "validation":
+        # fail after the other worker's quick fake episodes are in: with 2 workers and a loaded machine the
+        # validation job could otherwise fail before any seed was committed (seen once in a full run)
+        time.sleep(1.0)
         raise RuntimeError("killed mid-run")
     return fake_record(job)
 
