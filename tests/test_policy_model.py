@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from models.policy.action_frame import to_robot
 from models.policy.configuration_policy import PolicyConfig
 from models.policy.masking import IGNORE, mask_targets
 from models.policy.modeling_transformer import Transformer
@@ -13,6 +14,7 @@ from models.policy.policy import TextActionPolicy
 from models.policy.prompt import PromptVocab, Window
 from models.normalization import NormStats
 from models.text_actions import TextActionConfig
+from sim.constants import JOINT_DIMS
 
 torch.set_num_threads(1)
 CFG = PolicyConfig.baby()
@@ -59,9 +61,14 @@ def test_prompt_layout_places_images_and_targets():
     n = CFG.text.numbers_per_chunk
     assert p.n_targets == n and p.target_start + n == len(ids)
     assert ids[p.target_start - 1] == v.act_id
-    # the target is the query's chunk in the codec's bins, one token per number
-    np.testing.assert_array_equal(v.levels(ids[p.target_start:]),
-                                  pol.codec.to_bins(q.actions[: CFG.text.chunk_len]).ravel())
+    # the target is the query's chunk in the codec's bins, one token per number, arm joints relative to its proprio
+    assert CFG.action_frame == "relative"
+    rel = q.actions[: CFG.text.chunk_len] - np.where(np.isin(np.arange(14), JOINT_DIMS), q.proprio, 0.0)
+    np.testing.assert_array_equal(v.levels(ids[p.target_start:]), pol.codec.to_bins(rel).ravel())
+    # a demo's chunk is written relative to its own proprio
+    d0 = ids.tolist().index(v.act_id) + 1
+    rel0 = demos[0].actions[: CFG.text.chunk_len] - np.where(np.isin(np.arange(14), JOINT_DIMS), demos[0].proprio, 0)
+    np.testing.assert_array_equal(v.levels(ids[d0: d0 + n]), pol.codec.to_bins(rel0).ravel())
     assert v.unk_id not in ids.tolist()  # every instruction word is in the vocabulary
     with pytest.raises(ValueError, match="at most"):
         pol.builder.build("x", q, [_window(rng) for _ in range(CFG.max_context + 1)], with_target=False)
@@ -104,7 +111,7 @@ def test_masking_touches_only_target_positions_and_loss_ignores_them():
     assert n_masked > 0
     # the loss does not depend on what the model predicts at masked positions
     inputs, targets, masked = mask_targets(ids, ts, nt, pol.vocab.mask_id, np.random.default_rng(3), 0.4, 0.0)
-    logits, loss = pol.model(inputs, images, targets)
+    logits, loss = pol.model(inputs, images, targets, lengths=[a + b for a, b in zip(ts, nt)])
     shifted = torch.zeros_like(masked)
     shifted[:, :-1] = masked[:, 1:]  # logits at t predict position t + 1
     logits2 = logits.detach().clone()
@@ -128,6 +135,32 @@ def test_kv_cache_matches_full_forward():
     torch.testing.assert_close(torch.cat(steps, 1), full[:, 12:], atol=1e-5, rtol=1e-4)
     with pytest.raises(ValueError, match="block_size"):
         net(torch.zeros(1, 65, dtype=torch.long))
+    # anchored positions: the offset set by the prefill carries over to the decode steps
+    off = torch.tensor([64 - 20])
+    with torch.no_grad():
+        full_o, _ = net(idx, pos_offset=off)
+        cache = net.new_cache(1)
+        pre, _ = net(idx[:, :12], cache=cache, pos_offset=off)
+        steps = [net(idx[:, t:t + 1], cache=cache)[0] for t in range(12, 20)]
+    assert not torch.allclose(full_o, full, atol=1e-3)  # the offset changes the positions
+    torch.testing.assert_close(torch.cat([pre, *steps], 1), full_o, atol=1e-5, rtol=1e-4)
+
+
+def test_anchored_positions_give_the_query_the_same_positions_whatever_the_demos():
+    pol = _policy()
+    assert pol.cfg.anchor_positions
+    rng = np.random.default_rng(0)
+    q, demos = _window(rng), [_window(rng) for _ in range(3)]
+    n = CFG.text.numbers_per_chunk
+    seen = []
+    for k in (0, 1, 3):
+        p = pol.builder.build("pick up the red cube", q, demos[:k], with_target=True)
+        off = int(pol.model.position_offsets([len(p.ids)])[0])
+        seen.append((p.target_start + off, len(p.ids) - 1 + off))
+    assert seen == [(CFG.block_size - n, CFG.block_size - 1)] * 3  # the chunk always ends the block
+    with pytest.raises(ValueError, match="lengths"):
+        pol.model(torch.from_numpy(p.ids)[None], {c: torch.zeros(1, 4, 3, h, w, dtype=torch.uint8)
+                                                   for c, (w, h) in CFG.image_sizes.items()})
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -142,7 +175,8 @@ def test_constrained_decoding_always_parses_with_random_weights(seed):
         res = pol.codec.decode_actions(out["text"])
         assert res.exact, res
         assert out["actions"].shape == (CFG.text.chunk_len, 14)
-        np.testing.assert_allclose(out["actions"], res.actions)
+        np.testing.assert_allclose(out["actions"], to_robot(res.actions, obs["proprio"], "relative"), rtol=1e-6)
+        assert out["action_frame"] == "relative"
         assert 0 < out["confidence_min"] <= out["confidence"] <= out["confidence_near"] <= 1
         assert out["n_context"] == n
 

@@ -78,7 +78,7 @@ def test_baby_learns_and_reproduces_a_memorised_window(memorised):
     for i in range(len(q)):
         out_ = pol.infer(_obs(q, i), [pool.window(j) for j in prov(i, 2)])
         pred = np.array(out_["text"].split(), int)
-        true = pol.codec.to_bins(q.actions[i][: pol.cfg.text.chunk_len]).ravel()
+        true = np.array(pol.builder.action_ids(q.actions[i], q.proprio[i])) - pol.vocab.number_offset
         exact.append((pred == true).mean())
         assert np.abs(pred - true).max() <= 1
     assert np.mean(exact) >= 0.95, exact

@@ -2,7 +2,7 @@
 
     batch = make_batch(queries, pool, provider, [3, 17, 42], n_context=3, builder=builder, cfg=cfg, rng=rng)
     inputs, targets, _ = mask_targets(batch.ids, batch.target_start, batch.n_targets, vocab.mask_id, rng)
-    logits, loss = model(inputs, batch.images, targets)
+    logits, loss = model(inputs, batch.images, targets, lengths=batch.lengths)
 
 Every sample of a batch holds the same number of windows (n_context + 1), so the images stack; token sequences are
 right-padded with ``<pad>`` (causal attention never lets a real token see the padding, and padding takes no loss).
@@ -27,6 +27,11 @@ class Batch:
     n_targets: list[int]
     query_index: list[int]
     context_index: list[list[int]]
+
+    @property
+    def lengths(self) -> list[int]:
+        """Each sample's prompt + target length (no padding): what ``TextActionVLM`` anchors positions to."""
+        return [s + n for s, n in zip(self.target_start, self.n_targets)]
 
 
 def stack_images(windows_per_sample: list[list[Window]], cameras) -> dict[str, torch.Tensor]:

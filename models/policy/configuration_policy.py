@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+from models.policy.action_frame import check_frame
 from models.text_actions import TextActionConfig
 
 CAMERAS = ("overhead", "wrist_left", "wrist_right")
@@ -42,6 +43,14 @@ class PolicyConfig:
     mask_targets: False switches masking off (the naive-ICL and no-context variants).
     proprio_noise: std of Gaussian noise on the query's proprio input during training [rad for joints, opening for
         grippers / 4]. NOTES: +-0.04 rad stopped the model from following the proprio path while ignoring images.
+        The target chunk stays anchored at the true proprio (the label does not move with the noise).
+    action_frame: "relative" (arm joints written relative to the window's proprio, grippers absolute) or
+        "absolute" (joint targets); see ``action_frame.py`` for why relative is the default.
+    anchor_positions: every prompt ends at the block's last position (positions count back from the chunk's last
+        token), so the query and its chunk see the same position embeddings whatever N_e. Without it (positions
+        from 0) the query moved by ~170 tokens per demo: the targets of N_e = 0..5 trained six different position
+        ranges, and the full variant learned far slower than no-context in the same steps (results/policy_eval.md).
+    Checkpoints saved before the last two fields existed load as "absolute" and without anchoring.
     """
 
     text: TextActionConfig = field(default_factory=TextActionConfig)
@@ -61,6 +70,8 @@ class PolicyConfig:
     p_unmasked: float = 0.1
     mask_targets: bool = True
     proprio_noise: float = 0.04
+    action_frame: str = "relative"
+    anchor_positions: bool = True
 
     def __post_init__(self):
         if isinstance(self.text, dict):
@@ -90,6 +101,7 @@ class PolicyConfig:
             raise ValueError(f"mask_ratio_max must be in [0, 1), got {self.mask_ratio_max}")
         if not 0.0 <= self.p_unmasked <= 1.0:
             raise ValueError(f"p_unmasked must be in [0, 1], got {self.p_unmasked}")
+        check_frame(self.action_frame)
         if self.proprio_noise < 0:
             raise ValueError(f"proprio_noise must be >= 0, got {self.proprio_noise}")
         if self.block_size < self.text.numbers_per_chunk + 64:
@@ -126,7 +138,7 @@ class PolicyConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"unknown PolicyConfig fields {unknown}")
-        return cls(**d)
+        return cls(**({"action_frame": "absolute", "anchor_positions": False} | d))
 
 
 __all__ = ["CAMERAS", "PolicyConfig"]

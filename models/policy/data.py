@@ -145,7 +145,7 @@ class WindowCache:
 
     # ------------------------------------------------------------------ views
     def window(self, i: int, proprio_noise: float = 0.0, rng: np.random.Generator | None = None) -> Window:
-        proprio = np.array(self.proprio[i], np.float64)
+        proprio = true = np.array(self.proprio[i], np.float64)
         if proprio_noise > 0 and rng is not None:
             from sim.constants import GRIPPER_DIMS
 
@@ -153,7 +153,7 @@ class WindowCache:
             std[list(GRIPPER_DIMS)] = proprio_noise / 4
             proprio = proprio + rng.normal(0.0, std)
         return Window(self.subtask_instruction[i], proprio, {c: self.images[c][i] for c in self.images},
-                      np.asarray(self.actions[i]))
+                      np.asarray(self.actions[i]), origin=true)
 
     def instructions(self) -> list[str]:
         return sorted(set(self.global_instruction) | set(self.subtask_instruction))

@@ -62,7 +62,7 @@ def generate_numbers(model, ids: torch.Tensor, images: dict, n: int, number_offs
     model.eval()
     cache = net.new_cache(batch=1)
     t0 = time.perf_counter()
-    logits, _ = model(ids, images, cache=cache, last_only=True)
+    logits, _ = model(ids, images, cache=cache, last_only=True, lengths=[ids.shape[1] + n])
     t1 = time.perf_counter()
     levels = np.empty(n, np.int64)
     probs = np.empty(n, np.float32)

@@ -32,9 +32,21 @@ class TextActionVLM(nn.Module):
                              f"{vis.shape[1]} visual tokens")
         return mask, vis.reshape(-1, vis.shape[-1])
 
-    def forward(self, ids, images, targets=None, cache: KVCache | None = None, last_only: bool = False):
+    def position_offsets(self, lengths) -> torch.Tensor | None:
+        """Per-sample position offsets for prompts whose full length (prompt + chunk) is ``lengths``: with
+        ``cfg.anchor_positions`` every sequence ends at the last position of the block, so the query and its chunk
+        take the same position embeddings whatever the number of demos before them; otherwise None (from 0)."""
+        if not self.cfg.anchor_positions or lengths is None:
+            return None
+        return self.cfg.block_size - torch.as_tensor(lengths, dtype=torch.int64).view(-1)
+
+    def forward(self, ids, images, targets=None, cache: KVCache | None = None, last_only: bool = False,
+                lengths=None):
+        """``lengths`` (B,): each sample's prompt + chunk length (needed with ``cfg.anchor_positions``)."""
+        if self.cfg.anchor_positions and lengths is None and (cache is None or cache.offset is None):
+            raise ValueError("this policy anchors positions at the end of the block: pass lengths=")
         return self.transformer(ids, targets=targets, embeds=self.visual_embeds(ids, images), cache=cache,
-                                last_only=last_only)
+                                last_only=last_only, pos_offset=self.position_offsets(lengths))
 
     def num_params(self) -> int:
         return sum(p.numel() for p in self.parameters())

@@ -23,7 +23,8 @@ from torch.nn import functional as F
 class KVCache:
     """Keys and values of every layer for up to ``block_size`` positions, allocated once.
 
-    ``k[l]``, ``v[l]``: (B, n_head, block_size, head_dim); ``pos``: positions filled so far."""
+    ``k[l]``, ``v[l]``: (B, n_head, block_size, head_dim); ``pos``: positions filled so far; ``offset``: what is
+    added to a slot's index to get its position embedding (set by the prefill, kept while decoding)."""
 
     def __init__(self, n_layer: int, batch: int, n_head: int, block_size: int, head_dim: int,
                  dtype=torch.float32, device=None):
@@ -31,10 +32,12 @@ class KVCache:
         self.k = torch.zeros(shape, dtype=dtype, device=device)
         self.v = torch.zeros(shape, dtype=dtype, device=device)
         self.pos = 0
+        self.offset = None
         self.block_size = block_size
 
     def reset(self) -> None:
         self.pos = 0
+        self.offset = None
 
 
 class CausalSelfAttention(nn.Module):
@@ -125,10 +128,13 @@ class Transformer(nn.Module):
         return KVCache(self.n_layer, batch, self.n_head, self.block_size, self.n_embd // self.n_head,
                        dtype=p.dtype, device=p.device)
 
-    def forward(self, idx, targets=None, embeds=None, cache: KVCache | None = None, last_only: bool = False):
+    def forward(self, idx, targets=None, embeds=None, cache: KVCache | None = None, last_only: bool = False,
+                pos_offset: torch.Tensor | None = None):
         """idx (B, T) token ids; targets (B, T) next-token ids, -1 = no loss; embeds (mask (B, T) bool,
         values (n_true, C)) replaces token embeddings; cache: decode incrementally from ``cache.pos``;
-        last_only: logits of the last position only (decoding). Returns (logits, loss)."""
+        last_only: logits of the last position only (decoding); pos_offset (B,) int: token t of sample b takes
+        position embedding t + pos_offset[b] (clamped to the block; kept in ``cache`` for the decode steps).
+        Returns (logits, loss)."""
         B, T = idx.size()
         start = cache.pos if cache is not None else 0
         if start + T > self.block_size:
@@ -138,6 +144,12 @@ class Transformer(nn.Module):
             mask, values = embeds
             x = x.masked_scatter(mask.unsqueeze(-1), values.to(x.dtype))
         pos = torch.arange(start, start + T, device=idx.device)
+        if cache is not None:
+            if pos_offset is not None:
+                cache.offset = pos_offset
+            pos_offset = cache.offset
+        if pos_offset is not None:
+            pos = (pos[None] + torch.as_tensor(pos_offset, device=idx.device).view(-1, 1)).clamp(0, self.block_size - 1)
         x = self.drop(x + self.wpe(pos))
         for layer, block in enumerate(self.h):
             x = block(x, cache, layer)

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from models.policy import checkpoint as ckpt
+from models.policy.action_frame import to_robot
 from models.policy.configuration_policy import PolicyConfig
 from models.policy.data import demo_images
 from models.policy.decoding import generate_numbers
@@ -69,7 +70,7 @@ class TextActionPolicy:
         self.device = device
         self.codec = TextActionCodec(cfg.text, stats)
         self.builder = PromptBuilder(vocab, self.codec, cfg.visual_tokens_per_window, cfg.block_size,
-                                     cfg.max_context)
+                                     cfg.max_context, cfg.action_frame)
         self.n_numbers = cfg.text.numbers_per_chunk
         self.steps = 0
 
@@ -115,8 +116,8 @@ class TextActionPolicy:
     def query_window(self, observation: Mapping) -> Window:
         return query_window(observation, self.cfg)
 
-    def prompt_tensors(self, observation: Mapping, demos: Sequence = ()):
-        q = self.query_window(observation)
+    def prompt_tensors(self, observation: Mapping, demos: Sequence = (), query: Window | None = None):
+        q = query if query is not None else self.query_window(observation)
         windows = [self.window_from_demo(d) for d in demos]
         prompt = self.builder.build(str(observation[OBS_INSTRUCTION]), q, windows, with_target=False)
         ids = torch.from_numpy(prompt.ids)[None].to(self.device)
@@ -127,22 +128,27 @@ class TextActionPolicy:
 
     def infer(self, observation: Mapping, demos: Sequence = ()) -> dict:
         t0 = time.perf_counter()
-        ids, images = self.prompt_tensors(observation, demos)
+        q = self.query_window(observation)
+        ids, images = self.prompt_tensors(observation, demos, q)
         out = generate_numbers(self.model, ids, images, self.n_numbers, self.vocab.number_offset, self.cfg.text.bins)
-        result = chunk_result(self.codec, out, len(demos), int(ids.shape[1]), t0)
+        result = chunk_result(self.codec, out, len(demos), int(ids.shape[1]), t0, q.proprio, self.cfg.action_frame)
         self.steps += 1
         return result
 
 
-def chunk_result(codec: TextActionCodec, out, n_context: int, prompt_tokens: int, t0: float) -> dict:
+def chunk_result(codec: TextActionCodec, out, n_context: int, prompt_tokens: int, t0: float,
+                 origin=None, frame: str = "absolute") -> dict:
     """The ``infer`` answer both backends give: the decoded chunk, its text, confidences and timing.
 
-    ``out`` is a ``DecodeOutput`` of the constrained decoder; ``t0`` the ``perf_counter`` at the start of ``infer``."""
+    ``out`` is a ``DecodeOutput`` of the constrained decoder; ``t0`` the ``perf_counter`` at the start of ``infer``;
+    ``origin`` the query's proprio, which a chunk written in the "relative" ``frame`` is added to (``actions`` are
+    always absolute joint targets; ``text`` is what the model wrote, in its frame)."""
     text = " ".join(map(str, out.levels))
     res = codec.decode_actions(text)
     if not res.exact:  # cannot happen with the constrained decoder; never hand out a silently wrong chunk
         raise RuntimeError(f"constrained decoding produced an inexact chunk: {res}")
-    return {"actions": res.actions, "text": text, "confidence": out.confidence,
+    actions = res.actions if frame == "absolute" else to_robot(res.actions, origin, frame)
+    return {"actions": actions, "text": text, "action_frame": frame, "confidence": out.confidence,
             "confidence_min": out.confidence_min, "confidence_near": out.confidence_near,
             "n_context": n_context, "prompt_tokens": prompt_tokens,
             "timing": {"prefill_s": out.prefill_s, "decode_s": out.decode_s,

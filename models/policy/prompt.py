@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from models.policy.action_frame import check_frame, to_model
 from models.text_actions import ActionVocab, TextActionCodec, TextActionConfig
 
 MARKERS = ("<mask>", "<img>", "<demo>", "<query>", "<task>", "<sub>", "<state>", "<act>")
@@ -76,13 +77,20 @@ class Window:
         subtask_instruction: the fine-grained instruction.
         proprio: (14,) proprio at the window start [joint units].
         images: camera → (h, w, 3) uint8 at the tower's size (``modeling_vision.prepare_image``).
-        actions: (k, 14) the chunk [joint units]; None for the query at inference.
+        actions: (k, 14) the chunk [joint units, absolute]; None for the query at inference.
+        origin: (14,) the proprio the chunk is written relative to in the "relative" frame (None: ``proprio``;
+            training sets it to the true proprio when ``proprio`` carries input noise).
     """
 
     subtask_instruction: str
     proprio: np.ndarray
     images: dict[str, np.ndarray]
     actions: np.ndarray | None = None
+    origin: np.ndarray | None = None
+
+    @property
+    def anchor(self) -> np.ndarray:
+        return self.proprio if self.origin is None else self.origin
 
 
 @dataclass
@@ -100,8 +108,9 @@ class PromptBuilder:
     """Windows → token ids, with one codec (binning) and one vocabulary."""
 
     def __init__(self, vocab: PromptVocab, codec: TextActionCodec, visual_tokens_per_window: int,
-                 block_size: int, max_context: int):
+                 block_size: int, max_context: int, action_frame: str = "absolute"):
         self.vocab, self.codec = vocab, codec
+        self.action_frame = check_frame(action_frame)
         self.v = visual_tokens_per_window
         self.block_size, self.max_context = block_size, max_context
         self.k = codec.config.chunk_len
@@ -112,10 +121,16 @@ class PromptBuilder:
         return ([vc.sub_id] + vc.word_ids(w.subtask_instruction) + [vc.img_id] * self.v
                 + [vc.state_id] + vc.number_ids(self.codec.to_bins(w.proprio, "proprio")) + [vc.act_id])
 
-    def action_ids(self, actions: np.ndarray) -> list[int]:
+    def action_ids(self, actions: np.ndarray, origin: np.ndarray | None = None) -> list[int]:
+        """Token ids of an absolute chunk, written in the builder's action frame (``origin``: the window's
+        anchor proprio, needed in the relative frame)."""
         a = np.asarray(actions)
         if a.shape[0] < self.k or a.shape[1:] != (self.codec.config.dims,):
             raise ValueError(f"actions must be (>= {self.k}, {self.codec.config.dims}), got {a.shape}")
+        if self.action_frame != "absolute":
+            if origin is None:
+                raise ValueError(f"the {self.action_frame!r} action frame needs the window's proprio")
+            a = to_model(a[: self.k], origin, self.action_frame)
         return self.vocab.number_ids(self.codec.to_bins(a[: self.k]))
 
     def build(self, global_instruction: str, query: Window, demos: list[Window], with_target: bool) -> Prompt:
@@ -127,14 +142,14 @@ class PromptBuilder:
         for d in demos:
             if d.actions is None:
                 raise ValueError("a demo window needs its actions")
-            ids += [vc.demo_id] + self._window_ids(d) + self.action_ids(d.actions) + [vc.sep_id]
+            ids += [vc.demo_id] + self._window_ids(d) + self.action_ids(d.actions, d.anchor) + [vc.sep_id]
         ids += [vc.query_id, vc.task_id] + vc.word_ids(global_instruction) + self._window_ids(query)
         target_start = len(ids)
         n_targets = 0
         if with_target:
             if query.actions is None:
                 raise ValueError("with_target needs the query's actions")
-            ids += self.action_ids(query.actions)
+            ids += self.action_ids(query.actions, query.anchor)
             n_targets = self.k * self.codec.config.dims
         total = len(ids) + (0 if with_target else self.k * self.codec.config.dims)
         if total > self.block_size:

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from models.policy import checkpoint as ckpt
+from models.policy.action_frame import fit_frame_stats
 from models.policy.batching import make_batch
 from models.policy.configuration_policy import PolicyConfig
 from models.policy.contexts import make_provider
@@ -160,7 +161,7 @@ def evaluate(policy: TextActionPolicy, queries: WindowCache, pool: WindowCache |
         idx = rng.choice(len(queries), size=min(tc.batch_size, len(queries)), replace=False)
         b = make_batch(queries, pool, provider, idx, n_context if provider is not None else 0, policy.builder, cfg)
         inputs, targets, _ = mask_targets(b.ids, b.target_start, b.n_targets, policy.vocab.mask_id, None)
-        logits, loss = model(inputs, b.images, targets)
+        logits, loss = model(inputs, b.images, targets, lengths=b.lengths)
         losses.append(float(loss))
         for j in range(len(idx)):
             s, n = b.target_start[j], b.n_targets[j]
@@ -209,6 +210,9 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
         start = int(state["step"])
         run.train_loss, run.val = state.get("train_loss", []), state.get("val", [])
     else:
+        k = cfg.text.chunk_len
+        stats = fit_frame_stats(stats, np.asarray(train_cache.actions[:, :k]), np.asarray(train_cache.proprio),
+                                cfg.action_frame)
         policy = TextActionPolicy.create(cfg, stats, instructions, seed=tc.seed)
         state = None
     policy.model.train()
@@ -240,7 +244,7 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
         b = make_batch(train_cache, pool, provider, idx, n_ctx, policy.builder, cfg, rng, cfg.proprio_noise)
         inputs, targets, _ = mask_targets(b.ids, b.target_start, b.n_targets, vocab.mask_id,
                                           rng if cfg.mask_targets else None, cfg.mask_ratio_max, cfg.p_unmasked)
-        _, loss = model(inputs, b.images, targets)
+        _, loss = model(inputs, b.images, targets, lengths=b.lengths)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if tc.grad_clip:
