@@ -46,6 +46,12 @@ class PolicyConfig:
         The target chunk stays anchored at the true proprio (the label does not move with the noise).
     action_frame: "relative" (arm joints written relative to the window's proprio, grippers absolute) or
         "absolute" (joint targets); see ``action_frame.py`` for why relative is the default.
+    relative_to: in the relative frame, which proprio a training chunk is written relative to when the input
+        carries ``proprio_noise``: "input" (what the model reads: the label becomes the correction back to the
+        expert's targets from where the noisy reading says the arm is, consistent with its input) or "true" (the
+        recorded proprio: the model cannot know it, so the noise lands on its targets). Same at inference (no noise).
+    number_init: "fourier" starts the number tokens' embeddings (tied to the output head) as sines/cosines of
+        their level, so the model begins knowing that 137 lies between 136 and 138; "random" as every other token.
     anchor_positions: every prompt ends at the block's last position (positions count back from the chunk's last
         token), so the query and its chunk see the same position embeddings whatever N_e. Without it (positions
         from 0) the query moved by ~170 tokens per demo: the targets of N_e = 0..5 trained six different position
@@ -71,7 +77,9 @@ class PolicyConfig:
     mask_targets: bool = True
     proprio_noise: float = 0.04
     action_frame: str = "relative"
+    relative_to: str = "input"
     anchor_positions: bool = True
+    number_init: str = "random"
 
     def __post_init__(self):
         if isinstance(self.text, dict):
@@ -102,6 +110,10 @@ class PolicyConfig:
         if not 0.0 <= self.p_unmasked <= 1.0:
             raise ValueError(f"p_unmasked must be in [0, 1], got {self.p_unmasked}")
         check_frame(self.action_frame)
+        if self.number_init not in ("random", "fourier"):
+            raise ValueError(f"number_init must be 'random' or 'fourier', got {self.number_init!r}")
+        if self.relative_to not in ("input", "true"):
+            raise ValueError(f"relative_to must be 'input' or 'true', got {self.relative_to!r}")
         if self.proprio_noise < 0:
             raise ValueError(f"proprio_noise must be >= 0, got {self.proprio_noise}")
         if self.block_size < self.text.numbers_per_chunk + 64:

@@ -7,6 +7,8 @@ transformer that writes actions as number tokens with its ordinary next-token he
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn as nn
 
@@ -15,12 +17,32 @@ from models.policy.modeling_transformer import KVCache, Transformer
 from models.policy.modeling_vision import ImageTower
 
 
+def fourier_number_embeddings(bins: int, n_embd: int, std: float = 0.02) -> torch.Tensor:
+    """(bins, n_embd) embeddings of the levels 0..bins-1 that know their value: sines and cosines of the level at
+    geometric frequencies (from half a turn over the whole range to a turn every ~4 levels), scaled to ``std``.
+    Neighbouring levels start out similar and distant ones dissimilar — what a pretrained language model's number
+    tokens bring to VLA-0, and what a model learning 256 unrelated number tokens from scratch lacks."""
+    u = torch.arange(bins, dtype=torch.float64)[:, None] / max(bins - 1, 1)
+    half = n_embd // 2
+    freqs = torch.exp(torch.linspace(math.log(0.5), math.log(max(bins / 4, 1.0)), half, dtype=torch.float64))
+    ang = 2 * math.pi * u * freqs[None]
+    emb = torch.zeros(bins, n_embd, dtype=torch.float64)
+    emb[:, 0:2 * half:2], emb[:, 1:2 * half:2] = torch.sin(ang), torch.cos(ang)
+    return (emb * std / emb.std()).float()
+
+
 class TextActionVLM(nn.Module):
-    def __init__(self, cfg: PolicyConfig, vocab_size: int, img_id: int):
+    def __init__(self, cfg: PolicyConfig, vocab_size: int, img_id: int, number_offset: int | None = None):
+        """``number_offset``: id of level 0 (with ``cfg.number_init == "fourier"`` the number tokens' embeddings,
+        tied to the output head, start as ``fourier_number_embeddings``)."""
         super().__init__()
         self.cfg, self.img_id = cfg, img_id
         self.tower = ImageTower(cfg)
         self.transformer = Transformer(vocab_size, cfg.block_size, cfg.n_layer, cfg.n_head, cfg.n_embd, cfg.dropout)
+        if cfg.number_init == "fourier" and number_offset is not None:
+            with torch.no_grad():
+                w = self.transformer.wte.weight
+                w[number_offset: number_offset + cfg.text.bins] = fourier_number_embeddings(cfg.text.bins, cfg.n_embd)
 
     def visual_embeds(self, ids: torch.Tensor, images: dict[str, torch.Tensor]):
         """(mask, values) for ``Transformer.forward``: one visual token per ``<img>`` placeholder, in order."""

@@ -70,7 +70,7 @@ class TextActionPolicy:
         self.device = device
         self.codec = TextActionCodec(cfg.text, stats)
         self.builder = PromptBuilder(vocab, self.codec, cfg.visual_tokens_per_window, cfg.block_size,
-                                     cfg.max_context, cfg.action_frame)
+                                     cfg.max_context, cfg.action_frame, cfg.relative_to)
         self.n_numbers = cfg.text.numbers_per_chunk
         self.steps = 0
 
@@ -80,7 +80,7 @@ class TextActionPolicy:
         """A freshly initialised policy whose vocabulary holds the words of ``instructions``."""
         vocab = PromptVocab.from_instructions(cfg.text, instructions)
         torch.manual_seed(seed)
-        return cls(TextActionVLM(cfg, len(vocab), vocab.img_id), cfg, vocab, stats)
+        return cls(TextActionVLM(cfg, len(vocab), vocab.img_id, vocab.number_offset), cfg, vocab, stats)
 
     def config_json(self) -> dict:
         return {"policy_config": self.cfg.to_dict(), "vocab_words": self.vocab.word_list,

@@ -108,9 +108,10 @@ class PromptBuilder:
     """Windows → token ids, with one codec (binning) and one vocabulary."""
 
     def __init__(self, vocab: PromptVocab, codec: TextActionCodec, visual_tokens_per_window: int,
-                 block_size: int, max_context: int, action_frame: str = "absolute"):
+                 block_size: int, max_context: int, action_frame: str = "absolute", relative_to: str = "input"):
         self.vocab, self.codec = vocab, codec
         self.action_frame = check_frame(action_frame)
+        self.relative_to = relative_to  # "input": a window's proprio as the model reads it; "true": Window.anchor
         self.v = visual_tokens_per_window
         self.block_size, self.max_context = block_size, max_context
         self.k = codec.config.chunk_len
@@ -120,6 +121,9 @@ class PromptBuilder:
         vc = self.vocab
         return ([vc.sub_id] + vc.word_ids(w.subtask_instruction) + [vc.img_id] * self.v
                 + [vc.state_id] + vc.number_ids(self.codec.to_bins(w.proprio, "proprio")) + [vc.act_id])
+
+    def _origin(self, w: Window) -> np.ndarray:
+        return w.proprio if self.relative_to == "input" else w.anchor
 
     def action_ids(self, actions: np.ndarray, origin: np.ndarray | None = None) -> list[int]:
         """Token ids of an absolute chunk, written in the builder's action frame (``origin``: the window's
@@ -142,14 +146,14 @@ class PromptBuilder:
         for d in demos:
             if d.actions is None:
                 raise ValueError("a demo window needs its actions")
-            ids += [vc.demo_id] + self._window_ids(d) + self.action_ids(d.actions, d.anchor) + [vc.sep_id]
+            ids += [vc.demo_id] + self._window_ids(d) + self.action_ids(d.actions, self._origin(d)) + [vc.sep_id]
         ids += [vc.query_id, vc.task_id] + vc.word_ids(global_instruction) + self._window_ids(query)
         target_start = len(ids)
         n_targets = 0
         if with_target:
             if query.actions is None:
                 raise ValueError("with_target needs the query's actions")
-            ids += self.action_ids(query.actions, query.anchor)
+            ids += self.action_ids(query.actions, self._origin(query))
             n_targets = self.k * self.codec.config.dims
         total = len(ids) + (0 if with_target else self.k * self.codec.config.dims)
         if total > self.block_size:

@@ -293,12 +293,16 @@ def load_caches(args, cfg: PolicyConfig, data_dir: Path):
     pool_c = cached(root / f"library-{cache_key(str(lib.root), version, sizes)}",
                     lambda: WindowCache.from_demos(lib.demos(partition="library"), cfg, meta | {"source": "library"}))
     out = {}
+    stride = getattr(args, "window_stride", None)
     for part in ("policy_train", "validation"):
-        key = cache_key(str(Path(args.episodes).resolve()), part, sizes, stats.to_json())
-        out[part] = cached(root / f"{part}-{key}", lambda part=part: WindowCache.from_demos(
-            demos_from_episodes(args.episodes, part, data_dir), cfg, meta | {"source": f"{args.episodes}:{part}"}))
+        s = stride if part == "policy_train" else None  # validation keeps the library's windows
+        key = cache_key(str(Path(args.episodes).resolve()), part, sizes, stats.to_json(), *([s] if s else []))
+        out[part] = cached(root / f"{part}-{key}", lambda part=part, s=s: WindowCache.from_demos(
+            demos_from_episodes(args.episodes, part, data_dir, s), cfg,
+            meta | {"source": f"{args.episodes}:{part}", "window_stride": s}))
     return out["policy_train"], pool_c, out["validation"], stats, {
-        "episodes": str(args.episodes), "library": str(lib.root), "library_version": version}
+        "episodes": str(args.episodes), "library": str(lib.root), "library_version": version,
+        **({"window_stride": stride} if stride else {})}
 
 
 def _retriever_context(tc: TrainConfig, args) -> tuple[TrainConfig, dict | None]:
@@ -323,13 +327,31 @@ def _retriever_context(tc: TrainConfig, args) -> tuple[TrainConfig, dict | None]
     return tc, register_retriever(name, path)
 
 
+def config_with_overrides(cfg: PolicyConfig, pairs) -> PolicyConfig:
+    """``cfg`` with ``KEY=VALUE`` overrides (VALUE parsed as JSON, else taken as a string); unknown keys raise."""
+    d = cfg.to_dict()
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or key not in d:
+            raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY one of {sorted(d)}")
+        try:
+            d[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            d[key] = raw
+    return PolicyConfig.from_dict(d)
+
+
 def run_cli(args) -> int:
     import os
     import sys
 
     from models.retriever.errors import RetrieverError
 
-    cfg = PolicyConfig.named(args.config)
+    try:
+        cfg = config_with_overrides(PolicyConfig.named(args.config), getattr(args, "set", None) or [])
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     tc = TrainConfig.named(args.config, args.variant)
     over = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "seed", "threads", "ckpt_every", "context")
             if getattr(args, k) is not None}

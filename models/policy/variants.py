@@ -31,12 +31,17 @@ def add_arguments(p) -> None:
                         "full/naive-icl → a retriever trained plainly, no-dtw → with --no-dtw, no-semantic → with "
                         "--no-semantic-filter (`icivla retriever train`, default run dirs <data dir>/retriever/"
                         "{full,no_dtw,no_semantic_filter})")
+    p.add_argument("--window-stride", type=int, help="frames between training windows inside a subtask (default: "
+                                                       "the library's 10; 5 = every camera frame, twice the windows)")
     p.add_argument("--steps", type=int)
     p.add_argument("--batch-size", type=int)
     p.add_argument("--lr", type=float)
     p.add_argument("--seed", type=int)
     p.add_argument("--threads", type=int)
     p.add_argument("--ckpt-every", type=int)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a PolicyConfig field of the preset (repeatable; VALUE is JSON or a string), e.g. "
+                        "--set proprio_noise=0.0 --set relative_to=true")
     p.add_argument("--json", action="store_true")
 
 
