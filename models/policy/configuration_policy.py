@@ -77,7 +77,7 @@ class PolicyConfig:
     mask_targets: bool = True
     proprio_noise: float = 0.04
     action_frame: str = "relative"
-    relative_to: str = "input"
+    relative_to: str = "true"
     anchor_positions: bool = True
     number_init: str = "random"
 
