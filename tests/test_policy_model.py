@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -204,3 +206,41 @@ def test_default_config_sizes():
     rng = np.random.default_rng(0)
     p = pol.builder.build("pick up the red cube", _window(rng, cfg), [_window(rng, cfg) for _ in range(5)], False)
     assert len(p.ids) + cfg.text.numbers_per_chunk <= cfg.block_size
+
+
+def test_relative_chunks_are_anchored_at_the_true_or_the_input_proprio():
+    rng = np.random.default_rng(4)
+    w = _window(rng)
+    noisy = Window(w.subtask_instruction, w.proprio + 0.05, w.images, w.actions, origin=w.proprio)
+    k = CFG.text.chunk_len
+    for relative_to, origin in (("true", w.proprio), ("input", noisy.proprio)):
+        pol = _policy(cfg=replace(CFG, relative_to=relative_to))
+        p = pol.builder.build("pick up the red cube", noisy, [], with_target=True)
+        rel = w.actions[:k] - np.where(np.isin(np.arange(14), JOINT_DIMS), origin, 0.0)
+        np.testing.assert_array_equal(pol.vocab.levels(p.ids[p.target_start:]), pol.codec.to_bins(rel).ravel())
+    with pytest.raises(ValueError, match="relative_to"):
+        replace(CFG, relative_to="bogus")
+
+
+def test_fourier_number_embeddings_know_their_order():
+    pol = _policy(cfg=replace(CFG, number_init="fourier"))
+    v, bins = pol.vocab, CFG.text.bins
+    e = pol.model.transformer.wte.weight[v.number_offset: v.number_offset + bins].detach()
+    e = e / e.norm(dim=1, keepdim=True)
+    sim = e @ e.T
+    mid = bins // 2
+    assert sim[mid, mid + 1] > sim[mid, mid + 4] > sim[mid, bins - 1]  # nearer levels are more alike
+    plain = _policy(cfg=CFG).model.transformer.wte.weight[v.number_offset: v.number_offset + bins].detach()
+    plain = plain / plain.norm(dim=1, keepdim=True)
+    assert abs(float((plain @ plain.T)[mid, mid + 1])) < 0.5  # random init carries no order
+
+
+def test_config_overrides_from_the_command_line():
+    from models.policy.train import config_with_overrides
+
+    cfg = config_with_overrides(PolicyConfig.baby(), ["proprio_noise=0.0", "relative_to=input", "n_layer=3"])
+    assert (cfg.proprio_noise, cfg.relative_to, cfg.n_layer) == (0.0, "input", 3)
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        config_with_overrides(PolicyConfig.baby(), ["no_such_field=1"])
+    with pytest.raises(ValueError, match="relative_to"):
+        config_with_overrides(PolicyConfig.baby(), ["relative_to=sideways"])
