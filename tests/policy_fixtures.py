@@ -6,7 +6,7 @@ from pathlib import Path
 
 from library_fixtures import builder, cached_episode, fitted_stats
 from models.policy.configuration_policy import PolicyConfig
-from models.policy.data import WindowCache
+from models.policy.data import WindowCache, with_last_actions
 
 
 def episodes(cache_dir: Path, seeds=(0, 1)):
@@ -20,4 +20,4 @@ def window_caches(cache_dir: Path, cfg: PolicyConfig | None = None, seeds=(0, 1)
     b = builder(eps)
     stats, _ = fitted_stats(eps)
     meta = {"norm_stats": stats.to_json()}
-    return [WindowCache.from_demos(b.from_episode(e), cfg, meta) for e in eps], stats
+    return [WindowCache.from_demos(with_last_actions(e, b.from_episode(e)), cfg, meta) for e in eps], stats

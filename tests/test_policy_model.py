@@ -244,3 +244,25 @@ def test_config_overrides_from_the_command_line():
         config_with_overrides(PolicyConfig.baby(), ["no_such_field=1"])
     with pytest.raises(ValueError, match="relative_to"):
         config_with_overrides(PolicyConfig.baby(), ["relative_to=sideways"])
+
+
+def test_the_query_reads_its_last_sent_action_in_the_chunks_frame():
+    pol = _policy()
+    assert pol.cfg.use_last_action
+    rng = np.random.default_rng(5)
+    q, demos = _window(rng, actions=False), [_window(rng) for _ in range(2)]
+    q.last_action = q.proprio + 0.03
+    v = pol.vocab
+    p = pol.builder.build("pick up the red cube", q, demos, with_target=False)
+    ids = p.ids.tolist()
+    assert ids.count(v.last_id) == 1 and ids.index(v.last_id) > ids.index(v.query_id)  # the query's only
+    at = ids.index(v.last_id) + 1
+    lag = np.where(np.isin(np.arange(14), JOINT_DIMS), 0.03, q.last_action)  # joints relative, grippers absolute
+    np.testing.assert_array_equal(v.levels(ids[at: at + 14]), pol.codec.to_bins(lag))
+    q.last_action = None  # nothing sent yet: the rest command (hold the joints, grippers open)
+    p0 = pol.builder.build("pick up the red cube", q, demos, with_target=False).ids.tolist()
+    rest = np.where(np.isin(np.arange(14), JOINT_DIMS), 0.0, 1.0)
+    np.testing.assert_array_equal(v.levels(p0[at: at + 14]), pol.codec.to_bins(rest))
+    with pytest.raises(ValueError, match="last_action"):
+        pol.infer({"images": q.images, "proprio": q.proprio, "instruction": "pick up the red cube",
+                   "subtask_instruction": q.subtask_instruction, "last_action": np.full(14, np.nan)})

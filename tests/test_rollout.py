@@ -91,8 +91,9 @@ def test_interpolated_labels_reproduce_the_recorded_50hz_actions_closer_than_hol
 def test_baby_rollout_runs_end_to_end_records_and_sees_only_what_a_robot_has(baby, env, tmp_path, monkeypatch):
     policy, pool = baby
     spy, ctx = Spy(policy), SpyContext(PhaseNNContext(pool))
-    real_observe = env.observe
+    real_observe, real_step, sent = env.observe, env.step, []
     monkeypatch.setattr(env, "observe", lambda: dataclasses.replace(real_observe(), objects=Untouchable()))
+    monkeypatch.setattr(env, "step", lambda a: (sent.append(np.array(a)), real_step(a))[1])
     k_steps = policy.cfg.text.chunk_len * policy.cfg.text.chunk_rate  # 10 control steps a chunk
     res = run_rollout(env, EVAL_SEED, Rollout(spy, ctx, OracleTracker(), RolloutConfig(max_steps=4 * k_steps)),
                       recordings_dir=tmp_path)
@@ -105,6 +106,11 @@ def test_baby_rollout_runs_end_to_end_records_and_sees_only_what_a_robot_has(bab
         assert obs["instruction"] == env.instruction
         assert obs["subtask_instruction"] in [t.instruction for t in env.episode.subtasks]
         assert len(demos) == 3
+    # the policy reads the action last sent (none before the first chunk): the last step of the previous chunk
+    planned = list({id(o): o for o in spy.observations}.values())  # a refresh hands the same observation again
+    assert len(planned) == res.chunks and planned[0]["last_action"] is None
+    for c, obs in enumerate(planned[1:], start=1):
+        np.testing.assert_allclose(obs["last_action"], sent[c * k_steps - 1])
     assert {f.name for f in dataclasses.fields(ContextQuery)} == {
         "images", "proprio", "instruction", "subtask_instruction", "subtask_index", "steps_in_subtask", "step"}
     pool_ids = set(pool.demo_id)

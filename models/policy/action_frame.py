@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from models.normalization import Bounds, NormStats
-from sim.constants import JOINT_DIMS
+from sim.constants import GRIPPER_DIMS, JOINT_DIMS
 
 ACTION_FRAMES = ("absolute", "relative")
 _JOINTS = list(JOINT_DIMS)
@@ -49,6 +49,14 @@ def to_robot(actions, origin, frame: str) -> np.ndarray:
     return a.astype(np.float32)
 
 
+def rest_action(proprio) -> np.ndarray:
+    """The command of a robot that has not been sent anything yet: hold the measured arm joints, grippers open
+    (what the env's reset commands, ``AlohaEnv.neutral_action``); a window at frame 0 reads it as its last action."""
+    a = np.array(proprio, np.float64)
+    a[list(GRIPPER_DIMS)] = 1.0
+    return a
+
+
 def fit_frame_stats(stats: NormStats, chunks, proprio, frame: str, margin: float = 0.05) -> NormStats:
     """The bounds the codec bins the model's actions with. Absolute: ``stats`` as they are. Relative: arm-joint
     bounds of ``chunks - proprio`` over the training windows (``chunks`` (N, k, 14), ``proprio`` (N, 14)), widened
@@ -66,4 +74,4 @@ def fit_frame_stats(stats: NormStats, chunks, proprio, frame: str, margin: float
     return NormStats(Bounds(low, high), stats.proprio, meta)
 
 
-__all__ = ["ACTION_FRAMES", "check_frame", "fit_frame_stats", "to_model", "to_robot"]
+__all__ = ["ACTION_FRAMES", "check_frame", "fit_frame_stats", "rest_action", "to_model", "to_robot"]

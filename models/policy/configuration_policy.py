@@ -50,13 +50,18 @@ class PolicyConfig:
         carries ``proprio_noise``: "input" (what the model reads: the label becomes the correction back to the
         expert's targets from where the noisy reading says the arm is, consistent with its input) or "true" (the
         recorded proprio: the model cannot know it, so the noise lands on its targets). Same at inference (no noise).
+    use_last_action: the query also reads the action the robot was last sent, written like its chunk (arm joints
+        relative to the proprio, in the action bins): under position control a target leads the measured joints by
+        a lag that grows with speed, which one proprio reading cannot show. Measured on validation episodes: the
+        first label of a chunk is 0.027 rad from the proprio but 0.006 rad from the previous action, and without
+        this input the model's first label was off by 0.010 rad.
     number_init: "fourier" starts the number tokens' embeddings (tied to the output head) as sines/cosines of
         their level, so the model begins knowing that 137 lies between 136 and 138; "random" as every other token.
     anchor_positions: every prompt ends at the block's last position (positions count back from the chunk's last
         token), so the query and its chunk see the same position embeddings whatever N_e. Without it (positions
         from 0) the query moved by ~170 tokens per demo: the targets of N_e = 0..5 trained six different position
         ranges, and the full variant learned far slower than no-context in the same steps (results/policy_eval.md).
-    Checkpoints saved before the last two fields existed load as "absolute" and without anchoring.
+    Checkpoints saved before these fields existed load as "absolute", unanchored and without the last action.
     """
 
     text: TextActionConfig = field(default_factory=TextActionConfig)
@@ -80,6 +85,7 @@ class PolicyConfig:
     relative_to: str = "true"
     anchor_positions: bool = True
     number_init: str = "random"
+    use_last_action: bool = True
 
     def __post_init__(self):
         if isinstance(self.text, dict):
@@ -150,7 +156,7 @@ class PolicyConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"unknown PolicyConfig fields {unknown}")
-        return cls(**({"action_frame": "absolute", "anchor_positions": False} | d))
+        return cls(**({"action_frame": "absolute", "anchor_positions": False, "use_last_action": False} | d))
 
 
 __all__ = ["CAMERAS", "PolicyConfig"]

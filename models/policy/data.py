@@ -63,6 +63,7 @@ class WindowCache:
     actions: np.ndarray  # (N, k_lib, 14) float32
     images: dict[str, np.ndarray]
     meta: dict
+    last_action: np.ndarray | None = None  # (N, 14) the action sent before each window (None: not recorded)
 
     def __len__(self) -> int:
         return len(self.phase)
@@ -77,7 +78,7 @@ class WindowCache:
     def from_demos(cls, demos: Iterable, cfg: PolicyConfig, meta: dict | None = None,
                    progress: Callable[[int], None] | None = None) -> "WindowCache":
         text = {c: [] for c in _TEXT_COLUMNS}
-        sub, phase, proprio, actions = [], [], [], []
+        sub, phase, proprio, actions, last = [], [], [], [], []
         images = {cam: [] for cam in cfg.cameras}
         for i, d in enumerate(demos):
             for c in _TEXT_COLUMNS:
@@ -86,6 +87,8 @@ class WindowCache:
             phase.append(float(_get(d, "phase")))
             proprio.append(np.asarray(_get(d, "proprio"), np.float32))
             actions.append(np.asarray(_get(d, "actions"), np.float32))
+            la = d.get("last_action") if isinstance(d, dict) else getattr(d, "last_action", None)
+            last.append(np.full(proprio[-1].shape, np.nan, np.float32) if la is None else np.asarray(la, np.float32))
             for cam, im in demo_images(d, cfg).items():
                 images[cam].append(im)
             if progress:
@@ -100,8 +103,10 @@ class WindowCache:
                              f"{cfg.text.chunk_len}")
         m = {"cameras": list(cfg.cameras), "image_sizes": {c: list(cfg.image_sizes[c]) for c in cfg.cameras},
              **(meta or {})}
+        last_a = np.stack(last)
         return cls(text, np.asarray(sub, np.int32), np.asarray(phase, np.float32), np.stack(proprio),
-                   np.stack(actions), {cam: np.stack(v) for cam, v in images.items()}, m)
+                   np.stack(actions), {cam: np.stack(v) for cam, v in images.items()}, m,
+                   None if np.isnan(last_a).all() else last_a)
 
     # ------------------------------------------------------------------ files
     def save(self, path) -> Path:
@@ -112,6 +117,8 @@ class WindowCache:
         tmp.mkdir(parents=True)
         for name in ("subtask_index", "phase", "proprio", "actions"):
             np.save(tmp / f"{name}.npy", getattr(self, name))
+        if self.last_action is not None:
+            np.save(tmp / "last_action.npy", self.last_action)
         for cam, arr in self.images.items():
             np.save(tmp / f"img_{cam}.npy", arr)
         (tmp / "meta.json").write_text(json.dumps({"text": self.text, "meta": self.meta, "n": len(self)}) + "\n")
@@ -129,7 +136,9 @@ class WindowCache:
         mode = "r" if mmap else None
         arr = {n: np.load(path / f"{n}.npy", mmap_mode=mode) for n in ("subtask_index", "phase", "proprio", "actions")}
         images = {cam: np.load(path / f"img_{cam}.npy", mmap_mode=mode) for cam in j["meta"]["cameras"]}
-        return cls(j["text"], arr["subtask_index"], arr["phase"], arr["proprio"], arr["actions"], images, j["meta"])
+        last = np.load(path / "last_action.npy", mmap_mode=mode) if (path / "last_action.npy").is_file() else None
+        return cls(j["text"], arr["subtask_index"], arr["phase"], arr["proprio"], arr["actions"], images, j["meta"],
+                   last)
 
     def check_fits(self, cfg: PolicyConfig) -> None:
         for cam in cfg.cameras:
@@ -139,6 +148,9 @@ class WindowCache:
             if (w, h) != tuple(cfg.image_sizes[cam]):
                 raise ValueError(f"window cache {cam!r} images are {w}x{h}, the policy reads "
                                  f"{cfg.image_sizes[cam][0]}x{cfg.image_sizes[cam][1]}; rebuild the cache")
+        if cfg.use_last_action and self.last_action is None and self.meta.get("source") != "library":
+            raise ValueError("this window cache has no last_action column, which the policy reads: rebuild it "
+                             "from the episodes (delete it, or train with --episodes)")
         if self.actions.shape[1] < cfg.text.chunk_len:
             raise ValueError(f"window cache chunks have {self.actions.shape[1]} steps, the policy needs "
                              f"{cfg.text.chunk_len}")
@@ -152,8 +164,11 @@ class WindowCache:
             std = np.full(proprio.shape, proprio_noise)
             std[list(GRIPPER_DIMS)] = proprio_noise / 4
             proprio = proprio + rng.normal(0.0, std)
+        last = None
+        if self.last_action is not None and np.all(np.isfinite(self.last_action[i])):
+            last = np.array(self.last_action[i], np.float64)
         return Window(self.subtask_instruction[i], proprio, {c: self.images[c][i] for c in self.images},
-                      np.asarray(self.actions[i]), origin=true)
+                      np.asarray(self.actions[i]), origin=true, last_action=last)
 
     def instructions(self) -> list[str]:
         return sorted(set(self.global_instruction) | set(self.subtask_instruction))
@@ -162,7 +177,8 @@ class WindowCache:
         idx = np.asarray(idx, np.int64)
         return WindowCache({c: [v[i] for i in idx] for c, v in self.text.items()}, self.subtask_index[idx],
                            self.phase[idx], self.proprio[idx], self.actions[idx],
-                           {c: v[idx] for c, v in self.images.items()}, dict(self.meta))
+                           {c: v[idx] for c, v in self.images.items()}, dict(self.meta),
+                           None if self.last_action is None else self.last_action[idx])
 
 
 def demos_from_episodes(episodes_dir, partition: str, data_dir, stride: int | None = None):
@@ -184,7 +200,17 @@ def demos_from_episodes(episodes_dir, partition: str, data_dir, stride: int | No
     mcfg = MicroDemoConfig() if stride is None else MicroDemoConfig(stride=stride)
     builder = MicroDemoBuilder(mcfg, NormStats.load(root / NORM_STATS_FILE), WorkspaceBounds.load(root / WORKSPACE_FILE))
     for ep in iter_episodes(part, images=True):
-        yield from builder.from_episode(ep)
+        yield from with_last_actions(ep, builder.from_episode(ep))
+
+
+def with_last_actions(ep, demos):
+    """``demos`` of episode ``ep``, each given ``last_action``: the action sent before its window (the label stands
+    in for DART's noisy executed action when that is not stored; frame 0: None, nothing sent yet, which the prompt
+    reads as the rest command)."""
+    for demo in demos:
+        sent = ep.executed if getattr(ep, "executed", None) is not None else ep.actions
+        demo.last_action = np.asarray(sent[demo.start - 1]) if demo.start > 0 else None
+        yield demo
 
 
 def cache_key(*parts) -> str:

@@ -4,6 +4,7 @@
     policy.reset()                                                   # a new episode
     out = policy.infer({"images": {"overhead": img, "wrist_left": ..., "wrist_right": ...},
                         "proprio": q,                                # (14,) joint units
+                       "last_action": a_prev,                       # (14,) last action sent (None: none yet)
                         "instruction": "pick up the red cube",       # the task's global instruction
                         "subtask_instruction": "grasp the red cube with the right gripper"},
                        demos)                                        # 0..max_context retrieved micro-demos
@@ -31,7 +32,7 @@ from models.policy.data import demo_images
 from models.policy.decoding import generate_numbers
 from models.policy.modeling_policy import TextActionVLM
 from models.policy.modeling_vision import prepare_image
-from models.policy.observation_keys import OBS_IMAGES, OBS_INSTRUCTION, OBS_PROPRIO, OBS_SUBTASK
+from models.policy.observation_keys import OBS_IMAGES, OBS_INSTRUCTION, OBS_LAST_ACTION, OBS_PROPRIO, OBS_SUBTASK
 from models.policy.prompt import PromptBuilder, PromptVocab, Window
 from models.normalization import NormStats
 from models.text_actions import TextActionCodec
@@ -60,7 +61,12 @@ def query_window(observation: Mapping, cfg: PolicyConfig) -> Window:
     if proprio.shape != (cfg.text.dims,) or not np.all(np.isfinite(proprio)):
         raise ValueError(f"proprio must be {cfg.text.dims} finite numbers, got shape {proprio.shape}")
     images = {c: prepare_image(imgs[c], cfg.image_sizes[c]) for c in cfg.cameras}
-    return Window(str(observation[OBS_SUBTASK]), proprio, images)
+    last = observation.get(OBS_LAST_ACTION)
+    if last is not None:
+        last = np.asarray(last, np.float64)
+        if last.shape != (cfg.text.dims,) or not np.all(np.isfinite(last)):
+            raise ValueError(f"last_action must be {cfg.text.dims} finite numbers, got shape {last.shape}")
+    return Window(str(observation[OBS_SUBTASK]), proprio, images, last_action=last)
 
 
 class TextActionPolicy:
@@ -70,7 +76,7 @@ class TextActionPolicy:
         self.device = device
         self.codec = TextActionCodec(cfg.text, stats)
         self.builder = PromptBuilder(vocab, self.codec, cfg.visual_tokens_per_window, cfg.block_size,
-                                     cfg.max_context, cfg.action_frame, cfg.relative_to)
+                                     cfg.max_context, cfg.action_frame, cfg.relative_to, cfg.use_last_action)
         self.n_numbers = cfg.text.numbers_per_chunk
         self.steps = 0
 

@@ -9,9 +9,10 @@ A prompt with N_e demos (0..max_context) ::
 
     <bos> write the query action chunk as numbers
     <demo> <sub> {subtask words} <img>×V <state> {14 proprio numbers} <act> {k×14 action numbers} <sep>   (N_e times)
-    <query> <task> {global words} <sub> {subtask words} <img>×V <state> {14 proprio numbers} <act>
+    <query> <task> {global words} <sub> {subtask words} <img>×V <state> {14 proprio numbers} [<last> {14 numbers}] <act>
     {k×14 target numbers}                                                                 (training only; generated)
 
+``<last>``: the query's last sent action, written in the chunk's frame and bins (``PolicyConfig.use_last_action``).
 ``<img>`` placeholders are where the image tower's V = n_cam × tokens_per_image visual tokens of that window go,
 windows in prompt order (demos, then the query).
 """
@@ -23,10 +24,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from models.policy.action_frame import check_frame, to_model
+from models.policy.action_frame import check_frame, rest_action, to_model
 from models.text_actions import ActionVocab, TextActionCodec, TextActionConfig
 
-MARKERS = ("<mask>", "<img>", "<demo>", "<query>", "<task>", "<sub>", "<state>", "<act>")
+MARKERS = ("<mask>", "<img>", "<demo>", "<query>", "<task>", "<sub>", "<state>", "<act>", "<last>")
 HEADER = "write the query action chunk as numbers"
 _WORD = re.compile(r"[a-z]+")
 
@@ -45,7 +46,7 @@ class PromptVocab(ActionVocab):
         super().__init__(config, extra=(*MARKERS, *wl))
         self.word_list = wl  # sorted: the same list rebuilds the same ids
         self.mask_id, self.img_id, self.demo_id, self.query_id, self.task_id, self.sub_id, self.state_id, \
-            self.act_id = (self.ids[m] for m in MARKERS)
+            self.act_id, self.last_id = (self.ids[m] for m in MARKERS)
         self.bins = config.bins
 
     @classmethod
@@ -80,6 +81,8 @@ class Window:
         actions: (k, 14) the chunk [joint units, absolute]; None for the query at inference.
         origin: (14,) the proprio the chunk is written relative to in the "relative" frame (None: ``proprio``;
             training sets it to the true proprio when ``proprio`` carries input noise).
+        last_action: (14,) the action the robot was last sent (None: none yet; the query reads it as the rest
+            command, ``rest_action``).
     """
 
     subtask_instruction: str
@@ -87,6 +90,7 @@ class Window:
     images: dict[str, np.ndarray]
     actions: np.ndarray | None = None
     origin: np.ndarray | None = None
+    last_action: np.ndarray | None = None
 
     @property
     def anchor(self) -> np.ndarray:
@@ -108,19 +112,27 @@ class PromptBuilder:
     """Windows → token ids, with one codec (binning) and one vocabulary."""
 
     def __init__(self, vocab: PromptVocab, codec: TextActionCodec, visual_tokens_per_window: int,
-                 block_size: int, max_context: int, action_frame: str = "absolute", relative_to: str = "input"):
+                 block_size: int, max_context: int, action_frame: str = "absolute", relative_to: str = "input",
+                 use_last_action: bool = False):
         self.vocab, self.codec = vocab, codec
         self.action_frame = check_frame(action_frame)
         self.relative_to = relative_to  # "input": a window's proprio as the model reads it; "true": Window.anchor
+        self.use_last_action = use_last_action
         self.v = visual_tokens_per_window
         self.block_size, self.max_context = block_size, max_context
         self.k = codec.config.chunk_len
         self._header = [vocab.bos_id] + vocab.word_ids(HEADER)
 
-    def _window_ids(self, w: Window) -> list[int]:
+    def _window_ids(self, w: Window, query: bool = False) -> list[int]:
         vc = self.vocab
-        return ([vc.sub_id] + vc.word_ids(w.subtask_instruction) + [vc.img_id] * self.v
-                + [vc.state_id] + vc.number_ids(self.codec.to_bins(w.proprio, "proprio")) + [vc.act_id])
+        ids = ([vc.sub_id] + vc.word_ids(w.subtask_instruction) + [vc.img_id] * self.v
+               + [vc.state_id] + vc.number_ids(self.codec.to_bins(w.proprio, "proprio")))
+        if query and self.use_last_action:
+            last = rest_action(w.anchor) if w.last_action is None else np.asarray(w.last_action, np.float64)
+            if last.shape != (self.codec.config.dims,) or not np.all(np.isfinite(last)):
+                raise ValueError(f"last_action must be {self.codec.config.dims} finite numbers, got {last.shape}")
+            ids += [vc.last_id] + self.action_ids(np.repeat(last[None], self.k, 0), self._origin(w))[: len(last)]
+        return ids + [vc.act_id]
 
     def _origin(self, w: Window) -> np.ndarray:
         return w.proprio if self.relative_to == "input" else w.anchor
@@ -147,7 +159,7 @@ class PromptBuilder:
             if d.actions is None:
                 raise ValueError("a demo window needs its actions")
             ids += [vc.demo_id] + self._window_ids(d) + self.action_ids(d.actions, self._origin(d)) + [vc.sep_id]
-        ids += [vc.query_id, vc.task_id] + vc.word_ids(global_instruction) + self._window_ids(query)
+        ids += [vc.query_id, vc.task_id] + vc.word_ids(global_instruction) + self._window_ids(query, query=True)
         target_start = len(ids)
         n_targets = 0
         if with_target:

@@ -296,7 +296,8 @@ def load_caches(args, cfg: PolicyConfig, data_dir: Path):
     stride = getattr(args, "window_stride", None)
     for part in ("policy_train", "validation"):
         s = stride if part == "policy_train" else None  # validation keeps the library's windows
-        key = cache_key(str(Path(args.episodes).resolve()), part, sizes, stats.to_json(), *([s] if s else []))
+        key = cache_key(str(Path(args.episodes).resolve()), part, sizes, stats.to_json(), "last_action",
+                        *([s] if s else []))
         out[part] = cached(root / f"{part}-{key}", lambda part=part, s=s: WindowCache.from_demos(
             demos_from_episodes(args.episodes, part, data_dir, s), cfg,
             meta | {"source": f"{args.episodes}:{part}", "window_stride": s}))

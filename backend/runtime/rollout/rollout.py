@@ -133,7 +133,8 @@ class Rollout:
         """The action for this control step, from the observation after the last step and the env's ``info``
         (read by an oracle tracker only)."""
         # planning needs the cameras (raises without them); between camera frames (``wants_frame``) the tracker holds
-        obs = policy_observation(env_obs, self.instruction, "", require_images=not self.queue)
+        obs = policy_observation(env_obs, self.instruction, "", require_images=not self.queue,
+                                 last_action=self.last_action)
         self.state = self.tracker.update(obs, info)
         if self.state.index >= len(self.subtasks) and self.last_action is not None:
             return self.last_action  # every subtask done: the env ends the episode at this step
