@@ -34,8 +34,10 @@ CONDITIONS = ("reference", "wrong-phase", "wrong-task", "no-context", "swapped-i
 
 def _obs(cache, i: int, images_from: int | None = None) -> dict:
     j = i if images_from is None else images_from
+    w = cache.window(i)
     return {"images": {c: cache.images[c][j] for c in cache.images}, "proprio": np.asarray(cache.proprio[i]),
-            "instruction": cache.global_instruction[i], "subtask_instruction": cache.subtask_instruction[i]}
+            "last_action": w.last_action, "instruction": cache.global_instruction[i],
+            "subtask_instruction": cache.subtask_instruction[i]}
 
 
 def swap_partner(val, i: int) -> int | None:

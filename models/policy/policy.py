@@ -84,7 +84,7 @@ class TextActionPolicy:
     @classmethod
     def create(cls, cfg: PolicyConfig, stats: NormStats, instructions, seed: int = 0) -> "TextActionPolicy":
         """A freshly initialised policy whose vocabulary holds the words of ``instructions``."""
-        vocab = PromptVocab.from_instructions(cfg.text, instructions)
+        vocab = PromptVocab.from_instructions(cfg.text, instructions, cfg.use_last_action)
         torch.manual_seed(seed)
         return cls(TextActionVLM(cfg, len(vocab), vocab.img_id, vocab.number_offset), cfg, vocab, stats)
 
@@ -100,7 +100,7 @@ class TextActionPolicy:
         meta = ckpt.read_config(path)
         try:
             cfg = PolicyConfig.from_dict(meta["policy_config"])
-            vocab = PromptVocab(cfg.text, meta["vocab_words"])
+            vocab = PromptVocab(cfg.text, meta["vocab_words"], cfg.use_last_action)
             stats = NormStats.from_json(meta["norm_stats"])
         except (KeyError, TypeError, ValueError) as e:
             raise ckpt.CheckpointError(f"{path}/config.json: invalid policy config ({type(e).__name__}: {e})") from None

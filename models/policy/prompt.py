@@ -40,18 +40,22 @@ def words(text: str) -> list[str]:
 class PromptVocab(ActionVocab):
     """``ActionVocab`` + prompt markers + instruction words. ``word_list`` is saved with a checkpoint."""
 
-    def __init__(self, config: TextActionConfig, word_list=()):
+    def __init__(self, config: TextActionConfig, word_list=(), last_marker: bool = True):
+        """``last_marker``: hold ``<last>`` (policies that read the last sent action; checkpoints from before it
+        existed rebuild their vocabulary without it)."""
         base = set(map(str, range(config.bins)))
+        markers = MARKERS if last_marker else tuple(m for m in MARKERS if m != "<last>")
         wl = sorted({w for w in (*words(HEADER), *word_list) if w not in base and w not in MARKERS})
-        super().__init__(config, extra=(*MARKERS, *wl))
+        super().__init__(config, extra=(*markers, *wl))
         self.word_list = wl  # sorted: the same list rebuilds the same ids
         self.mask_id, self.img_id, self.demo_id, self.query_id, self.task_id, self.sub_id, self.state_id, \
-            self.act_id, self.last_id = (self.ids[m] for m in MARKERS)
+            self.act_id = (self.ids[m] for m in MARKERS[:8])
+        self.last_id = self.ids.get("<last>")
         self.bins = config.bins
 
     @classmethod
-    def from_instructions(cls, config: TextActionConfig, instructions) -> "PromptVocab":
-        return cls(config, sorted({w for s in instructions for w in words(s)}))
+    def from_instructions(cls, config: TextActionConfig, instructions, last_marker: bool = True) -> "PromptVocab":
+        return cls(config, sorted({w for s in instructions for w in words(s)}), last_marker)
 
     def word_ids(self, text: str) -> list[int]:
         return [self.ids.get(w, self.unk_id) for w in words(text)]
