@@ -266,3 +266,20 @@ def test_the_query_reads_its_last_sent_action_in_the_chunks_frame():
     with pytest.raises(ValueError, match="last_action"):
         pol.infer({"images": q.images, "proprio": q.proprio, "instruction": "pick up the red cube",
                    "subtask_instruction": q.subtask_instruction, "last_action": np.full(14, np.nan)})
+
+
+def test_shift_augmentation_moves_images_within_their_padding_and_keeps_their_shape():
+    from models.policy.batching import shift_images
+
+    img = torch.zeros(2, 3, 3, 12, 16, dtype=torch.uint8)
+    img[..., 6, 8] = 255  # one bright pixel per image
+    out = shift_images({"overhead": img}, 2, np.random.default_rng(0))["overhead"]
+    assert out.shape == img.shape and out.dtype == torch.uint8
+    moved = 0
+    for b in range(2):
+        for w in range(3):
+            ys, xs = torch.nonzero(out[b, w, 0] == 255, as_tuple=True)
+            assert len(ys) == 1 and abs(int(ys[0]) - 6) <= 2 and abs(int(xs[0]) - 8) <= 2
+            moved += (int(ys[0]), int(xs[0])) != (6, 8)
+    assert moved > 0
+    assert shift_images({"overhead": img}, 0, np.random.default_rng(0))["overhead"] is img

@@ -51,10 +51,28 @@ def collate(prompts: list[Prompt], pad_id: int, cameras) -> tuple[torch.Tensor, 
     return ids, stack_images([p.windows for p in prompts], cameras)
 
 
+def shift_images(images: dict[str, torch.Tensor], pad: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+    """Random-shift augmentation (DrQ; diffusion policy's crop): every image moves by up to ``pad`` px in x and y,
+    edges replicated, so a feature's position is learned relative to the scene, not to fixed pixels."""
+    if pad <= 0:
+        return images
+    out = {}
+    for cam, x in images.items():
+        B, W, C, H, Wd = x.shape
+        flat = x.reshape(B * W, C, H, Wd).float()
+        padded = torch.nn.functional.pad(flat, (pad, pad, pad, pad), mode="replicate")
+        dx, dy = rng.integers(0, 2 * pad + 1, size=(2, B * W))
+        crops = [padded[i, :, dy[i]: dy[i] + H, dx[i]: dx[i] + Wd] for i in range(B * W)]
+        out[cam] = torch.stack(crops).round().to(torch.uint8).reshape(B, W, C, H, Wd)
+    return out
+
+
 def make_batch(queries, pool, provider, query_index, n_context: int, builder: PromptBuilder, cfg: PolicyConfig,
-               rng: np.random.Generator | None = None, proprio_noise: float = 0.0, context_override=None) -> Batch:
-    """``rng`` draws the contexts among near candidates and the proprio noise (None: deterministic, no noise).
-    ``context_override``: per query, explicit pool indices (diagnostics)."""
+               rng: np.random.Generator | None = None, proprio_noise: float = 0.0, context_override=None,
+               augment_shift: int = 0) -> Batch:
+    """``rng`` draws the contexts among near candidates, the proprio noise and the image shifts (None:
+    deterministic, no noise, no shift). ``context_override``: per query, explicit pool indices (diagnostics).
+    ``augment_shift``: random image shift of up to this many px (training)."""
     prompts, ctx_all = [], []
     for j, qi in enumerate(query_index):
         ctx = context_override[j] if context_override is not None else (
@@ -64,8 +82,10 @@ def make_batch(queries, pool, provider, query_index, n_context: int, builder: Pr
         prompts.append(builder.build(queries.global_instruction[qi], q, demos, with_target=True))
         ctx_all.append(list(ctx))
     ids, images = collate(prompts, builder.vocab.pad_id, cfg.cameras)
+    if rng is not None and augment_shift > 0:
+        images = shift_images(images, augment_shift, rng)
     return Batch(ids, images, [p.target_start for p in prompts], [p.n_targets for p in prompts],
                  list(query_index), ctx_all)
 
 
-__all__ = ["Batch", "collate", "make_batch", "stack_images"]
+__all__ = ["Batch", "collate", "make_batch", "shift_images", "stack_images"]

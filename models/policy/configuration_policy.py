@@ -50,6 +50,7 @@ class PolicyConfig:
         carries ``proprio_noise``: "input" (what the model reads: the label becomes the correction back to the
         expert's targets from where the noisy reading says the arm is, consistent with its input) or "true" (the
         recorded proprio: the model cannot know it, so the noise lands on its targets). Same at inference (no noise).
+    augment_shift: training only: every image is shifted by up to this many px (edges replicated); 0 = off.
     use_last_action: the query also reads the action the robot was last sent, written like its chunk (arm joints
         relative to the proprio, in the action bins): under position control a target leads the measured joints by
         a lag that grows with speed, which one proprio reading cannot show. Measured on validation episodes: the
@@ -86,6 +87,7 @@ class PolicyConfig:
     anchor_positions: bool = True
     number_init: str = "random"
     use_last_action: bool = True
+    augment_shift: int = 0
 
     def __post_init__(self):
         if isinstance(self.text, dict):
@@ -120,6 +122,8 @@ class PolicyConfig:
             raise ValueError(f"number_init must be 'random' or 'fourier', got {self.number_init!r}")
         if self.relative_to not in ("input", "true"):
             raise ValueError(f"relative_to must be 'input' or 'true', got {self.relative_to!r}")
+        if self.augment_shift < 0:
+            raise ValueError(f"augment_shift must be >= 0, got {self.augment_shift}")
         if self.proprio_noise < 0:
             raise ValueError(f"proprio_noise must be >= 0, got {self.proprio_noise}")
         if self.block_size < self.text.numbers_per_chunk + 64:

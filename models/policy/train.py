@@ -241,7 +241,8 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
             g["lr"] = lr_at(step, tc)
         n_ctx = int(rng.choice(tc.context_sizes)) if provider is not None else 0
         idx = rng.choice(len(train_cache), size=tc.batch_size, replace=len(train_cache) < tc.batch_size)
-        b = make_batch(train_cache, pool, provider, idx, n_ctx, policy.builder, cfg, rng, cfg.proprio_noise)
+        b = make_batch(train_cache, pool, provider, idx, n_ctx, policy.builder, cfg, rng, cfg.proprio_noise,
+                       augment_shift=cfg.augment_shift)
         inputs, targets, _ = mask_targets(b.ids, b.target_start, b.n_targets, vocab.mask_id,
                                           rng if cfg.mask_targets else None, cfg.mask_ratio_max, cfg.p_unmasked)
         _, loss = model(inputs, b.images, targets, lengths=b.lengths)
