@@ -283,3 +283,17 @@ def test_shift_augmentation_moves_images_within_their_padding_and_keeps_their_sh
             moved += (int(ys[0]), int(xs[0])) != (6, 8)
     assert moved > 0
     assert shift_images({"overhead": img}, 0, np.random.default_rng(0))["overhead"] is img
+
+
+def test_confidence_threshold_check_separates_bad_chunks_when_confidence_tracks_error():
+    from models.policy.diagnostics import threshold_check
+
+    rng = np.random.default_rng(0)
+    err = {c: [np.full(14, e) for e in rng.uniform(0, 1, 40)] for c in ("reference", "wrong-phase")}
+    tracks = {c: [1.0 - float(e[0]) for e in v] for c, v in err.items()}  # confidence falls as the error grows
+    noise = {c: list(rng.uniform(0, 1, 40)) for c in err}
+    good = threshold_check(err, tracks)
+    bad = threshold_check(err, noise)
+    assert good["auroc_low_confidence_for_bad"] > 0.95 and good["best_youden_j"] > 0.8
+    assert 0.3 < bad["auroc_low_confidence_for_bad"] < 0.7
+    assert 0 <= good["bad_below_paper"] <= 1 and "unavailable" in threshold_check({}, {})

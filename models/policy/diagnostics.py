@@ -72,6 +72,7 @@ def diagnose(policy, val, pool, n_context: int = 3, max_windows: int = 200, seed
     errs = {c: [] for c in CONDITIONS}
     changes = {c: [] for c in CONDITIONS}
     formed = {c: [] for c in CONDITIONS}
+    confs = {c: [] for c in CONDITIONS}
     for i in tqdm(idx, desc="policy diagnose", unit="window", disable=not progress):
         i = int(i)
         partner = swap_partner(val, i)
@@ -98,6 +99,8 @@ def diagnose(policy, val, pool, n_context: int = 3, max_windows: int = 200, seed
             true = np.asarray(val.actions[i][: len(pred)], np.float64)
             errs[cond].append(np.abs(pred - true).mean(0))
             formed[cond].append(_well_formed(policy, out))
+            if out.get("confidence") is not None:
+                confs[cond].append(float(out["confidence"]))
             if cond == "reference":
                 ref = pred
             elif ref is not None:
@@ -115,12 +118,45 @@ def diagnose(policy, val, pool, n_context: int = 3, max_windows: int = 200, seed
             "well_formed": float(np.mean(wf)) if wf else None,
             "change_vs_reference": float(np.mean(changes[cond])) if changes[cond] else 0.0,
         }
+        if confs[cond]:
+            conditions[cond]["confidence_mean"] = float(np.mean(confs[cond]))
+            conditions[cond]["confidence_below_0.65"] = float(np.mean(np.asarray(confs[cond]) < 0.65))
     ref_mae = conditions["reference"].get("mae")
     for cond, c in conditions.items():
         if "mae" in c and ref_mae is not None:
             c["mae_minus_reference"] = c["mae"] - ref_mae
     return {"n_windows": int(len(idx)), "n_context": n_context, "chunk_len": k, "conditions": conditions,
+            "confidence_threshold": threshold_check(errs, confs),
             "units": "joint dims [rad], gripper dims [opening 0..1]", "wall_s": time.perf_counter() - t0}
+
+
+def threshold_check(errs: dict, confs: dict, paper: float = 0.65) -> dict:
+    """Is chunk confidence a usable trigger for re-retrieval? Over every predicted chunk of the conditions that
+    hold a context (reference, wrong-phase, wrong-task, swapped-images) a chunk is *bad* when its joint error is
+    above the median of the reference chunks. Reports the AUROC of (1 - confidence) for bad chunks, the share of
+    bad and good chunks below the paper's 0.65, and the threshold with the best Youden J (TPR - FPR)."""
+    ref = [float(np.mean(e[list(JOINT_DIMS)])) for e in errs.get("reference", [])]
+    pairs = [(float(np.mean(e[list(JOINT_DIMS)])), c) for cond in ("reference", "wrong-phase", "wrong-task",
+                                                                  "swapped-images")
+             if len(errs.get(cond, [])) == len(confs.get(cond, []))
+             for e, c in zip(errs.get(cond, []), confs.get(cond, []))]
+    if not ref or len(pairs) < 4:
+        return {"unavailable": "too few chunks with a confidence"}
+    cut = float(np.median(ref))
+    err, conf = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+    bad = err > cut
+    if bad.all() or not bad.any():
+        return {"unavailable": "every chunk on one side of the error cut", "error_cut": cut}
+    # AUROC of low confidence for bad chunks (Mann-Whitney U)
+    ranks = np.argsort(np.argsort(-conf)) + 1.0
+    auroc = float((ranks[bad].sum() - bad.sum() * (bad.sum() + 1) / 2) / (bad.sum() * (~bad).sum()))
+    grid = np.unique(np.round(conf, 3))
+    j = [(np.mean(conf[bad] < t) - np.mean(conf[~bad] < t), float(t)) for t in grid]
+    best_j, best_t = max(j)
+    return {"n_chunks": int(len(pairs)), "error_cut_rad": cut, "auroc_low_confidence_for_bad": auroc,
+            "paper_threshold": paper, "bad_below_paper": float(np.mean(conf[bad] < paper)),
+            "good_below_paper": float(np.mean(conf[~bad] < paper)), "best_threshold": best_t,
+            "best_youden_j": float(best_j), "confidence_quartiles": np.quantile(conf, [0.25, 0.5, 0.75]).tolist()}
 
 
 def load_validation(cfg, data_dir, episodes=None, val_cache=None):
