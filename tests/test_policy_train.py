@@ -48,8 +48,8 @@ def memorised(caches, tmp_path_factory):
 
 def _obs(cache, i):
     w = cache.window(i)
-    return {"images": w.images, "proprio": w.proprio, "instruction": cache.global_instruction[i],
-            "subtask_instruction": w.subtask_instruction}
+    return {"images": w.images, "proprio": w.proprio, "last_action": w.last_action,
+            "instruction": cache.global_instruction[i], "subtask_instruction": w.subtask_instruction}
 
 
 def test_lr_schedule_warms_up_then_decays():
@@ -180,3 +180,29 @@ def test_training_resumes_after_sigkill(caches, tmp_path):
     other = subprocess.run([*cmd[:-3], "--steps", "121", "--json"], cwd=ROOT, env=env, capture_output=True,
                            text=True, timeout=120)
     assert other.returncode == 2 and "other settings" in other.stderr
+
+
+def test_goal_tokens_are_written_before_the_chunk_and_learned(tmp_path_factory, caches):
+    """A policy with goal tokens writes both grippers' subtask-end positions (6 numbers) before its chunk; the
+    goals come from the episodes' own gripper positions; it still learns and returns the goal with the chunk."""
+    c0, c1, stats = caches
+    cfg = replace(PolicyConfig.baby(), goal_tokens=True, proprio_noise=0.0)
+    assert c0.goal is not None and np.all(np.isfinite(c0.goal))
+    q = c0.subset([0, 5, 10, 15])
+    out = tmp_path_factory.mktemp("goal")
+    run = train(replace(TrainConfig.baby("no-context"), steps=200, eval_every=200), cfg, q, None, c0, stats, out,
+                progress=False)
+    first, last = np.mean([l for _, l in run.train_loss[:5]]), np.mean([l for _, l in run.train_loss[-20:]])
+    assert last < 0.3 * first, (first, last)
+    pol = TextActionPolicy.from_checkpoint(out / "checkpoint")
+    assert pol.n_goal == 6 and pol.n_numbers == 6 + pol.cfg.text.numbers_per_chunk
+    p = pol.builder.build(q.global_instruction[0], q.window(0), [], with_target=True)
+    assert p.n_targets == pol.n_numbers
+    lo, hi = (np.asarray(pol.stats.meta["goal_bounds"][k]) for k in ("low", "high"))
+    errs = []
+    for i in range(len(q)):
+        r = pol.infer(_obs(q, i))
+        assert r["actions"].shape == (pol.cfg.text.chunk_len, 14) and r["goal"].shape == (2, 3)
+        assert np.all(r["goal"] >= lo - 1e-9) and np.all(r["goal"] <= hi + 1e-9)
+        errs.append(np.abs(r["goal"] - q.goal[i]).max())
+    assert max(errs) < 0.02, errs  # memorised windows: goals within 2 cm (bins over the fitted range)

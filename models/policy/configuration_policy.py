@@ -50,6 +50,11 @@ class PolicyConfig:
         carries ``proprio_noise``: "input" (what the model reads: the label becomes the correction back to the
         expert's targets from where the noisy reading says the arm is, consistent with its input) or "true" (the
         recorded proprio: the model cannot know it, so the noise lands on its targets). Same at inference (no noise).
+    goal_tokens: before its chunk the model writes where both grippers will be when the current subtask ends
+        (6 numbers: left xyz, right xyz in the robot base frame, binned over the training range) — a spatial
+        "thought" supervised by the demonstrations themselves (no simulator state: the episodes' own gripper
+        positions), so that *where the cube is* gets a direct training signal instead of one filtered through
+        inverse kinematics. The runtime executes only the chunk; the goal is returned with it.
     augment_shift: training only: every image is shifted by up to this many px (edges replicated); 0 = off.
     use_last_action: the query also reads the action the robot was last sent, written like its chunk (arm joints
         relative to the proprio, in the action bins): under position control a target leads the measured joints by
@@ -88,6 +93,7 @@ class PolicyConfig:
     number_init: str = "random"
     use_last_action: bool = True
     augment_shift: int = 0
+    goal_tokens: bool = False
 
     def __post_init__(self):
         if isinstance(self.text, dict):

@@ -64,6 +64,7 @@ class WindowCache:
     images: dict[str, np.ndarray]
     meta: dict
     last_action: np.ndarray | None = None  # (N, 14) the action sent before each window (None: not recorded)
+    goal: np.ndarray | None = None  # (N, 2, 3) both grippers' positions at the end of the window's subtask [m]
 
     def __len__(self) -> int:
         return len(self.phase)
@@ -78,7 +79,7 @@ class WindowCache:
     def from_demos(cls, demos: Iterable, cfg: PolicyConfig, meta: dict | None = None,
                    progress: Callable[[int], None] | None = None) -> "WindowCache":
         text = {c: [] for c in _TEXT_COLUMNS}
-        sub, phase, proprio, actions, last = [], [], [], [], []
+        sub, phase, proprio, actions, last, goal = [], [], [], [], [], []
         images = {cam: [] for cam in cfg.cameras}
         for i, d in enumerate(demos):
             for c in _TEXT_COLUMNS:
@@ -89,6 +90,8 @@ class WindowCache:
             actions.append(np.asarray(_get(d, "actions"), np.float32))
             la = d.get("last_action") if isinstance(d, dict) else getattr(d, "last_action", None)
             last.append(np.full(proprio[-1].shape, np.nan, np.float32) if la is None else np.asarray(la, np.float32))
+            g = d.get("goal") if isinstance(d, dict) else getattr(d, "goal", None)
+            goal.append(np.full((2, 3), np.nan, np.float32) if g is None else np.asarray(g, np.float32).reshape(2, 3))
             for cam, im in demo_images(d, cfg).items():
                 images[cam].append(im)
             if progress:
@@ -103,10 +106,10 @@ class WindowCache:
                              f"{cfg.text.chunk_len}")
         m = {"cameras": list(cfg.cameras), "image_sizes": {c: list(cfg.image_sizes[c]) for c in cfg.cameras},
              **(meta or {})}
-        last_a = np.stack(last)
+        last_a, goal_a = np.stack(last), np.stack(goal)
         return cls(text, np.asarray(sub, np.int32), np.asarray(phase, np.float32), np.stack(proprio),
                    np.stack(actions), {cam: np.stack(v) for cam, v in images.items()}, m,
-                   None if np.isnan(last_a).all() else last_a)
+                   None if np.isnan(last_a).all() else last_a, None if np.isnan(goal_a).all() else goal_a)
 
     # ------------------------------------------------------------------ files
     def save(self, path) -> Path:
@@ -117,8 +120,9 @@ class WindowCache:
         tmp.mkdir(parents=True)
         for name in ("subtask_index", "phase", "proprio", "actions"):
             np.save(tmp / f"{name}.npy", getattr(self, name))
-        if self.last_action is not None:
-            np.save(tmp / "last_action.npy", self.last_action)
+        for name in ("last_action", "goal"):
+            if getattr(self, name) is not None:
+                np.save(tmp / f"{name}.npy", getattr(self, name))
         for cam, arr in self.images.items():
             np.save(tmp / f"img_{cam}.npy", arr)
         (tmp / "meta.json").write_text(json.dumps({"text": self.text, "meta": self.meta, "n": len(self)}) + "\n")
@@ -136,9 +140,10 @@ class WindowCache:
         mode = "r" if mmap else None
         arr = {n: np.load(path / f"{n}.npy", mmap_mode=mode) for n in ("subtask_index", "phase", "proprio", "actions")}
         images = {cam: np.load(path / f"img_{cam}.npy", mmap_mode=mode) for cam in j["meta"]["cameras"]}
-        last = np.load(path / "last_action.npy", mmap_mode=mode) if (path / "last_action.npy").is_file() else None
+        opt = {n: np.load(path / f"{n}.npy", mmap_mode=mode) if (path / f"{n}.npy").is_file() else None
+               for n in ("last_action", "goal")}
         return cls(j["text"], arr["subtask_index"], arr["phase"], arr["proprio"], arr["actions"], images, j["meta"],
-                   last)
+                   opt["last_action"], opt["goal"])
 
     def check_fits(self, cfg: PolicyConfig) -> None:
         for cam in cfg.cameras:
@@ -148,6 +153,9 @@ class WindowCache:
             if (w, h) != tuple(cfg.image_sizes[cam]):
                 raise ValueError(f"window cache {cam!r} images are {w}x{h}, the policy reads "
                                  f"{cfg.image_sizes[cam][0]}x{cfg.image_sizes[cam][1]}; rebuild the cache")
+        if cfg.goal_tokens and self.goal is None and self.meta.get("source") != "library":
+            raise ValueError("this window cache has no goal column, which the policy writes: rebuild it from the "
+                             "episodes (delete it, or train with --episodes)")
         if cfg.use_last_action and self.last_action is None and self.meta.get("source") != "library":
             raise ValueError("this window cache has no last_action column, which the policy reads: rebuild it "
                              "from the episodes (delete it, or train with --episodes)")
@@ -167,8 +175,11 @@ class WindowCache:
         last = None
         if self.last_action is not None and np.all(np.isfinite(self.last_action[i])):
             last = np.array(self.last_action[i], np.float64)
+        goal = None
+        if self.goal is not None and np.all(np.isfinite(self.goal[i])):
+            goal = np.array(self.goal[i], np.float64)
         return Window(self.subtask_instruction[i], proprio, {c: self.images[c][i] for c in self.images},
-                      np.asarray(self.actions[i]), origin=true, last_action=last)
+                      np.asarray(self.actions[i]), origin=true, last_action=last, goal=goal)
 
     def instructions(self) -> list[str]:
         return sorted(set(self.global_instruction) | set(self.subtask_instruction))
@@ -178,7 +189,8 @@ class WindowCache:
         return WindowCache({c: [v[i] for i in idx] for c, v in self.text.items()}, self.subtask_index[idx],
                            self.phase[idx], self.proprio[idx], self.actions[idx],
                            {c: v[idx] for c, v in self.images.items()}, dict(self.meta),
-                           None if self.last_action is None else self.last_action[idx])
+                           None if self.last_action is None else self.last_action[idx],
+                           None if self.goal is None else self.goal[idx])
 
 
 def demos_from_episodes(episodes_dir, partition: str, data_dir, stride: int | None = None):
@@ -206,10 +218,12 @@ def demos_from_episodes(episodes_dir, partition: str, data_dir, stride: int | No
 def with_last_actions(ep, demos):
     """``demos`` of episode ``ep``, each given ``last_action``: the action sent before its window (the label stands
     in for DART's noisy executed action when that is not stored; frame 0: None, nothing sent yet, which the prompt
-    reads as the rest command)."""
+    reads as the rest command), and ``goal``: both grippers' positions (2, 3) at the last frame of its subtask."""
     for demo in demos:
         sent = ep.executed if getattr(ep, "executed", None) is not None else ep.actions
         demo.last_action = np.asarray(sent[demo.start - 1]) if demo.start > 0 else None
+        end = ep.subtasks[demo.subtask_index].end
+        demo.goal = np.asarray(ep.gripper_pos[min(end, len(ep.gripper_pos)) - 1], np.float64).reshape(2, 3)
         yield demo
 
 

@@ -174,7 +174,7 @@ def load_validation(cfg, data_dir, episodes=None, val_cache=None):
         raise ValueError("give --episodes (a generated dir) or --val-cache")
     stats = NormStats.load(library_root(data_dir) / NORM_STATS_FILE)
     sizes = {c: cfg.image_sizes[c] for c in cfg.cameras}
-    key = cache_key(str(Path(episodes).resolve()), "validation", sizes, stats.to_json(), "last_action")
+    key = cache_key(str(Path(episodes).resolve()), "validation", sizes, stats.to_json(), "last_action+goal")
     return cached(Path(data_dir) / "cache" / "policy" / f"validation-{key}", lambda: WindowCache.from_demos(
         demos_from_episodes(episodes, "validation", data_dir), cfg,
         {"norm_stats": stats.to_json(), "source": f"{episodes}:validation"}))

@@ -20,6 +20,7 @@ retrieved demos — never object poses. Parameters never change at inference and
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -76,8 +77,10 @@ class TextActionPolicy:
         self.device = device
         self.codec = TextActionCodec(cfg.text, stats)
         self.builder = PromptBuilder(vocab, self.codec, cfg.visual_tokens_per_window, cfg.block_size,
-                                     cfg.max_context, cfg.action_frame, cfg.relative_to, cfg.use_last_action)
-        self.n_numbers = cfg.text.numbers_per_chunk
+                                     cfg.max_context, cfg.action_frame, cfg.relative_to, cfg.use_last_action,
+                                     goal_bounds(stats) if cfg.goal_tokens else None)
+        self.n_goal = self.builder.n_goal
+        self.n_numbers = self.n_goal + cfg.text.numbers_per_chunk
         self.steps = 0
 
     # ------------------------------------------------------------------ construction
@@ -137,9 +140,37 @@ class TextActionPolicy:
         q = self.query_window(observation)
         ids, images = self.prompt_tensors(observation, demos, q)
         out = generate_numbers(self.model, ids, images, self.n_numbers, self.vocab.number_offset, self.cfg.text.bins)
+        g = self.n_goal
+        goal = self.builder.goal_from_levels(out.levels[:g]) if g else None
+        if g:  # the chunk (and its confidence) is what follows the goal tokens
+            out = replace(out, levels=out.levels[g:], probs=out.probs[g:], near=out.near[g:])
         result = chunk_result(self.codec, out, len(demos), int(ids.shape[1]), t0, q.proprio, self.cfg.action_frame)
+        if goal is not None:
+            result["goal"] = goal
         self.steps += 1
         return result
+
+
+def goal_bounds(stats: NormStats) -> tuple[np.ndarray, np.ndarray]:
+    """The (low, high) [m] a policy with goal tokens bins gripper positions over (fitted in training, kept in its
+    statistics' meta as ``goal_bounds``)."""
+    gb = (stats.meta or {}).get("goal_bounds")
+    if not gb:
+        raise ValueError("a policy with goal_tokens needs goal_bounds in its statistics (fit_goal_bounds)")
+    return np.asarray(gb["low"], np.float64), np.asarray(gb["high"], np.float64)
+
+
+def fit_goal_bounds(stats: NormStats, goals, margin: float = 0.05) -> NormStats:
+    """``stats`` with ``meta["goal_bounds"]``: the xyz range of both grippers' subtask-end positions ``goals``
+    (N, 2, 3) over the training windows, widened by ``margin`` × the width."""
+    g = np.asarray(goals, np.float64).reshape(-1, 3)
+    g = g[np.all(np.isfinite(g), axis=1)]
+    if not len(g):
+        raise ValueError("no finite goals to fit goal bounds on")
+    lo, hi = g.min(0), g.max(0)
+    pad = margin * np.maximum(hi - lo, 1e-3)
+    return NormStats(stats.action, stats.proprio, dict(stats.meta) | {
+        "goal_bounds": {"low": (lo - pad).tolist(), "high": (hi + pad).tolist()}})
 
 
 def chunk_result(codec: TextActionCodec, out, n_context: int, prompt_tokens: int, t0: float,

@@ -87,6 +87,8 @@ class Window:
             training sets it to the true proprio when ``proprio`` carries input noise).
         last_action: (14,) the action the robot was last sent (None: none yet; the query reads it as the rest
             command, ``rest_action``).
+        goal: (2, 3) both grippers' positions when the window's subtask ends [m] (training targets of a policy
+            with ``goal_tokens``).
     """
 
     subtask_instruction: str
@@ -95,6 +97,7 @@ class Window:
     actions: np.ndarray | None = None
     origin: np.ndarray | None = None
     last_action: np.ndarray | None = None
+    goal: np.ndarray | None = None
 
     @property
     def anchor(self) -> np.ndarray:
@@ -117,11 +120,14 @@ class PromptBuilder:
 
     def __init__(self, vocab: PromptVocab, codec: TextActionCodec, visual_tokens_per_window: int,
                  block_size: int, max_context: int, action_frame: str = "absolute", relative_to: str = "input",
-                 use_last_action: bool = False):
+                 use_last_action: bool = False, goal_bounds: tuple | None = None):
         self.vocab, self.codec = vocab, codec
         self.action_frame = check_frame(action_frame)
         self.relative_to = relative_to  # "input": a window's proprio as the model reads it; "true": Window.anchor
         self.use_last_action = use_last_action
+        # goal tokens: (low (3,), high (3,)) [m] the 6 goal numbers are binned over; None: no goal tokens
+        self.goal_bounds = None if goal_bounds is None else tuple(np.asarray(b, np.float64) for b in goal_bounds)
+        self.n_goal = 0 if goal_bounds is None else 6
         self.v = visual_tokens_per_window
         self.block_size, self.max_context = block_size, max_context
         self.k = codec.config.chunk_len
@@ -153,6 +159,17 @@ class PromptBuilder:
             a = to_model(a[: self.k], origin, self.action_frame)
         return self.vocab.number_ids(self.codec.to_bins(a[: self.k]))
 
+    def goal_ids(self, goal) -> list[int]:
+        lo, hi = self.goal_bounds
+        u = np.clip((np.asarray(goal, np.float64).reshape(2, 3) - lo) / (hi - lo), 0.0, 1.0)
+        return self.vocab.number_ids(np.rint(u * (self.codec.config.bins - 1)).astype(np.int64))
+
+    def goal_from_levels(self, levels) -> np.ndarray:
+        """6 generated levels → (2, 3) gripper positions [m]."""
+        lo, hi = self.goal_bounds
+        u = np.asarray(levels, np.float64).reshape(2, 3) / (self.codec.config.bins - 1)
+        return lo + u * (hi - lo)
+
     def build(self, global_instruction: str, query: Window, demos: list[Window], with_target: bool) -> Prompt:
         """Token ids for ``demos`` (in order) then ``query``; ``with_target`` appends the query's chunk (training)."""
         if len(demos) > self.max_context:
@@ -169,9 +186,13 @@ class PromptBuilder:
         if with_target:
             if query.actions is None:
                 raise ValueError("with_target needs the query's actions")
+            if self.n_goal:
+                if query.goal is None:
+                    raise ValueError("this policy writes goal tokens: the training query needs its goal")
+                ids += self.goal_ids(query.goal)
             ids += self.action_ids(query.actions, self._origin(query))
-            n_targets = self.k * self.codec.config.dims
-        total = len(ids) + (0 if with_target else self.k * self.codec.config.dims)
+            n_targets = self.n_goal + self.k * self.codec.config.dims
+        total = len(ids) + (0 if with_target else self.n_goal + self.k * self.codec.config.dims)
         if total > self.block_size:
             raise ValueError(f"prompt of {total} tokens (with its chunk) exceeds block_size {self.block_size}; "
                              f"use fewer demos or shorter instructions")

@@ -40,7 +40,7 @@ from models.policy.configuration_policy import PolicyConfig
 from models.policy.contexts import make_provider
 from models.policy.data import WindowCache
 from models.policy.masking import mask_targets
-from models.policy.policy import TextActionPolicy
+from models.policy.policy import TextActionPolicy, fit_goal_bounds
 from models.policy.variants import VARIANTS, add_arguments
 from models.normalization import NormStats
 
@@ -164,7 +164,7 @@ def evaluate(policy: TextActionPolicy, queries: WindowCache, pool: WindowCache |
         logits, loss = model(inputs, b.images, targets, lengths=b.lengths)
         losses.append(float(loss))
         for j in range(len(idx)):
-            s, n = b.target_start[j], b.n_targets[j]
+            s, n = b.target_start[j] + policy.n_goal, b.n_targets[j] - policy.n_goal  # the chunk after any goal
             pred = logits[j, s - 1: s - 1 + n, off: off + bins].argmax(-1).numpy().reshape(cfg.text.chunk_len, -1)
             true = b.ids[j, s: s + n].numpy().reshape(cfg.text.chunk_len, -1) - off
             errs.append(np.abs(policy.codec.from_bins(pred) - policy.codec.from_bins(true)).mean(0))
@@ -213,6 +213,10 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
         k = cfg.text.chunk_len
         stats = fit_frame_stats(stats, np.asarray(train_cache.actions[:, :k]), np.asarray(train_cache.proprio),
                                 cfg.action_frame)
+        if cfg.goal_tokens:
+            if train_cache.goal is None:
+                raise ValueError("goal_tokens needs a training cache with goals (built from episodes)")
+            stats = fit_goal_bounds(stats, np.asarray(train_cache.goal))
         policy = TextActionPolicy.create(cfg, stats, instructions, seed=tc.seed)
         state = None
     policy.model.train()
@@ -297,7 +301,7 @@ def load_caches(args, cfg: PolicyConfig, data_dir: Path):
     stride = getattr(args, "window_stride", None)
     for part in ("policy_train", "validation"):
         s = stride if part == "policy_train" else None  # validation keeps the library's windows
-        key = cache_key(str(Path(args.episodes).resolve()), part, sizes, stats.to_json(), "last_action",
+        key = cache_key(str(Path(args.episodes).resolve()), part, sizes, stats.to_json(), "last_action+goal",
                         *([s] if s else []))
         out[part] = cached(root / f"{part}-{key}", lambda part=part, s=s: WindowCache.from_demos(
             demos_from_episodes(args.episodes, part, data_dir, s), cfg,
