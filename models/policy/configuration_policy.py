@@ -25,7 +25,9 @@ class PolicyConfig:
     image_sizes: camera -> (width, height) [px] the tower reads; frames are resized (area filter) once, in the
         training cache and at inference. The overhead camera keeps 128x96 of its 160x120 so a 4 cm cube stays
         ~5 px wide (NOTES: resolution and framing mattered more than model size); wrists 64x48.
-    vision_channels: conv widths of each camera's CNN (stride 2, 2, 1, ...).
+    vision_channels: conv widths of each camera's CNN.
+    vision_strides: their strides (missing entries: 1). (2, 2, 1): a 128x96 image gives 32x24 keypoint maps, a cell
+        ~4 cm of table; (2, 1, 1) halves the cell for a finer cube position at ~3x the CNN's cost.
     tokens_per_image: visual tokens per camera image. Each is a linear map of a group of spatial-softmax keypoints,
         so the model reads *where* features are (NOTES: 2 keypoint tokens per image lifted a pick from 2/20 to 9/20).
     keypoints_per_token: spatial-softmax keypoints per visual token (each keypoint gives x, y and its peak height).
@@ -75,6 +77,7 @@ class PolicyConfig:
     image_sizes: dict[str, tuple[int, int]] = field(default_factory=lambda: {
         "overhead": (128, 96), "wrist_left": (64, 48), "wrist_right": (64, 48)})
     vision_channels: tuple[int, ...] = (16, 32, 32)
+    vision_strides: tuple[int, ...] = (2, 2, 1)
     tokens_per_image: int = 2
     keypoints_per_token: int = 8
     n_layer: int = 4
@@ -100,6 +103,9 @@ class PolicyConfig:
             self.text = TextActionConfig(**self.text)
         self.cameras = tuple(self.cameras)
         self.vision_channels = tuple(self.vision_channels)
+        self.vision_strides = tuple(int(s) for s in self.vision_strides)
+        if any(s < 1 for s in self.vision_strides):
+            raise ValueError(f"vision_strides must be >= 1, got {self.vision_strides}")
         self.image_sizes = {k: tuple(v) for k, v in self.image_sizes.items()}
         if not self.cameras:
             raise ValueError("cameras must name at least one camera")
@@ -166,7 +172,10 @@ class PolicyConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"unknown PolicyConfig fields {unknown}")
-        return cls(**({"action_frame": "absolute", "anchor_positions": False, "use_last_action": False} | d))
+        d = {"action_frame": "absolute", "anchor_positions": False, "use_last_action": False} | d
+        if isinstance(d.get("image_sizes"), dict):
+            d["image_sizes"] = {k: tuple(v) for k, v in d["image_sizes"].items()}
+        return cls(**d)
 
 
 __all__ = ["CAMERAS", "PolicyConfig"]

@@ -58,11 +58,12 @@ class SpatialSoftmax(nn.Module):
 class CameraEncoder(nn.Module):
     """One camera: CoordConv CNN → keypoints → ``tokens_per_image`` tokens of width ``n_embd``."""
 
-    def __init__(self, channels: tuple[int, ...], tokens: int, keypoints_per_token: int, n_embd: int):
+    def __init__(self, channels: tuple[int, ...], tokens: int, keypoints_per_token: int, n_embd: int,
+                 strides: tuple[int, ...] = (2, 2)):
         super().__init__()
         layers, c_in = [], 3 + 2
         for i, c in enumerate(channels):
-            stride = 2 if i < 2 else 1
+            stride = strides[i] if i < len(strides) else 1
             layers += [nn.Conv2d(c_in, c, 5 if i == 0 else 3, stride=stride, padding=2 if i == 0 else 1),
                        nn.GroupNorm(1, c), nn.GELU()]
             c_in = c
@@ -96,7 +97,7 @@ class ImageTower(nn.Module):
         self.cameras = cfg.cameras
         self.sizes = cfg.image_sizes
         self.encoders = nn.ModuleDict({cam: CameraEncoder(cfg.vision_channels, cfg.tokens_per_image,
-                                                          cfg.keypoints_per_token, cfg.n_embd)
+                                                          cfg.keypoints_per_token, cfg.n_embd, cfg.vision_strides)
                                        for cam in cfg.cameras})
         self.camera_emb = nn.Parameter(torch.zeros(len(cfg.cameras), cfg.n_embd))
 
