@@ -45,7 +45,9 @@ class PolicyConfig:
     mask_targets: False switches masking off (the naive-ICL and no-context variants).
     proprio_noise: std of Gaussian noise on the query's proprio input during training [rad for joints, opening for
         grippers / 4]. NOTES: +-0.04 rad stopped the model from following the proprio path while ignoring images.
-        The target chunk stays anchored at the true proprio (the label does not move with the noise).
+        The target chunk stays anchored at the true proprio (the label does not move with the noise). Default 0:
+        with relative chunks and the last action in the input, every row of results/policy_experiments.md was
+        trained without it (0.04 gave 0/12 against 1/12 without, within noise).
     action_frame: "relative" (arm joints written relative to the window's proprio, grippers absolute) or
         "absolute" (joint targets); see ``action_frame.py`` for why relative is the default.
     relative_to: in the relative frame, which proprio a training chunk is written relative to when the input
@@ -89,7 +91,7 @@ class PolicyConfig:
     mask_ratio_max: float = 0.4
     p_unmasked: float = 0.1
     mask_targets: bool = True
-    proprio_noise: float = 0.04
+    proprio_noise: float = 0.0
     action_frame: str = "relative"
     relative_to: str = "true"
     anchor_positions: bool = True
