@@ -1,7 +1,8 @@
 """``PolicyConfig``: the text-action policy's image tower, transformer, prompt and Target Action Masking settings.
 
-    cfg = PolicyConfig()            # default: ~1.0 M parameters, meant for <= 45 min on 2 cores (see train.TrainConfig;
-                                    # measured 4.8 s/step at batch 16 on a loaded machine, load ~5: not yet within budget)
+    cfg = PolicyConfig()            # default: ~1.0 M parameters, meant for <= 45 min on 2 cores (train.TrainConfig's
+                                    # 2400 steps measured 2026-12-20 at 1 thread beside another training: no-context
+                                    # 889 s; full, ~4x longer prompts, 3511 s — over the budget)
     cfg = PolicyConfig.baby()       # tiny: trains in seconds, for tests
 """
 
