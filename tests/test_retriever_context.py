@@ -17,7 +17,7 @@ from backend.runtime.rollout import record
 from library_fixtures import cache_dir as _cache_dir, fitted_stats, write_builder_files
 from models.policy.configuration_policy import PolicyConfig
 from models.policy.contexts import make_provider
-from models.policy.data import WindowCache
+from models.policy.data import WindowCache, with_last_actions
 from models.policy.policy import TextActionPolicy
 from models.policy.retriever_contexts import embed_windows, load_retriever, register_retriever, resolve_checkpoint
 from models.retriever.checkpoint import save_checkpoint
@@ -26,7 +26,7 @@ from models.retriever.data import DemoSet
 from models.retriever.embedder import Embedder
 from models.retriever.train import train_retriever
 from policy_fixtures import episodes
-from retriever_fixtures import toy_builder, toy_demos
+from retriever_fixtures import synthetic_episode, toy_builder, toy_demos
 from rollout_fixtures import Spy, SpyContext, baby_policy_and_pool, first_subtask_tracker
 from sim import EnvConfig, make_env
 
@@ -52,8 +52,12 @@ def run_dir(tmp_path_factory):
 def toy_windows():
     cfg, b = PolicyConfig.baby(), toy_builder()
     meta = {"norm_stats": b.codec.stats.to_json()}
-    return (WindowCache.from_demos(toy_demos(range(100, 106), "library", b), cfg, meta),
-            WindowCache.from_demos(toy_demos(range(200, 203), "validation", b), cfg, meta))
+    def demos(seeds, part):  # as `policy train --episodes` cuts them: each window knows the action sent before it
+        eps = [synthetic_episode(s, part) for s in seeds]
+        return [d for ep in eps for d in with_last_actions(ep, b.from_episode(ep))]
+
+    return (WindowCache.from_demos(demos(range(100, 106), "library"), cfg, meta),
+            WindowCache.from_demos(demos(range(200, 203), "validation"), cfg, meta))
 
 
 def _nan_actions(cache: WindowCache) -> WindowCache:
