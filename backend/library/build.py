@@ -60,19 +60,33 @@ def ensure_stats(data_dir: str | Path) -> bool:
 
 
 def build_library(library, episodes_dir: str | Path, partition: str = LIBRARY,
-                  progress: Callable[[int, int], None] | None = None) -> dict:
-    """Add every episode of ``partition`` (default: the library partition) not yet in ``library``."""
+                  progress: Callable[[int, int], None] | None = None, dataset_path: str | None = None) -> dict:
+    """Add every episode of ``partition`` (default: the library partition) not yet in ``library``.
+
+    ``dataset_path``: the pointer to the partition the library stores with each episode (relative to the library's
+    data dir, or absolute); None: relative to the data dir when the partition lies under it, else absolute (a path
+    relative to the working directory would resolve against the data dir later, and miss)."""
     part = Path(episodes_dir) / partition
     if partition != LIBRARY:
         raise ValueError(f"only the library partition goes into the library, not {partition!r}")
+    if dataset_path is None:
+        dataset_path = _pointer(part, Path(library.data_dir))
     metas = list_episodes(part)
     added = demos = 0
     for i, ep in enumerate(iter_episodes(part, images=True)):
         if not library.has_episode(ep.episode_id):  # re-running adds only what is missing
-            res = library.add_episode(ep, dataset_path=str(part), episode_index=metas[i]["episode_index"])
+            res = library.add_episode(ep, dataset_path=dataset_path, episode_index=metas[i]["episode_index"])
             added += 1
             demos += res.n_demos
         if progress:
             progress(i + 1, len(metas))
     return {"episodes_added": added, "micro_demos_added": demos, "episodes_in_partition": len(metas)}
 
+
+def _pointer(part: Path, data_dir: Path) -> str:
+    """``part`` relative to ``data_dir`` if it lies under it, else absolute."""
+    part = part.resolve()
+    try:
+        return str(part.relative_to(data_dir.resolve()))
+    except ValueError:
+        return str(part)
