@@ -1,4 +1,4 @@
-"""`icivla library build` and `icivla library stats`."""
+"""`icivla library build`, `icivla library default` and `icivla library stats`."""
 
 from __future__ import annotations
 
@@ -15,6 +15,20 @@ def register(groups) -> None:
     b.add_argument("--refit", action="store_true", help="replace existing statistics (only for an empty library)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_build)
+
+    d = verbs.add_parser("default", help="what `icivla serve` does on its first start: record a few expert "
+                                         "episodes of every task family and build the library from them (only if "
+                                         "the data dir has no library; resumable)")
+    d.add_argument("--data-dir", help="library data dir (default: $ICIVLA_DATA_DIR or ./data)")
+    d.add_argument("--episodes-per-task", type=int, default=8, help="library-partition episodes per task family")
+    d.add_argument("--tasks", nargs="*", help="only these task families (default: all)")
+    d.add_argument("--workers", type=int, default=1, help="generation processes")
+    d.add_argument("--retriever", metavar="DIR",
+                   help="embed the micro-demos with this retriever (default: the one `icivla serve` would load: "
+                        "checkpoints/retriever if shipped, else the newest <data dir>/retriever/full/cycle_N)")
+    d.add_argument("--no-shipped-checkpoints", action="store_true", help="ignore checkpoints/retriever")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_default)
 
     s = verbs.add_parser("stats", help="counts by partition, task, subtask; size on disk")
     s.add_argument("--data-dir")
@@ -61,6 +75,39 @@ def cmd_build(args) -> int:
     emit(res, args.json, f"added {res['episodes_added']} episodes ({res['micro_demos_added']} micro-demos) to "
                          f"{res['library']}; now {res['counts']['micro_demos']} micro-demos"
                          + ("" if fitted else " (kept existing statistics)"))
+    return 0
+
+
+def cmd_default(args) -> int:
+    from app.checkpoints import ShippedCheckpointError, resolve
+    from app.commands.output import emit
+    from app.first_start import first_start
+    from backend.library import default_data_dir
+    from backend.library.first_start import DefaultLibraryConfig, DefaultLibraryError, library_counts
+
+    data_dir = args.data_dir or default_data_dir()
+    try:
+        config = DefaultLibraryConfig(episodes_per_task=args.episodes_per_task, tasks=tuple(args.tasks or ()),
+                                      workers=args.workers)
+        config.generate_config().task_list()  # unknown task names fail here, before anything is recorded
+        picked = resolve(retriever=args.retriever, use_shipped=not args.no_shipped_checkpoints)
+        res = first_start(data_dir, picked, config, progress=not args.json)
+    except (ValueError, ShippedCheckpointError, DefaultLibraryError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: what was recorded and built is kept; run the same command again to resume",
+              file=sys.stderr)
+        return 130
+    if res is None:
+        n_demos, n_episodes = library_counts(data_dir)
+        res = {"built": False, "micro_demos": n_demos, "episodes": n_episodes}
+        emit(res, args.json, f"the library in {data_dir} already holds {n_episodes} episodes ({n_demos} "
+                             "micro-demos): nothing to do")
+        return 0
+    res["built"] = True
+    emit(res, args.json, f"built {res['library']}: {res['episodes']} episodes, {res['micro_demos']} micro-demos "
+                         f"in {res['seconds']['total']:.0f} s (episodes kept in {res['episodes_dir']})")
     return 0
 
 
