@@ -148,22 +148,37 @@ class Workbench:
 
 
 def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080, retriever=None, policy=None,
-        tracker_checkpoint=None, **trust) -> None:
+        tracker_checkpoint=None, default_library: bool = True, shipped_checkpoints: bool = True, **trust) -> None:
     """Serve the workbench until Ctrl-C (or SIGTERM); ``trust``: ``Workbench``'s token / allow_hosts /
     allow_origins / max_body_bytes;
-    ``retriever`` / ``policy``: checkpoint dirs (see ``Workbench``)."""
+    ``retriever`` / ``policy`` / ``tracker_checkpoint``: checkpoints (see ``Workbench``); a part not given uses the
+    shipped ``checkpoints/`` file when there is one (``app/checkpoints.py``; ``shipped_checkpoints=False``: never).
+    ``default_library``: on a data dir without a library, build the default one first (``app/first_start.py``).
+    Raises ``ShippedCheckpointError`` (a shipped checkpoint does not load) and ``DefaultLibraryError`` before
+    anything starts."""
+    from app.checkpoints import resolve
+    from backend.library import default_data_dir
+
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
         signal.signal(signal.SIGINT, _raise_keyboard_interrupt)  # also when started with SIGINT ignored
+    picked = resolve(retriever=retriever, policy=policy, tracker=tracker_checkpoint, use_shipped=shipped_checkpoints)
+    for line in picked.lines():
+        print(f"checkpoint {line}", flush=True)
+    if default_library:
+        from app.first_start import first_start
+
+        first_start(default_data_dir(), picked)
     rollout_config = None
-    if tracker_checkpoint:
+    if picked.tracker:
         from backend.runtime.rollout.config import RolloutConfig
         from backend.runtime.rollout.tracker import make_tracker
 
-        rollout_config = RolloutConfig(tracker="visual", tracker_checkpoint=str(tracker_checkpoint))
+        rollout_config = RolloutConfig(tracker="visual", tracker_checkpoint=str(picked.tracker))
         make_tracker(rollout_config)  # a missing or corrupt detector stops the start with its message
-    wb = Workbench(host=host, api_port=api_port, viser_port=viser_port, retriever=retriever, policy=policy,
-                   rollout_config=rollout_config, **trust)
+    wb = Workbench(host=host, api_port=api_port, viser_port=viser_port, retriever=picked.retriever,
+                   policy=picked.policy, rollout_config=rollout_config, **trust)
+    picked.embedder = None  # the workbench loads its own
     try:
         wb.start()
         print(f"API + landing page: {wb.api_url}")

@@ -11,6 +11,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco (it 
 # Whatever a test forgets to point elsewhere lands in a throwaway data dir, never in ./data or the user's library.
 os.environ["ICIVLA_DATA_DIR"] = tempfile.mkdtemp(prefix="icivla-test-data-")
 atexit.register(shutil.rmtree, os.environ["ICIVLA_DATA_DIR"], True)
+# Nor does any test see the checkpoints shipped in checkpoints/: the suite trains its own tiny models.
+os.environ["ICIVLA_CHECKPOINTS_DIR"] = tempfile.mkdtemp(prefix="icivla-test-checkpoints-")
+atexit.register(shutil.rmtree, os.environ["ICIVLA_CHECKPOINTS_DIR"], True)
 
 import pytest  # noqa: E402
 

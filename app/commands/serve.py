@@ -12,13 +12,16 @@ def register(groups) -> None:
     p.add_argument("--retriever", metavar="DIR",
                    help="retriever checkpoint for the Retrieval panel, /api/retrieval, embed-on-insert and the "
                         "--policy contexts "
-                        "(default: the newest <data dir>/retriever/full/cycle_N, if any)")
+                        "(default: checkpoints/retriever if shipped, else the newest "
+                        "<data dir>/retriever/full/cycle_N, if any)")
     p.add_argument("--policy", metavar="DIR",
                    help="trained text-action policy checkpoint for the Instruct panel and /api/runs, with contexts from"
-                        " --retriever (default: nearest-neighbour replay of the library: no training needed)")
+                        " --retriever (default: checkpoints/policy if shipped, else nearest-neighbour replay of the library:"
+                        " no training needed)")
     p.add_argument("--tracker-checkpoint", metavar="FILE",
                    help="the learned completion detector (`icivla planner train`): runs advance their subtask when it "
-                        "sees the subtask done (default: the simulator's predicates, shown as 'oracle subtask')")
+                        "sees the subtask done (default: checkpoints/planner/detector.safetensors if shipped, else the "
+                        "simulator's predicates, shown as 'oracle subtask')")
     p.add_argument("--token", default=None,
                    help="the token of a non-loopback --host (default: $ICIVLA_TOKEN, else one generated and printed)")
     p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
@@ -26,14 +29,33 @@ def register(groups) -> None:
     p.add_argument("--allow-origin", action="append", default=[], metavar="URL",
                    help="a browser Origin (scheme://host:port) to accept besides same-origin (repeatable)")
     p.add_argument("--max-body-mb", type=float, default=64.0, help="request body limit of the API [MiB] (413 above)")
+    p.add_argument("--no-default-library", action="store_true",
+                   help="on a data dir without a library, start with an empty one instead of first recording and "
+                        "building the default library (`icivla library default`)")
+    p.add_argument("--no-shipped-checkpoints", action="store_true",
+                   help="ignore checkpoints/ (the shipped retriever, policy and completion detector): what a part's "
+                        "flag does not name falls back to the data dir's retriever, nearest-neighbour replay and "
+                        "the simulator's predicates")
     p.set_defaults(func=cmd_serve)
 
 
 def cmd_serve(args) -> int:
-    from app.serve import run
+    import sys
 
-    run(host=args.host, api_port=args.port, viser_port=args.viser_port, token=args.token,
-        allow_hosts=tuple(args.allow_host), allow_origins=tuple(args.allow_origin),
-        max_body_bytes=int(args.max_body_mb * 1024 * 1024), retriever=args.retriever,
-        policy=args.policy, tracker_checkpoint=args.tracker_checkpoint)
+    from app.checkpoints import ShippedCheckpointError
+    from app.serve import run
+    from backend.library.first_start import DefaultLibraryError
+
+    try:
+        run(host=args.host, api_port=args.port, viser_port=args.viser_port, token=args.token,
+            allow_hosts=tuple(args.allow_host), allow_origins=tuple(args.allow_origin),
+            max_body_bytes=int(args.max_body_mb * 1024 * 1024), retriever=args.retriever,
+            policy=args.policy, tracker_checkpoint=args.tracker_checkpoint,
+            default_library=not args.no_default_library, shipped_checkpoints=not args.no_shipped_checkpoints)
+    except (ShippedCheckpointError, DefaultLibraryError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # during the first start's library build, before the servers run
+        print("interrupted: what was recorded and built is kept; the next start resumes it", file=sys.stderr)
+        return 130
     return 0
