@@ -16,8 +16,8 @@ def register(groups) -> None:
                         "<data dir>/retriever/full/cycle_N, if any)")
     p.add_argument("--policy", metavar="DIR",
                    help="trained text-action policy checkpoint for the Instruct panel and /api/runs, with contexts from"
-                        " --retriever (default: checkpoints/policy if shipped, else nearest-neighbour replay of the library:"
-                        " no training needed)")
+                        " --retriever (default: checkpoints/policy if shipped, else nearest-neighbour replay of the "
+                        "library: no training needed)")
     p.add_argument("--tracker-checkpoint", metavar="FILE",
                    help="the learned completion detector (`icivla planner train`): runs advance their subtask when it "
                         "sees the subtask done (default: checkpoints/planner/detector.safetensors if shipped, else the "
