@@ -56,8 +56,8 @@ class DefaultLibraryError(RuntimeError):
 class DefaultLibraryConfig:
     """Args:
     episodes_per_task: library-partition expert episodes per task family. 8 gives nearest-neighbour replay and the
-        Retrieval panel 8 demos of every subtask to choose from (~60 micro-demos per task); the measured cost is in
-        the README ("Start the workbench").
+        Retrieval panel 8 demonstrations of every subtask (2996 micro-demos over the 7 families) for ~3 min of one
+        core (README, "The first start").
     tasks: task families (empty: every registered one, ``sim.tasks.list_tasks()``).
     workers: generation processes (1: one core; the start is a one-off and the machine may be busy).
     name: the generated dir, ``<data dir>/episodes/<name>``.
