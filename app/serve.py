@@ -165,10 +165,6 @@ def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080, r
     picked = resolve(retriever=retriever, policy=policy, tracker=tracker_checkpoint, use_shipped=shipped_checkpoints)
     for line in picked.lines():
         print(f"checkpoint {line}", flush=True)
-    if default_library:
-        from app.first_start import first_start
-
-        first_start(default_data_dir(), picked)
     rollout_config = None
     if picked.tracker:
         from backend.runtime.rollout.config import RolloutConfig
@@ -176,6 +172,10 @@ def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080, r
 
         rollout_config = RolloutConfig(tracker="visual", tracker_checkpoint=str(picked.tracker))
         make_tracker(rollout_config)  # a missing or corrupt detector stops the start with its message
+    if default_library:  # after every check that can stop the start, so a bad flag never waits for a build
+        from app.first_start import first_start
+
+        first_start(default_data_dir(), picked)
     wb = Workbench(host=host, api_port=api_port, viser_port=viser_port, retriever=picked.retriever,
                    policy=picked.policy, rollout_config=rollout_config, **trust)
     picked.embedder = None  # the workbench loads its own
