@@ -12,6 +12,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede an
 from app.commands import data as data_cmd
 from app.commands import eval as eval_cmd
 from app.commands import library as library_cmd
+from app.commands import pipeline as pipeline_cmd
 from app.commands import planner as planner_cmd
 from app.commands import policy as policy_cmd
 from app.commands import retriever as retriever_cmd
@@ -29,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     planner_cmd.register(groups)
     retriever_cmd.register(groups)
     eval_cmd.register(groups)
+    pipeline_cmd.register(groups)
     serve_cmd.register(groups)
     return parser
 

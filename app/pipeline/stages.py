@@ -1,0 +1,304 @@
+"""The five stages of ``icivla pipeline run``, each composed from what already runs on its own and resumes by itself:
+
+    data       ``backend.library.generate.generate`` in-process (the preset's partition counts are no named
+               ``data generate`` config); resumes per recorded seed
+    library    ``icivla library build``; adds only the episodes not yet in the library
+    retriever  ``icivla retriever train`` (resumes per mining cycle), then ``icivla retriever index`` of its last cycle
+    policy     ``icivla policy train`` per variant (resumes from its checkpoint); a finished variant is not rerun
+    eval       the main table's cells through ``backend.runtime.rollout.suites.run_suite`` (a finished cell is kept),
+               plus the chance row: a policy that holds its start pose on the same seeds
+
+The commands run as child processes of the pipeline (their own bars, threads and memory); a child gets SIGTERM when
+the pipeline dies, so a killed pipeline leaves nothing running.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+import app
+from app.pipeline.config import PipelineConfig
+from app.pipeline.errors import PipelineError, StageFailedError
+
+ROOT = Path(app.__file__).resolve().parents[1]  # the checkout the children import (the one running now)
+
+
+@dataclass
+class Paths:
+    """Where the stages read and write: the standard places under the data dir (so ``icivla serve`` and
+    ``icivla eval`` find the library, the retriever and the policies), and the table under the results dir."""
+
+    data_dir: Path
+    results_dir: Path
+    name: str
+
+    @property
+    def episodes(self) -> Path:
+        from backend.library.config import EPISODES_DIR
+
+        return self.data_dir / EPISODES_DIR / f"pipeline-{self.name}"
+
+    @property
+    def library(self) -> Path:
+        from backend.library.config import library_root
+
+        return library_root(self.data_dir)
+
+    @property
+    def cache(self) -> Path:
+        return self.data_dir / "cache" / "policy"  # window caches keyed by the library's version: go with it
+
+    @property
+    def retriever(self) -> Path:
+        return self.data_dir / "retriever" / "full"
+
+    def policy(self, variant: str) -> Path:
+        return self.data_dir / "runs" / f"policy-{variant}"
+
+    @property
+    def eval_dir(self) -> Path:
+        return self.results_dir / f"pipeline_{self.name}"
+
+    @property
+    def results(self) -> Path:
+        return self.results_dir / f"pipeline_{self.name}.json"
+
+    def outputs(self, stage: str, config: PipelineConfig) -> dict[str, Path]:
+        return {"data": {"episodes": self.episodes},
+                "library": {"library": self.library, "cache": self.cache},
+                "retriever": {"run_dir": self.retriever},
+                "policy": {v: self.policy(v) for v in config.variants},
+                "eval": {"table": self.eval_dir}}[stage]
+
+
+def remove_outputs(outputs: dict) -> list[str]:
+    """Delete a stage's recorded outputs (``--restart``); returns what was removed."""
+    gone = []
+    for p in map(Path, outputs.values()):
+        if p.is_dir():
+            shutil.rmtree(p)
+            gone.append(str(p))
+        elif p.exists():
+            p.unlink()
+            gone.append(str(p))
+    return gone
+
+
+# ---------------------------------------------------------------------------------------------- child commands
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the pipeline process ends (Linux prctl PR_SET_PDEATHSIG)."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+def icivla(argv: list[str]) -> None:
+    """Run ``icivla ARGV`` (this checkout's CLI) as a child; its output goes to ours. Raises StageFailedError."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    cmd = [sys.executable, "-m", "app.cli", *argv]
+    proc = subprocess.Popen(cmd, env=env, preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+    try:
+        rc = proc.wait()
+    except BaseException:  # Ctrl-C, SIGTERM (the runner turns it into KeyboardInterrupt): stop the child too
+        proc.terminate()
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        raise
+    if rc != 0:
+        raise StageFailedError(f"`icivla {' '.join(argv)}` exited with {rc} (its message is above)")
+
+
+# ---------------------------------------------------------------------------------------------- the stages
+def run_data(config: PipelineConfig, paths: Paths, restart: bool = False) -> dict:
+    from tqdm import tqdm
+
+    from backend.library.generate import MANIFEST, generate, read_manifest
+    from backend.library.generate_work import ConfigMismatchError, RunLockedError
+
+    gen = config.generate_config()
+    out = paths.episodes
+    if (out / MANIFEST).is_file():  # finished before the state said so (killed between the two): adopt it
+        manifest = read_manifest(out)
+        if manifest["config"] != json.loads(json.dumps(gen.to_dict())):
+            raise PipelineError(f"{out} holds episodes of another config; remove it or give another --data-dir")
+    else:
+        bar = tqdm(desc=f"data generate {gen.name}", unit="seed", total=0)
+
+        def progress(p: dict) -> None:
+            bar.total, bar.n = p["total"], p["done"]
+            bar.set_postfix(kept=p["kept"], refresh=False)
+            bar.refresh()
+
+        try:
+            manifest = generate(gen, out, workers=config.workers, restart=restart, progress=progress)
+        except (ConfigMismatchError, RunLockedError) as e:
+            raise PipelineError(str(e)) from e
+        finally:
+            bar.close()
+    parts = manifest["partitions"]
+    shortfall = {p: v["shortfall"] for p, v in parts.items() if v["shortfall"]}
+    if shortfall:
+        raise PipelineError(f"the expert failed too often: {shortfall} episodes short in {out}")
+    return {"episodes": {p: v["counts"] for p, v in parts.items()},
+            "figures": {k: manifest.get("figures", {}).get(k) for k in ("episodes_kept", "wall_s", "cpu_s_per_episode")}}
+
+
+def check_library_is_ours(paths: Paths) -> None:
+    """Before the library stage first runs: the library must be empty (the pipeline owns what it builds)."""
+    from backend.library import Library, LibraryConfig
+
+    if not paths.library.exists():
+        return
+    n, _ = Library(LibraryConfig(data_dir=paths.data_dir)).counts()
+    if n:
+        raise PipelineError(f"the library in {paths.library} already holds {n} micro-demos that this pipeline did "
+                            "not build; give an empty --data-dir")
+
+
+def run_library(config: PipelineConfig, paths: Paths) -> dict:
+    icivla(["library", "build", "--episodes", str(paths.episodes), "--data-dir", str(paths.data_dir)])
+    from backend.library import Library, LibraryConfig
+
+    demos, episodes = Library(LibraryConfig(data_dir=paths.data_dir)).counts()
+    return {"micro_demos": demos, "episodes": episodes}
+
+
+def run_retriever(config: PipelineConfig, paths: Paths) -> dict:
+    from models.retriever.train import STATE
+
+    run = paths.retriever
+    icivla(["retriever", "train", "--episodes", str(paths.episodes), "--data-dir", str(paths.data_dir),
+            "--run-dir", str(run), "--config", config.retriever_config, "--max-cycles", str(config.retriever_cycles),
+            "--epochs", str(config.retriever_epochs), "--seed", str(config.seed), "--threads", str(config.threads)])
+    state = json.loads((run / STATE).read_text())
+    checkpoint = run / f"cycle_{state['completed']}"
+    if config.index_library:
+        icivla(["retriever", "index", "--checkpoint", str(checkpoint), "--data-dir", str(paths.data_dir)])
+    last = state["cycles"][-1].get("recall") if state["cycles"] else None
+    return {"cycles": state["completed"], "stopped": state["stopped"], "checkpoint": str(checkpoint),
+            "indexed": config.index_library,
+            "validation_recall": {k: last[k] for k in ("recall@1", "recall@5") if k in last} if last else None}
+
+
+def run_policy(config: PipelineConfig, paths: Paths, entry: dict, save) -> dict:
+    """Train each variant; ``entry["info"]["variants"]`` records each one's status and time as it goes (``save()``
+    writes the state), so a variant trained before an interrupt is not started again."""
+    import time
+
+    from models.policy.variants import VARIANTS
+
+    info = entry.setdefault("info", {})
+    done = info.setdefault("variants", {})
+    for v in config.variants:
+        if done.get(v, {}).get("status") == "done":
+            print(f"  policy {v}: already trained ({done[v]['wall_s']:.0f} s), kept", file=sys.stderr)
+            continue
+        out = paths.policy(v)
+        argv = ["policy", "train", "--variant", v, "--config", config.policy_config, "--episodes",
+                str(paths.episodes), "--data-dir", str(paths.data_dir), "--out", str(out), "--threads",
+                str(config.threads), "--seed", str(config.seed)]
+        if config.policy_steps is not None:
+            argv += ["--steps", str(config.policy_steps)]
+        if VARIANTS[v]["context"] is not None:  # full / naive-icl: the RD-Encoder's contexts, not phase-nn
+            argv += ["--retriever", str(paths.retriever)]
+        t0 = time.perf_counter()
+        rec = done.setdefault(v, {"wall_s": 0.0})
+        rec["status"] = "running"
+        try:
+            icivla(argv)
+        finally:
+            rec["wall_s"] = round(rec["wall_s"] + time.perf_counter() - t0, 2)
+            save()
+        log = json.loads((out / "log.json").read_text())
+        rec.update(status="done", steps=log["steps"], checkpoint=str(out / "checkpoint"),
+                   train_loss_last=log["train_loss"][-1][1] if log["train_loss"] else None,
+                   val_last=log["val"][-1] if log["val"] else None)
+        save()
+    return info
+
+
+class HoldPolicy:
+    """Chance: a policy that does nothing — every chunk holds the joints and grippers where they are."""
+
+    name = "hold"
+    chunk_rate = 5
+    uses_context = False
+
+    def reset(self) -> None:
+        pass
+
+    def infer(self, observation, demos=()) -> dict:
+        return {"actions": np.tile(np.asarray(observation["proprio"], np.float64), (2, 1)), "confidence": None}
+
+
+def run_chance(config: PipelineConfig, out_dir: Path) -> dict:
+    """``HoldPolicy`` on the table's evaluation seeds (per task: successes, n)."""
+    from tqdm import tqdm
+
+    from backend.library.partitions import EVALUATION, partition_seeds
+    from backend.runtime.rollout.config import RolloutConfig
+    from backend.runtime.rollout.rollout import Rollout, run_rollout
+    from backend.runtime.rollout.wilson import wilson_interval
+    from sim import EnvConfig, make_env
+
+    seeds = partition_seeds(EVALUATION, config.eval_episodes)
+    rollout = Rollout(HoldPolicy(), None, None, RolloutConfig(n_context=0))
+    tasks = {}
+    bar = tqdm(total=len(seeds) * len(config.tasks), desc="chance (hold pose)", unit="ep")
+    for task in config.tasks:
+        env = make_env(task, EnvConfig(render=False))
+        try:
+            k = 0
+            for s in seeds:
+                k += run_rollout(env, s, rollout).success
+                bar.update(1)
+        finally:
+            env.close()
+        tasks[task] = {"successes": int(k), "n": len(seeds), "success_rate": k / len(seeds),
+                       "wilson95": list(wilson_interval(k, len(seeds)))}
+    bar.close()
+    doc = {"policy": "hold the start pose (does nothing)", "tasks": tasks, "seeds": "evaluation partition, 0..n-1"}
+    (out_dir / "chance.json").write_text(json.dumps(doc, indent=2) + "\n")
+    return doc
+
+
+def run_eval(config: PipelineConfig, paths: Paths, provenance: dict) -> dict:
+    from backend.runtime.rollout.suites import main_suite, run_suite
+
+    rows = set(config.variants) | set(config.baselines)
+    suite = main_suite(list(config.tasks), episodes=config.eval_episodes, data_dir=str(paths.data_dir),
+                       workers=config.workers, rollout={"tracker": "oracle"})
+    suite.cells = [c for c in suite.cells if c.variant in rows]
+    for c in suite.cells:
+        if c.variant != "nn-replay":
+            c.checkpoint = str(paths.policy(c.variant) / "checkpoint")
+    out = paths.eval_dir
+    out.mkdir(parents=True, exist_ok=True)
+    doc = run_suite(suite, out, recordings_dir=None, progress=True, provenance=provenance)
+    missing = [c["name"] for c in doc["cells"] if "missing" in c]
+    if missing:
+        raise PipelineError(f"table cells not run: {missing} ({[c['missing'] for c in doc['cells'] if 'missing' in c]})")
+    cells = [{"name": c["name"], "variant": c["cell"]["variant"], **c["average"],
+              "tasks": c["tasks"], "wall_s": c["wall_s"]} for c in doc["cells"]]
+    chance = run_chance(config, out) if config.chance else None
+    return {"table": str(out / f"{suite.name}.md"), "cells": cells, "oracle_subtask": True,
+            "chance": chance}
+
+
+__all__ = ["HoldPolicy", "Paths", "check_library_is_ours", "icivla", "remove_outputs", "run_chance", "run_data",
+           "run_eval", "run_library", "run_policy", "run_retriever"]

@@ -1,0 +1,178 @@
+"""`icivla pipeline run --config smoke` end to end in a throwaway data dir, killed mid-stage and continued: finished
+stages are skipped and their outputs kept, the interrupted one resumes; a changed config is refused with a message
+naming the stage and --restart; the results file has every stage's time, the table and the chance row."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from app.cli import main
+from app.pipeline.config import STAGES, PipelineConfig
+from app.pipeline.errors import ConfigChangedError, PipelineError
+from app.pipeline.runner import run_pipeline, selected_stages
+from app.pipeline.state import state_path
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = PipelineConfig.named("smoke")
+
+
+# ------------------------------------------------------------------------------------------------ config, no runs
+def test_presets_are_valid_and_fingerprints_chain_downstream():
+    default = PipelineConfig.named("default")
+    assert default.tasks == SMOKE.tasks == ("SingleArmGrasp",)
+    assert SMOKE.policy_config == SMOKE.retriever_config == "baby" and not SMOKE.index_library
+    fp = SMOKE.fingerprints()
+    assert list(fp) == list(STAGES) and len(set(fp.values())) == len(STAGES)
+    more_steps = replace(SMOKE, policy_steps=500).fingerprints()
+    assert [s for s in STAGES if more_steps[s] != fp[s]] == ["policy", "eval"]
+    more_data = replace(SMOKE, episodes={**SMOKE.episodes, "library": 7}).fingerprints()
+    assert all(more_data[s] != fp[s] for s in STAGES)
+    assert replace(SMOKE, workers=2, threads=2).fingerprints() == fp  # how it runs is not what it makes
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"variants": ("no-dtw",)}, "variants must be"),
+    ({"retriever_config": "baby", "index_library": True}, r"only the default \(256-d\) retriever"),
+    ({"episodes": {"policy_train": 3}}, "every stage needs retriever_train"),
+    ({"name": "a/b"}, "name must be"),
+])
+def test_bad_configs_are_refused(change, message):
+    with pytest.raises(ValueError, match=message):
+        replace(SMOKE, **change)
+
+
+def test_stage_selection():
+    assert selected_stages() == list(STAGES)
+    assert selected_stages(until="retriever") == ["data", "library", "retriever"]
+    assert selected_stages(only="eval") == ["eval"]
+    with pytest.raises(PipelineError, match="unknown stage 'train'"):
+        selected_stages(only="train")
+
+
+def test_only_a_stage_whose_upstream_is_not_done_says_what_to_run(tmp_path):
+    with pytest.raises(PipelineError, match=r"stage 'policy' needs data, library, retriever first.*--until retriever"):
+        run_pipeline(SMOKE, tmp_path / "data", tmp_path / "results", only="policy")
+
+
+def test_one_pipeline_config_per_data_dir(tmp_path):
+    other = state_path(tmp_path, "default")
+    other.parent.mkdir(parents=True)
+    other.write_text(json.dumps({"config": "default", "stages": {}}))
+    with pytest.raises(PipelineError, match="holds pipeline 'default'.*another --data-dir"):
+        run_pipeline(SMOKE, tmp_path, tmp_path / "results", until="data")
+
+
+# ------------------------------------------------------------------------------------------------ the real thing
+def _wait_for(pred, proc, timeout_s: float, what: str):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        if pred():
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"the pipeline ended (rc {proc.returncode}) before {what}")
+        time.sleep(0.5)
+    proc.kill()
+    pytest.fail(f"timed out waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    """The smoke pipeline killed (SIGTERM) while recording episodes, then run again to the end in-process.
+    Returns (data dir, results dir, the killed run's state, the rerun's stderr)."""
+    base = tmp_path_factory.mktemp("pipeline")
+    data, results = base / "data", base / "results"
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MUJOCO_GL="egl")
+    args = ["pipeline", "run", "--config", "smoke", "--data-dir", str(data), "--results-dir", str(results)]
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", *args], env=env, cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    work = data / "episodes" / ".pipeline-smoke.generate" / "episodes"
+    _wait_for(lambda: work.is_dir() and len(list(work.iterdir())) >= 4, proc, 600, "4 episodes were recorded")
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    killed = json.loads(state_path(data, "smoke").read_text())
+    return data, results, killed, err
+
+
+def test_a_killed_stage_is_recorded_as_running_with_its_time(smoke_run):
+    data, _, killed, err = smoke_run
+    assert "interrupted: finished stages are kept" in err
+    entry = killed["stages"]["data"]
+    assert entry["status"] == "running" and entry["attempts"] == 1 and entry["wall_s"] > 0
+    assert list(killed["stages"]) == ["data"]
+    assert not (data / "episodes" / "pipeline-smoke").exists()  # generate writes the partitions only when complete
+
+
+@pytest.fixture(scope="module")
+def finished(smoke_run):
+    data, results, _, _ = smoke_run
+    from io import StringIO
+    from contextlib import redirect_stderr
+
+    err = StringIO()
+    with redirect_stderr(err):
+        rc = main(["pipeline", "run", "--config", "smoke", "--data-dir", str(data), "--results-dir", str(results)])
+    assert rc == 0, err.getvalue()
+    return data, results, err.getvalue()
+
+
+def test_the_rerun_continues_the_interrupted_stage_and_runs_every_stage(finished):
+    data, results, err = finished
+    assert "[1/5] data: continuing an interrupted run" in err
+    manifest = json.loads((data / "episodes" / "pipeline-smoke" / "manifest.json").read_text())
+    assert manifest["figures"]["episodes_resumed"] >= 4  # the killed run's episodes were kept, not re-recorded
+    state = json.loads(state_path(data, "smoke").read_text())
+    assert [s for s in STAGES if state["stages"][s]["status"] == "done"] == list(STAGES)
+    assert state["stages"]["data"]["attempts"] == 2
+    assert (data / "retriever" / "full" / "cycle_1").is_dir()
+    assert (data / "runs" / "policy-full" / "checkpoint" / "config.json").is_file()
+
+
+def test_results_hold_every_stage_time_the_table_and_chance(finished):
+    data, results, _ = finished
+    doc = json.loads((results / "pipeline_smoke.json").read_text())
+    assert doc["complete"] and doc["config"] == "smoke"
+    assert all(doc["stages"][s]["wall_s"] > 0 and doc["stages"][s]["cpu_s"] > 0 for s in STAGES)
+    assert doc["totals"]["wall_s"] == pytest.approx(sum(doc["stages"][s]["wall_s"] for s in STAGES), abs=0.05)
+    assert doc["provenance"]["commit"] and doc["command"].startswith("icivla pipeline run --config smoke")
+    cells = {c["name"]: c for c in doc["eval"]["cells"]}
+    assert set(cells) == {"full ICI-VLA", "nn-replay"}
+    assert all(c["n"] == SMOKE.eval_episodes and 0 <= c["successes"] <= c["n"] for c in cells.values())
+    chance = doc["eval"]["chance"]["tasks"]["SingleArmGrasp"]
+    assert (chance["successes"], chance["n"]) == (0, SMOKE.eval_episodes)  # doing nothing never lifts the cube
+    assert doc["checks"]["chance_success_rate"] == 0
+    assert (results / "pipeline_smoke" / "main.md").read_text().count("| full ICI-VLA |") == 1
+
+
+def test_a_third_run_skips_every_stage_and_keeps_the_outputs(finished, capsys):
+    data, results, _ = finished
+    ck = data / "runs" / "policy-full" / "checkpoint" / "config.json"
+    before = ck.stat().st_mtime_ns
+    t0 = time.perf_counter()
+    assert main(["pipeline", "run", "--config", "smoke", "--data-dir", str(data), "--results-dir", str(results)]) == 0
+    err = capsys.readouterr().err
+    assert all(f"[{i}/5] {s}: done earlier in" in err and "skipped" in err for i, s in enumerate(STAGES, 1))
+    assert time.perf_counter() - t0 < 30 and ck.stat().st_mtime_ns == before
+
+
+def test_a_changed_config_is_refused_then_restart_reruns_only_what_changed(finished, capsys):
+    data, results, _ = finished
+    changed = replace(SMOKE, eval_episodes=2)
+    with pytest.raises(ConfigChangedError, match=r"since stage 'eval' ran.*--restart to discard eval"):
+        run_pipeline(changed, data, results)
+    assert main(["pipeline", "run", "--config", "smoke", "--data-dir", str(data), "--results-dir", str(results),
+                 "--only", "eval"]) == 0  # the unchanged preset still runs (nothing to do)
+    doc = run_pipeline(changed, data, results, restart=True)
+    err = capsys.readouterr().err
+    assert "--restart: discarded stage eval" in err and "[4/5] policy: done earlier" in err
+    assert all(c["n"] == 2 for c in doc["eval"]["cells"])
+    assert doc["stages"]["data"]["attempts"] == 2  # upstream untouched
