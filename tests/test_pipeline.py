@@ -150,6 +150,9 @@ def test_results_hold_every_stage_time_the_table_and_chance(finished):
     chance = doc["eval"]["chance"]["tasks"]["SingleArmGrasp"]
     assert (chance["successes"], chance["n"]) == (0, SMOKE.eval_episodes)  # doing nothing never lifts the cube
     assert doc["checks"]["chance_success_rate"] == 0
+    # nearest-neighbour replay of the 50-episode library beats it (measured 3/10 on these seeds); the baby policy
+    # does not (0/20 at every training length tried), so its row is only checked to be there
+    assert cells["nn-replay"]["successes"] >= 1 and doc["checks"]["beats_chance"]["nn-replay"]
     assert (results / "pipeline_smoke" / "main.md").read_text().count("| full ICI-VLA |") == 1
 
 

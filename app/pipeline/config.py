@@ -1,7 +1,7 @@
 """``PipelineConfig``: what each stage of ``icivla pipeline run`` runs with, and its named presets.
 
     config = PipelineConfig.named("default")     # SingleArmGrasp, 620 episodes, RD-Encoder, 3 policy variants
-    config = PipelineConfig.named("smoke")       # SingleArmGrasp, a few dozen episodes, baby models, a tiny loop
+    config = PipelineConfig.named("smoke")       # SingleArmGrasp, 82 episodes, baby models, a 10-rollout loop
     config.stage_inputs("policy")                # what the policy stage's fingerprint covers
 
 A stage's fingerprint covers the fields that change what it produces and the fingerprints of the stages it reads;
@@ -108,8 +108,13 @@ class PipelineConfig:
 
     @classmethod
     def smoke(cls) -> "PipelineConfig":
-        """CI: every stage on one core in a few minutes, baby models, a 10-rollout closed loop."""
-        return cls(name="smoke", episodes={POLICY_TRAIN: 24, RETRIEVER_TRAIN: 6, LIBRARY: 6, VALIDATION: 2},
+        """CI: every stage on one core in ~3 CPU minutes, baby models, a 10-rollout closed loop.
+
+        The library gets 50 episodes so that the closed loop can beat chance (holding still: 0/10): nearest-neighbour
+        replay solved 0/10 of evaluation seeds 0..9 with 20 or 30 library episodes, 2/10 with 40, 3/10 with 50 and
+        60. The baby policy does not succeed at any training length tried (0/20 after 300, 1500 and 3000 steps on
+        480 policy_train episodes, no-context and full), so the smoke run checks that it runs, not that it grasps."""
+        return cls(name="smoke", episodes={POLICY_TRAIN: 24, RETRIEVER_TRAIN: 6, LIBRARY: 50, VALIDATION: 2},
                    retriever_config="baby", retriever_cycles=1, retriever_epochs=1, index_library=False,
                    policy_config="baby", variants=("full",), eval_episodes=10, workers=1)
 

@@ -130,8 +130,8 @@ def run_pipeline(config: PipelineConfig, data_dir: str | Path, results_dir: str 
 
 
 def results_doc(config: PipelineConfig, state: PipelineState, paths, this_run_s: float) -> dict:
-    stages = {s: {k: state.stages[s].get(k) for k in ("status", "wall_s", "cpu_s", "attempts", "fingerprint",
-                                                       "outputs", "info")} if s in state.stages else
+    stages = {s: {k: state.stages[s].get(k) for k in ("status", "wall_s", "cpu_s", "attempts", "load_avg_1m",
+                                                       "fingerprint", "outputs", "info")} if s in state.stages else
               {"status": "not run"} for s in STAGES}
     done = [s for s in STAGES if stages[s]["status"] == DONE]
     ev = stages["eval"].get("info") if stages["eval"]["status"] == DONE else None

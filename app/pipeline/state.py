@@ -97,12 +97,15 @@ class PipelineState:
         entry = self.stages.get(stage) or {"wall_s": 0.0, "cpu_s": 0.0, "attempts": 0}
         entry.update(status=RUNNING, fingerprint=fingerprint, outputs={k: str(v) for k, v in outputs.items()},
                      attempts=entry["attempts"] + 1,
-                     started=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+                     started=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                     # other processes stretch the wall time (CPU time does not): how busy the machine was
+                     load_avg_1m={"start": round(os.getloadavg()[0], 2), "cpus": os.cpu_count()})
         self.stages[stage] = entry
         self.save()
         t0, c0 = time.perf_counter(), cpu_seconds()
 
         def spent():
+            entry["load_avg_1m"]["end"] = round(os.getloadavg()[0], 2)
             entry["wall_s"] = round(entry["wall_s"] + time.perf_counter() - t0, 2)
             entry["cpu_s"] = round(entry["cpu_s"] + cpu_seconds() - c0, 2)
 
