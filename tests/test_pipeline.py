@@ -172,6 +172,7 @@ def test_a_changed_config_is_refused_then_restart_reruns_only_what_changed(finis
     changed = replace(SMOKE, eval_episodes=2)
     with pytest.raises(ConfigChangedError, match=r"since stage 'eval' ran.*--restart to discard eval"):
         run_pipeline(changed, data, results)
+    assert run_pipeline(changed, data, results, until="policy")["stages"]["eval"]["status"] == "done"  # not reached
     assert main(["pipeline", "run", "--config", "smoke", "--data-dir", str(data), "--results-dir", str(results),
                  "--only", "eval"]) == 0  # the unchanged preset still runs (nothing to do)
     doc = run_pipeline(changed, data, results, restart=True)

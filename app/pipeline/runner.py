@@ -4,9 +4,10 @@
     result["stages"]["policy"]["wall_s"], result["eval"]["cells"], result["eval"]["chance"]
 
 A rerun skips the stages the state file records as done with the same inputs, continues an interrupted one (its
-command resumes by itself) and refuses a changed config (``ConfigChangedError``) unless ``restart``: that discards
-the recorded stages from the first changed one on — their outputs too — or, when nothing changed, from the first
-stage selected to run. ``until`` stops after a stage; ``only`` runs one stage whose upstream stages are done.
+command resumes by itself) and refuses to run a stage whose config changed, or one after it (``ConfigChangedError``),
+unless ``restart``: that discards the recorded stages from the first changed one on — their outputs too — or, when
+nothing changed, from the first stage selected to run. ``until`` stops after a stage; ``only`` runs one stage whose
+upstream stages are done.
 At the end (also after a partial run) ``results/pipeline_<config>.json`` gets each stage's wall and CPU time, the
 totals, the table's figures and the provenance.
 """
@@ -76,7 +77,7 @@ def run_pipeline(config: PipelineConfig, data_dir: str | Path, results_dir: str 
     state = PipelineState.load(paths.data_dir, config)
     fps = config.fingerprints()
     stale = state.stale(fps)
-    if stale and not restart:
+    if set(stale) & set(todo) and not restart:  # a stage to run was recorded with other inputs
         state.check(fps)  # raises, saying which stage changed and what --restart discards
     if restart:
         first = stale[0] if stale else todo[0]
