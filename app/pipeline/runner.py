@@ -125,7 +125,8 @@ def run_pipeline(config: PipelineConfig, data_dir: str | Path, results_dir: str 
     doc = results_doc(config, state, paths, time.perf_counter() - t_run)
     doc["command"] = (f"icivla pipeline run --config {config.name} --data-dir {paths.data_dir} --results-dir "
                       f"{paths.results_dir}" + (f" --until {until}" if until else "") + (f" --only {only}" if only
-                                                                                          else ""))
+                                                                                          else "")
+                      + (" --restart" if restart else ""))
     write_result(str(paths.results), doc)
     return doc
 
