@@ -47,7 +47,7 @@ def cmd_run(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"interrupted: finished stages are kept; run the same command again to continue", file=sys.stderr)
+        print("interrupted: finished stages are kept; run the same command again to continue", file=sys.stderr)
         return 130
     if args.json:
         print(json.dumps(doc, default=float))
