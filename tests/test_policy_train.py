@@ -206,3 +206,17 @@ def test_goal_tokens_are_written_before_the_chunk_and_learned(tmp_path_factory, 
         assert np.all(r["goal"] >= lo - 1e-9) and np.all(r["goal"] <= hi + 1e-9)
         errs.append(np.abs(r["goal"] - q.goal[i]).max())
     assert max(errs) < 0.02, errs  # memorised windows: goals within 2 cm (bins over the fitted range)
+
+
+def test_policy_run_pretrains_its_tower_and_records_it(caches, tmp_path):
+    """--vision-pretrain-steps: the tower is pretrained before step 0, the report lands in the provenance, and a
+    resumed run keeps it without pretraining again."""
+    c0, c1, stats = caches
+    tc = replace(TrainConfig.baby("no-context"), steps=12, eval_every=6, ckpt_every=6, vision_pretrain_steps=8)
+    cfg = replace(PolicyConfig.baby(), proprio_noise=0.0)
+    run = train(tc, cfg, c0, None, c1, stats, tmp_path, progress=False, stop_after=6)
+    assert run.vision_pretrain["steps"] == 8 and "val_goal_error_cm" in run.vision_pretrain
+    prov = json.loads((tmp_path / "checkpoint" / "provenance.json").read_text())
+    assert prov["metrics"]["vision_pretrain"]["steps"] == 8
+    again = train(tc, cfg, c0, None, c1, stats, tmp_path, progress=False)
+    assert again.resumed_from == 6 and again.steps == 12 and again.vision_pretrain == run.vision_pretrain

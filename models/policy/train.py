@@ -42,6 +42,7 @@ from models.policy.data import WindowCache
 from models.policy.masking import mask_targets
 from models.policy.policy import TextActionPolicy, fit_goal_bounds
 from models.policy.variants import VARIANTS, add_arguments
+from models.policy.vision_pretrain import VisionPretrainConfig, pretrain_tower
 from models.normalization import NormStats
 
 @dataclass
@@ -58,6 +59,8 @@ class TrainConfig:
     seed: parameters, data stream and masks all derive from it.
     ckpt_every, eval_every, eval_batches: checkpoint / validation cadence [steps] and validation size [batches].
     threads: torch intra-op threads (NOTES: under load from other processes 2 threads slowed 3-10x).
+    vision_pretrain_steps: before step 0, pretrain the image tower this many steps on the windows' hindsight goals
+        (``vision_pretrain.py``; 0: off). Needs a training cache with goals.
     """
 
     variant: str = "full"
@@ -75,6 +78,7 @@ class TrainConfig:
     eval_every: int = 200
     eval_batches: int = 4
     threads: int = 2
+    vision_pretrain_steps: int = 0
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -141,6 +145,7 @@ class Run:
     train_loss: list[tuple[int, float]] = field(default_factory=list)
     val: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
+    vision_pretrain: dict | None = None
 
 
 def _fingerprint(tc: TrainConfig, cfg: PolicyConfig, data: dict) -> dict:
@@ -209,6 +214,7 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
                                        "(or delete it) to start afresh")
         start = int(state["step"])
         run.train_loss, run.val = state.get("train_loss", []), state.get("val", [])
+        run.vision_pretrain = state.get("vision_pretrain")
     else:
         k = cfg.text.chunk_len
         stats = fit_frame_stats(stats, np.asarray(train_cache.actions[:, :k]), np.asarray(train_cache.proprio),
@@ -219,6 +225,10 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
             stats = fit_goal_bounds(stats, np.asarray(train_cache.goal))
         policy = TextActionPolicy.create(cfg, stats, instructions, seed=tc.seed)
         state = None
+        if tc.vision_pretrain_steps:
+            vp_val = val_cache if val_cache is not None and val_cache.goal is not None else None
+            run.vision_pretrain = pretrain_tower(policy.model.tower, train_cache, vp_val, VisionPretrainConfig(
+                steps=tc.vision_pretrain_steps, seed=tc.seed), progress)
     policy.model.train()
     opt = make_optimizer(policy.model, tc)
     if state is not None:
@@ -231,9 +241,11 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
 
     def save(step: int):
         st = {"step": step, "optimizer": opt.state_dict(), "fingerprint": json.loads(json.dumps(fp)),
-              "train_loss": run.train_loss, "val": run.val}
+              "train_loss": run.train_loss, "val": run.val, "vision_pretrain": run.vision_pretrain}
         metrics = {"step": step, "train_loss": run.train_loss[-1][1] if run.train_loss else None,
                    **(run.val[-1] if run.val else {})}
+        if run.vision_pretrain:
+            metrics["vision_pretrain"] = {k: v for k, v in run.vision_pretrain.items() if k != "history"}
         prov = ckpt.provenance(data=data_meta, seeds={"seed": tc.seed},
                                metrics=metrics | {"train_config": asdict(tc)})
         policy.save(ck_dir, prov, st)
@@ -269,7 +281,8 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
     run.wall_s = time.perf_counter() - t0
     run.steps = end
     (out_dir / "log.json").write_text(json.dumps({"resumed_from": start, "steps": end, "wall_s": run.wall_s,
-                                                  "train_loss": run.train_loss, "val": run.val}) + "\n")
+                                                  "train_loss": run.train_loss, "val": run.val,
+                                                  "vision_pretrain": run.vision_pretrain}) + "\n")
     return run
 
 
@@ -359,8 +372,9 @@ def run_cli(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     tc = TrainConfig.named(args.config, args.variant)
-    over = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "seed", "threads", "ckpt_every", "context")
-            if getattr(args, k) is not None}
+    over = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "seed", "threads", "ckpt_every", "context",
+                                                "vision_pretrain_steps")
+            if getattr(args, k, None) is not None}
     try:
         tc = replace(tc, **over)
         data_dir = Path(args.data_dir or os.environ.get("ICIVLA_DATA_DIR") or "data")

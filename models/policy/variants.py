@@ -39,6 +39,9 @@ def add_arguments(p) -> None:
     p.add_argument("--seed", type=int)
     p.add_argument("--threads", type=int)
     p.add_argument("--ckpt-every", type=int)
+    p.add_argument("--vision-pretrain-steps", type=int,
+                   help="pretrain the image tower this many steps on the windows' hindsight goals before training "
+                        "(models/policy/vision_pretrain.py; 0 = off)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a PolicyConfig field of the preset (repeatable; VALUE is JSON or a string), e.g. "
                         "--set proprio_noise=0.0 --set relative_to=true")

@@ -1,0 +1,160 @@
+"""Pretrain the policy's image tower on where the grippers are headed: a spatial pretext task from the demos themselves.
+
+The paper's policy starts from Qwen3-VL, whose vision tower arrives pretrained; ours starts from random weights. Learned
+through the action loss alone, it placed a 4 cm cube only to ~5 cm before the wrist camera saw it
+(results/policy_experiments.md), and the closed loop failed by not steering sideways. So before the policy's own
+training, the tower (every camera of a window together) and a throw-away head regress each window's **hindsight
+goal**: both grippers' positions at the end of the window's subtask (the ``goal`` column of a ``WindowCache``), which
+the episode's own proprio gives by forward kinematics — a label every recorded demonstration carries, no simulator
+state. The head reads the tower's visual tokens and the subtask instruction (which goal is meant), never the proprio,
+so the only way to the answer is through the images. The head is discarded afterwards: the policy still writes its
+actions as text with its ordinary next-token head.
+
+    cfg = VisionPretrainConfig(steps=1500)
+    report = pretrain_tower(policy.model.tower, train_cache, val_cache, cfg)   # {"val_goal_error_cm": ..., ...}
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from models.policy.data import WindowCache
+from models.policy.modeling_vision import ImageTower
+
+
+@dataclass
+class VisionPretrainConfig:
+    """Args:
+    steps: optimisation steps (0: no pretraining). Each reads ``batch_size`` windows' images (every camera).
+    batch_size, lr, weight_decay, warmup: AdamW with linear warm-up and cosine decay to 10% of ``lr``.
+    eval_every: validation cadence [steps] (the goal error on the validation cache, if one is given).
+    seed: parameters of the head and the batch stream.
+    """
+
+    steps: int = 1500
+    batch_size: int = 64
+    lr: float = 2e-3
+    weight_decay: float = 0.01
+    warmup: int = 50
+    eval_every: int = 500
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.steps < 0 or self.batch_size < 1 or self.eval_every < 1:
+            raise ValueError("steps must be >= 0, batch_size and eval_every >= 1")
+        if self.lr <= 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+
+
+class GoalHead(nn.Module):
+    """Visual tokens (B, T, C) + a subtask id → both grippers' normalised goal (B, 6). Throw-away."""
+
+    def __init__(self, n_tokens: int, n_embd: int, n_subtasks: int, hidden: int = 256):
+        super().__init__()
+        self.subtask = nn.Embedding(n_subtasks + 1, n_tokens * n_embd)  # last row: a subtask not seen in training
+        self.mlp = nn.Sequential(nn.GELU(), nn.Linear(n_tokens * n_embd, hidden), nn.GELU(), nn.Linear(hidden, 6))
+
+    def forward(self, tokens: torch.Tensor, subtask: torch.Tensor) -> torch.Tensor:
+        return self.mlp(tokens.flatten(1) + self.subtask(subtask))
+
+
+def _goal_rows(cache: WindowCache) -> np.ndarray:
+    if cache.goal is None:
+        raise ValueError("vision pretraining needs a window cache with goals (built from episodes)")
+    return np.where(np.isfinite(np.asarray(cache.goal)).reshape(len(cache), -1).all(1))[0]
+
+
+def _images(tower: ImageTower, cache: WindowCache, idx: np.ndarray) -> dict[str, torch.Tensor]:
+    # (B, 1, 3, H, W): one window per sample, the layout the tower reads in prompts
+    return {cam: torch.from_numpy(np.ascontiguousarray(cache.images[cam][idx])).permute(0, 3, 1, 2).unsqueeze(1)
+            for cam in tower.cameras}
+
+
+def _lr(step: int, cfg: VisionPretrainConfig) -> float:
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    t = (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup)
+    return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi * min(t, 1.0))))
+
+
+@torch.no_grad()
+def goal_errors(tower: ImageTower, head: GoalHead, cache: WindowCache, rows: np.ndarray, sub_ids: np.ndarray,
+                mean: np.ndarray, std: np.ndarray, batch: int = 128) -> np.ndarray:
+    """(len(rows),) per window: the larger of the two grippers' goal errors [m]."""
+    was = tower.training
+    tower.eval(), head.eval()
+    pred = []
+    for i in range(0, len(rows), batch):
+        r = rows[i:i + batch]
+        out = head(tower(_images(tower, cache, r)), torch.from_numpy(sub_ids[i:i + batch]))
+        pred.append(out.numpy() * std + mean)
+    tower.train(was), head.train(was)
+    true = np.asarray(cache.goal)[rows].reshape(len(rows), 6)
+    d = (np.concatenate(pred) - true).reshape(len(rows), 2, 3)
+    return np.linalg.norm(d, axis=-1).max(-1)
+
+
+def pretrain_tower(tower: ImageTower, train: WindowCache, val: WindowCache | None, cfg: VisionPretrainConfig,
+                   progress: bool = True) -> dict:
+    """Train ``tower`` in place on the hindsight-goal regression; returns what it measured (JSON-able)."""
+    from tqdm import tqdm
+
+    if cfg.steps == 0:
+        return {"steps": 0}
+    rows = _goal_rows(train)
+    if not len(rows):
+        raise ValueError("the training cache has no window with a finite goal")
+    names = sorted(set(train.subtask_instruction[i] for i in rows))
+    index = {n: i for i, n in enumerate(names)}
+
+    def ids(cache, r):
+        return np.array([index.get(cache.subtask_instruction[i], len(names)) for i in r], np.int64)
+
+    goals = np.asarray(train.goal)[rows].reshape(len(rows), 6).astype(np.float64)
+    mean, std = goals.mean(0), goals.std(0) + 1e-3
+    target = ((goals - mean) / std).astype(np.float32)
+    train_ids = ids(train, rows)
+    with torch.random.fork_rng():  # a seeded head that leaves the caller's RNG stream alone
+        torch.manual_seed(cfg.seed)
+        head = GoalHead(len(tower.cameras) * tower.encoders[tower.cameras[0]].tokens, tower.camera_emb.shape[1],
+                        len(names))
+    params = list(tower.parameters()) + list(head.parameters())
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    val_rows = _goal_rows(val) if val is not None else np.zeros(0, np.int64)
+    val_ids = ids(val, val_rows) if len(val_rows) else None
+    rng = np.random.default_rng([cfg.seed, 7])
+    history, t0 = [], time.perf_counter()
+    tower.train(), head.train()
+    bar = tqdm(range(cfg.steps), desc="vision pretrain", unit="step", disable=not progress)
+    for step in bar:
+        for grp in opt.param_groups:
+            grp["lr"] = _lr(step, cfg)
+        b = rng.integers(0, len(rows), cfg.batch_size)
+        out = head(tower(_images(tower, train, rows[b])), torch.from_numpy(train_ids[b]))
+        loss = ((out - torch.from_numpy(target[b])) ** 2).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        bar.set_postfix(loss=f"{loss.item():.3f}")
+        done = step + 1
+        if val_ids is not None and (done % cfg.eval_every == 0 or done == cfg.steps):
+            e = goal_errors(tower, head, val, val_rows, val_ids, mean, std)
+            history.append({"step": done, "train_loss": loss.item(), "val_goal_error_cm": float(np.median(e) * 100)})
+            bar.write(f"vision pretrain step {done}: median goal error on validation {np.median(e) * 100:.2f} cm")
+    report = {"config": asdict(cfg), "steps": cfg.steps, "wall_s": time.perf_counter() - t0,
+              "n_windows": int(len(rows)), "final_train_loss": loss.item(), "history": history}
+    if val_ids is not None:
+        baseline = np.linalg.norm((np.asarray(val.goal)[val_rows].reshape(-1, 2, 3) - mean.reshape(2, 3)),
+                                  axis=-1).max(-1)
+        report |= {"val_goal_error_cm": history[-1]["val_goal_error_cm"],
+                   "val_mean_goal_error_cm": float(np.median(baseline) * 100)}
+    return report
+
+
+__all__ = ["GoalHead", "VisionPretrainConfig", "goal_errors", "pretrain_tower"]

@@ -1,0 +1,67 @@
+"""Vision pretraining: the image tower learns where a thing is from its hindsight goal (a policy run that pretrains
+is tested in test_policy_train.py, on its real episodes)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from models.policy.configuration_policy import PolicyConfig
+from models.policy.data import WindowCache
+from models.policy.modeling_vision import ImageTower
+from models.policy.vision_pretrain import VisionPretrainConfig, pretrain_tower
+
+torch.set_num_threads(1)
+
+
+def _square_cache(cfg: PolicyConfig, n: int, seed: int) -> WindowCache:
+    """Windows whose overhead image shows a white 4x4 square on grey at a random place; the goal of the left gripper
+    is that place (in metres of a made-up table), the right gripper's goal a constant."""
+    rng = np.random.default_rng(seed)
+    images = {}
+    for cam in cfg.cameras:
+        w, h = cfg.image_sizes[cam]
+        images[cam] = np.full((n, h, w, 3), 90, np.uint8)
+    w, h = cfg.image_sizes["overhead"]
+    xy = rng.uniform(0, 1, (n, 2))
+    goal = np.zeros((n, 2, 3), np.float32)
+    for i, (u, v) in enumerate(xy):
+        x, y = int(u * (w - 4)), int(v * (h - 4))
+        images["overhead"][i, y:y + 4, x:x + 4] = 255
+        goal[i, 0] = (0.3 * u, 0.2 * v, 0.1)
+        goal[i, 1] = (-0.2, 0.0, 0.3)
+    text = {"subtask_instruction": ["reach the square"] * n, "global_instruction": ["reach"] * n}
+    return WindowCache(text, np.zeros(n, np.int32), np.zeros(n, np.float32), np.zeros((n, 14), np.float32),
+                       np.zeros((n, 2, 14), np.float32), images, {}, None, goal)
+
+
+def test_pretrained_tower_locates_a_square_far_better_than_the_mean():
+    cfg = replace(PolicyConfig.baby(), image_sizes={"overhead": (32, 24), "wrist_left": (16, 12),
+                                                     "wrist_right": (16, 12)})
+    train_c, val_c = _square_cache(cfg, 256, 0), _square_cache(cfg, 64, 1)
+    torch.manual_seed(0)
+    tower = ImageTower(cfg)
+    before = {k: v.clone() for k, v in tower.state_dict().items()}
+    rep = pretrain_tower(tower, train_c, val_c, VisionPretrainConfig(steps=300, batch_size=32, lr=3e-3,
+                                                                     eval_every=100), progress=False)
+    assert rep["val_mean_goal_error_cm"] > 8.0  # guessing the mean is ~10 cm off on this made-up table
+    assert rep["val_goal_error_cm"] < 0.35 * rep["val_mean_goal_error_cm"], rep
+    assert [h["step"] for h in rep["history"]] == [100, 200, 300]
+    assert any(not torch.equal(before[k], v) for k, v in tower.state_dict().items())  # trained in place
+    json.dumps(rep)  # the report goes into provenance
+
+
+def test_pretraining_needs_goals_and_zero_steps_is_a_no_op():
+    cfg = PolicyConfig.baby()
+    c = _square_cache(cfg, 8, 0)
+    no_goal = WindowCache(c.text, c.subtask_index, c.phase, c.proprio, c.actions, c.images, {}, None, None)
+    tower = ImageTower(cfg)
+    with pytest.raises(ValueError, match="goals"):
+        pretrain_tower(tower, no_goal, None, VisionPretrainConfig(steps=5), progress=False)
+    assert pretrain_tower(tower, no_goal, None, VisionPretrainConfig(steps=0), progress=False) == {"steps": 0}
+    with pytest.raises(ValueError):
+        VisionPretrainConfig(steps=-1)
