@@ -36,6 +36,10 @@ class SceneState:
     def arm_qpos(self, arm: str) -> np.ndarray:
         return self.data.qpos[self._arm_qadr[arm]].copy()
 
+    def set_arm_qpos(self, arm: str, q) -> None:
+        """Write the arm's 6 joint angles into qpos (positions only; call mj_kinematics or mj_forward after)."""
+        self.data.qpos[self._arm_qadr[arm]] = q
+
     def finger_pos(self, arm: str) -> float:
         """Finger slide position [m] (0 = closed, ~0.037 = open)."""
         return float(self.data.qpos[self._finger_qadr[arm]])

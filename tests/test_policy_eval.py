@@ -103,6 +103,9 @@ def test_diagnose_reports_error_well_formedness_and_the_swaps(data_dir, tmp_path
         assert len(c[name]["mae_per_dim"]) == 14 and c[name]["mae"] > 0
     assert "another task" in c["wrong-task"]["unavailable"]  # a one-task library
     assert c["reference"]["change_vs_reference"] == 0.0
+    for name in ("reference", "no-context"):  # the task-space steering check rides along
+        st = c[name]["steering"]
+        assert st["n"] == 6 and set(st) >= {"x", "y", "z", "mean_abs_error_cm", "recorded_std_cm"}
 
 
 def test_eval_suite_runs_cells_reports_missing_ones_and_resumes(data_dir, tmp_path, capsys):

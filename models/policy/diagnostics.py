@@ -15,7 +15,8 @@ For each: the action error (mean over the chunk's k steps of |predicted − reco
 grippers in opening 0..1), the fraction of well-formed outputs (the text parses as exactly k × 14 in-range numbers),
 and the mean change of the prediction against the reference. A policy that ignores its cameras barely changes under
 ``swapped-images`` (NOTES: a model that did reached 2/20 in closed loop); one that copies its context changes a lot
-under ``wrong-phase``.
+under ``wrong-phase``. For ``reference`` and ``no-context`` the report also says whether the chunks steer the
+gripper where the recorded ones do (``steering.py``: per-axis slope and correlation in task space).
 """
 
 from __future__ import annotations
@@ -27,9 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from models.policy.contexts import make_provider
+from models.policy.steering import steering
 from sim.constants import GRIPPER_DIMS, JOINT_DIMS
 
 CONDITIONS = ("reference", "wrong-phase", "wrong-task", "no-context", "swapped-images")
+STEERING_CONDITIONS = ("reference", "no-context")
 
 
 def _obs(cache, i: int, images_from: int | None = None) -> dict:
@@ -73,6 +76,7 @@ def diagnose(policy, val, pool, n_context: int = 3, max_windows: int = 200, seed
     changes = {c: [] for c in CONDITIONS}
     formed = {c: [] for c in CONDITIONS}
     confs = {c: [] for c in CONDITIONS}
+    ends = {c: [] for c in STEERING_CONDITIONS}  # (proprio, decoded last target, recorded last target)
     for i in tqdm(idx, desc="policy diagnose", unit="window", disable=not progress):
         i = int(i)
         partner = swap_partner(val, i)
@@ -98,6 +102,8 @@ def diagnose(policy, val, pool, n_context: int = 3, max_windows: int = 200, seed
             pred = np.asarray(out["actions"], np.float64)
             true = np.asarray(val.actions[i][: len(pred)], np.float64)
             errs[cond].append(np.abs(pred - true).mean(0))
+            if cond in ends:
+                ends[cond].append((np.asarray(val.proprio[i], np.float64), pred[-1], true[-1]))
             formed[cond].append(_well_formed(policy, out))
             if out.get("confidence") is not None:
                 confs[cond].append(float(out["confidence"]))
@@ -118,6 +124,8 @@ def diagnose(policy, val, pool, n_context: int = 3, max_windows: int = 200, seed
             "well_formed": float(np.mean(wf)) if wf else None,
             "change_vs_reference": float(np.mean(changes[cond])) if changes[cond] else 0.0,
         }
+        if ends.get(cond):
+            conditions[cond]["steering"] = steering(*(np.stack(col) for col in zip(*ends[cond])))
         if confs[cond]:
             conditions[cond]["confidence_mean"] = float(np.mean(confs[cond]))
             conditions[cond]["confidence_below_0.65"] = float(np.mean(np.asarray(confs[cond]) < 0.65))
