@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from sim.errors import UnknownTaskError
-from sim.experts import drawer, dual_arm_lift, handover, long_horizon, single_arm_grasp, sort_cubes
+from sim.experts import drawer, dual_arm_lift, handover, long_horizon, single_arm_grasp, sort_cubes, variants
 from sim.experts.base import ArmGoal, ExpertConfig, Phase, ScriptedExpert, Skill
 
 SKILLS = {
@@ -14,6 +14,9 @@ SKILLS = {
     "DrawerPlace": drawer.skills,
     "DrawerThenSort": long_horizon.drawer_then_sort,
     "SortThenLift": long_horizon.sort_then_lift,
+    # adaptation variants (sim/tasks/variants.py)
+    "SortCubesSwapped": variants.sort_cubes_swapped,
+    "SortThenDrawer": variants.sort_then_drawer,
 }
 
 

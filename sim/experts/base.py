@@ -137,6 +137,22 @@ class ScriptedExpert:
         return self.skills[i].phase.name if i < len(self.skills) else "done"
 
     def act(self) -> np.ndarray:
+        """The 14-dim joint-target action for the current state (one control step)."""
+        targets = self.targets()
+        res = self.ik.solve(self.env.state.data.qpos, {a: (p, r) for a, (p, r, _) in targets.items()}) \
+            if targets else None
+        action = []
+        for arm in ARMS:
+            if arm in targets:
+                self._last_q[arm] = res.joints[arm]
+            action += [self._last_q[arm], [self.held_grip[arm]]]
+        return np.concatenate(action)
+
+    def targets(self) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
+        """One control step of the expert as gripper targets: arm → (site position [m], 3×3 rotation, gripper
+        opening 0..1) for the arms it commands now (the others hold). ``act`` turns them into joint targets by IK;
+        an operator's gizmo takes them as they are (``backend.runtime.teleop.scripted``). Call one or the other
+        once per step: both advance the expert."""
         state = self.env.state
         i = self.subtask_index
         if i != self._active:
@@ -145,22 +161,13 @@ class ScriptedExpert:
             if i < len(self.skills):
                 self.skills[i].start(state)
         goals = self.skills[i].goals(state) if i < len(self.skills) else {}
-        return self._to_action(state, goals)
-
-    def _to_action(self, state: SceneState, goals: dict[str, ArmGoal]) -> np.ndarray:
         dt = 1.0 / CONTROL_HZ
-        targets = {}
+        out = {}
         for arm, g in goals.items():
             pos, rot = self._advance_reference(state, arm, g, dt)
-            targets[arm] = (pos, rot)
             self.held_grip[arm] = g.grip
-        res = self.ik.solve(state.data.qpos, targets) if targets else None
-        action = []
-        for arm in ARMS:
-            if arm in goals:
-                self._last_q[arm] = res.joints[arm]
-            action += [self._last_q[arm], [self.held_grip[arm]]]
-        return np.concatenate(action)
+            out[arm] = (pos, rot, float(g.grip))
+        return out
 
     def _advance_reference(self, state: SceneState, arm: str, g: ArmGoal, dt: float):
         """Move the arm's reference pose a bounded step towards the goal; re-sync it to the measured pose when
