@@ -42,6 +42,8 @@ class Family:
     resolve: (words, hints) → (slots, names of the slots filled by default).
     subtasks: slots → the ordered subtask instructions.
     colors: the colours this family's objects come in (a colour outside them is another task).
+    own_color_bins: each cube goes into the bin of its own colour (a clause naming a bin and two colours — "the
+        red cube in the blue bin" — asks for something else).
     """
 
     task: str
@@ -50,6 +52,7 @@ class Family:
     resolve: Callable[[Words, Mapping[str, str]], tuple[Slots, list[str]]]
     subtasks: Callable[[Slots], list[str]]
     colors: tuple[str, ...] = ()
+    own_color_bins: bool = False
 
 
 def _pick(name: str, said: str | None, hints: Mapping[str, str], default: str, unresolved: list[str]) -> str:
@@ -203,7 +206,7 @@ FAMILIES: dict[str, Family] = {f.task: f for f in (
            _grasp_resolve, _grasp_subtasks, GRASP_COLORS),
     Family("SortCubes", tuple(t.format(a=a, b=other_color(a)) for t in SORT_INSTRUCTIONS for a in SORT_COLORS),
            lambda w: _has(w, "bin", "sort") and not _has(w, "drawer", "bar", "handover"),
-           _sort_resolve, _sort_subtasks, SORT_COLORS),
+           _sort_resolve, _sort_subtasks, SORT_COLORS, own_color_bins=True),
     Family("DualArmLift", LIFT_INSTRUCTIONS,
            lambda w: _has(w, "bar", "both") and not _has(w, "cube", "block", "bin", "drawer", "handover", "sort"),
            lambda w, h: ({}, []), _lift_subtasks),
@@ -216,10 +219,10 @@ FAMILIES: dict[str, Family] = {f.task: f for f in (
            _drawer_resolve, _drawer_subtasks, DRAWER_COLORS),
     Family("DrawerThenSort", DrawerThenSort.instructions,
            lambda w: _has(w, "drawer") and _has(w, "bin", "sort"),
-           _drawer_sort_resolve, _drawer_sort_subtasks, ("red", "blue")),
+           _drawer_sort_resolve, _drawer_sort_subtasks, ("red", "blue"), own_color_bins=True),
     Family("SortThenLift", SortThenLift.instructions,
            lambda w: _has(w, "bar") and _has(w, "bin", "cube", "sort") and not _has(w, "drawer"),
-           _sort_lift_resolve, _sort_lift_subtasks, ("red",)),
+           _sort_lift_resolve, _sort_lift_subtasks, ("red",), own_color_bins=True),
 )}
 
 
@@ -238,7 +241,19 @@ def slot_hints(task: str, params: Mapping) -> dict[str, str]:
         return {k: p[k] for k in ("cube_arm", "color") if k in p}
     if task == "SortThenLift":
         return {k: p[k] for k in ("arm",) if k in p}
-    return {}
+    return layout_hints(p)
 
 
-__all__ = ["DEFAULT_ARM", "FAMILIES", "Family", "slot_hints"]
+def layout_hints(params: Mapping) -> dict[str, str]:
+    """Any other task (an adaptation variant, ``sim/tasks/variants.py``): "<object>_arm" → side from
+    ``params["arm_of"]`` (which arm handles which object), the arm slots the families read (``cube_arm``, ``arm``,
+    ``src``, ``color``) when the task has them, and ``first`` from ``order``."""
+    p = dict(params)
+    hints = {k: str(p[k]) for k in ("cube_arm", "drawer_arm", "arm", "src", "color") if k in p}
+    hints |= {f"{obj}_arm": str(side) for obj, side in (p.get("arm_of") or {}).items()}
+    if p.get("order"):
+        hints["first"] = str(p["order"][0])
+    return hints
+
+
+__all__ = ["DEFAULT_ARM", "FAMILIES", "Family", "layout_hints", "slot_hints"]

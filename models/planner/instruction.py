@@ -12,7 +12,10 @@
 2. A library episode (``EpisodePlanSource``: what the library keeps of an episode — its instruction and its ordered
    subtask instructions) is the plan when its instruction is nearer (cosine) than every family template and it
    names every colour and side the instruction names. This covers a task first seen through teleoperated demos,
-   and a variant of a known one (e.g. a swapped colour→bin mapping) recorded with its own instruction.
+   and a variant of a known one (e.g. a swapped colour→bin mapping) recorded with its own instruction. With
+   ``hints`` (the scene's layout: which arm is on which object's side), an episode laid out like the scene is
+   preferred among equally near ones, and one laid out the other way round is mirrored (``layout.py``; the plan
+   says ``mirrored``).
 3. Neither above ``min_score``: ``UnknownInstructionError``.
 """
 
@@ -24,6 +27,7 @@ from typing import Mapping
 import numpy as np
 
 from models.planner.families import FAMILIES, Family
+from models.planner.layout import arms_agreement, fit_to_layout
 from models.planner.text_match import normalise, similarities
 from models.planner.words import COLORS, SIDES, Words, read_words
 
@@ -70,6 +74,7 @@ class Plan:
     unresolved: slots neither the words nor the hints gave (filled with a default; e.g. which arm picks a cube
         when the instruction does not say and no scene hint was passed).
     library_task: the matched library episode's task name (library plans only).
+    mirrored: the library episode's arms were exchanged to fit the scene's layout (library plans only).
     """
 
     task: str | None
@@ -81,11 +86,13 @@ class Plan:
     slots: dict[str, str] = field(default_factory=dict)
     unresolved: tuple[str, ...] = ()
     library_task: str | None = None
+    mirrored: bool = False
 
     def to_dict(self) -> dict:
         return {"task": self.task, "instruction": self.instruction, "subtasks": list(self.subtasks),
                 "source": self.source, "score": self.score, "matched": self.matched, "slots": dict(self.slots),
-                "unresolved": list(self.unresolved), "library_task": self.library_task}
+                "unresolved": list(self.unresolved), "library_task": self.library_task,
+                "mirrored": self.mirrored}
 
 
 def _family_candidates(w: Words) -> tuple[list[Family], list[str]]:
@@ -100,8 +107,16 @@ def _family_candidates(w: Words) -> tuple[list[Family], list[str]]:
         if foreign:
             why.append(f"{fam.task} has no {foreign[0]} object (it has {', '.join(fam.colors)})")
             continue
+        if fam.own_color_bins and _mixed_bin_clause(w):
+            why.append(f"{fam.task} puts each cube into the bin of its own colour")
+            continue
         allowed.append(fam)
     return allowed, why
+
+
+def _mixed_bin_clause(w: Words) -> bool:
+    """A clause names a bin and two different colours ("put the red cube in the blue bin")."""
+    return any(w.clause_has(ci, "bin") and len(set(w.clause_colors(ci))) > 1 for ci in range(len(w.clauses)))
 
 
 def _best_family(text: str, w: Words):
@@ -122,12 +137,21 @@ def _consistent(w: Words, ep: EpisodePlanSource) -> bool:
     return said <= theirs
 
 
-def _best_episode(text: str, w: Words, episodes: list[EpisodePlanSource]):
+TIE = 1e-4  # cosines this close count as equally near (the same instruction text)
+
+
+def _best_episode(text: str, w: Words, episodes: list[EpisodePlanSource], hints: Mapping[str, str]):
     eps = [e for e in episodes if _consistent(w, e)]
     if not eps:
         return None
     sims = similarities(text, [e.instruction for e in eps])
-    i = int(np.argmax(sims))
+    top = float(np.max(sims))
+
+    def key(i):
+        agree, disagree = arms_agreement(eps[i].subtasks, hints)
+        return sims[i] >= top - TIE, bool(agree and not disagree), float(sims[i]), -i
+
+    i = max(range(len(eps)), key=key)
     return eps[i], float(sims[i])
 
 
@@ -143,12 +167,13 @@ def plan_instruction(text: str, library_episodes: list[EpisodePlanSource] | None
     text = text.strip()
     w = read_words(text)
     fam, why = _best_family(normalise(text), w)
-    ep = _best_episode(normalise(text), w, list(library_episodes or []))
+    ep = _best_episode(normalise(text), w, list(library_episodes or []), dict(hints or {}))
     fam_ok = fam is not None and fam[1] >= min_score
     ep_ok = ep is not None and ep[1] >= min_score
     if ep_ok and (not fam_ok or ep[1] > fam[1]):
         e, score = ep
-        return Plan(None, text, list(e.subtasks), LIBRARY, score, e.episode_id, library_task=e.task)
+        subtasks, mirrored = fit_to_layout(e.subtasks, dict(hints or {}))
+        return Plan(None, text, subtasks, LIBRARY, score, e.episode_id, library_task=e.task, mirrored=mirrored)
     if fam_ok:
         family, score, template = fam
         slots, unresolved = family.resolve(w, dict(hints or {}))
