@@ -262,10 +262,12 @@ def _with_frame(env, obs, lazy: bool):
 
 
 def run_rollout(env, seed: int, rollout: Rollout, recordings_dir: str | Path | None = None, stop=None,
-                kind: str = "policy") -> RolloutResult:
+                kind: str = "policy", subtasks: list[str] | None = None) -> RolloutResult:
     """Reset ``env`` to ``seed`` and run ``rollout`` until success, failure, the step limit or ``stop`` (a
     ``threading.Event``) is set. With ``recordings_dir`` the episode is recorded to
-    ``<dir>/<time>_<kind>_<task>_seed<seed>.rrd``."""
+    ``<dir>/<time>_<kind>_<task>_seed<seed>.rrd``. ``subtasks``: the ordered subtask instructions the rollout is
+    told (e.g. the instruction planner's plan, ``icivla eval adapt``); None: the scene's own. Success is always the
+    scene's."""
     from backend.runtime.recording import RunRecorder
     from sim.errors import InvalidActionError, PhysicsDivergedError
 
@@ -273,7 +275,7 @@ def run_rollout(env, seed: int, rollout: Rollout, recordings_dir: str | Path | N
     lazy = not env.config.render  # render only the frames something reads (RolloutConfig.frame_every)
     obs = _with_frame(env, env.reset(seed=seed), lazy)
     info = env.info()
-    subtasks = [s.instruction for s in env.episode.subtasks]
+    subtasks = list(subtasks) if subtasks is not None else [s.instruction for s in env.episode.subtasks]
     rec = None
     if recordings_dir is not None:
         rec = RunRecorder.create(recordings_dir, kind, env.task.name, seed)
@@ -318,7 +320,7 @@ def run_rollout(env, seed: int, rollout: Rollout, recordings_dir: str | Path | N
     s = rollout.summary()
     return RolloutResult(
         task=env.task.name, seed=int(seed), success=success, failure_kind=kind_, failure=detail,
-        steps=env.step_count, subtasks_done=int(info["subtask_index"]), n_subtasks=len(subtasks),
+        steps=env.step_count, subtasks_done=int(info["subtask_index"]), n_subtasks=len(env.episode.subtasks),
         oracle_subtask=bool(rollout.tracker.oracle), chunks=s["chunks"], retrievals=s["retrievals"],
         refreshes=s["refreshes"], mean_confidence=s["mean_confidence"], min_confidence=s["min_confidence"],
         policy_s=s["policy_s"], wall_s=time.perf_counter() - t0, recording=path,
