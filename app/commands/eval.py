@@ -1,5 +1,6 @@
-"""`icivla eval main|ablations|context-size|cycles|timeline`: the paper's tables and the long-horizon figure, on
-evaluation seeds, each reproducible by one command (results/eval/<suite>.{json,md,png})."""
+"""`icivla eval main|ablations|context-size|cycles|timeline|adapt`: the paper's tables, the long-horizon figure and
+the test-time adaptation experiment, on evaluation seeds, each reproducible by one command
+(results/eval/<suite>.{json,md,png})."""
 
 from __future__ import annotations
 
@@ -34,10 +35,27 @@ def register(groups) -> None:
     t.add_argument("--tracker", choices=["oracle", "visual"], default="oracle")
     t.add_argument("--tracker-checkpoint", metavar="FILE", default="data/planner/detector.safetensors")
     t.set_defaults(func=cmd_timeline)
+    a = verbs.add_parser("adapt", help="test-time adaptation: unseen task variants without / with <= 5 demos in "
+                                       "the library (same seeds, weights hashed before and after)")
+    a.add_argument("--variants", nargs="+", help="adaptation variants (default: every one, `sim.tasks.list_variants`)")
+    a.add_argument("--demos", type=int, default=5, help="demonstrations per variant put into the library (1..5)")
+    a.add_argument("--teleop", nargs="*", help="variants whose first --teleop-demos demos are recorded through the "
+                                               "teleop session (default: the first variant; none: --teleop)")
+    a.add_argument("--teleop-demos", type=int, default=1)
+    a.add_argument("--teleop-speed", type=float, default=1.0, help="teleop ticks per second / 50 (0: unpaced)")
+    a.add_argument("--plan", choices=["planner", "scene"], default="planner",
+                   help="what each rollout is told: the instruction planner's plan with the cell's library (the "
+                        "product's path; without demos an unknown variant is 'unplanned') or the scene's own "
+                        "subtasks in both cells (the demos' effect on the policy alone)")
+    a.add_argument("--variant", default="full", help="the fixed policy's trained variant (or nn-replay)")
+    a.add_argument("--checkpoint", help="the policy checkpoint (default: <checkpoint root>/policy-<variant>/checkpoint)")
+    _common(a, tasks=False)
+    a.set_defaults(func=cmd_adapt)
 
 
-def _common(p) -> None:
-    p.add_argument("--task", nargs="+", default=["all"], help="task names, or 'all'")
+def _common(p, tasks: bool = True) -> None:
+    if tasks:
+        p.add_argument("--task", nargs="+", default=["all"], help="task names, or 'all'")
     p.add_argument("--episodes", type=int, default=50, help="rollouts per task and cell")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--data-dir", help="library data dir (default: $ICIVLA_DATA_DIR or ./data)")
@@ -94,6 +112,45 @@ def cmd_suite(args) -> int:
 
         print(render_markdown(doc))
         print(f"→ {Path(args.out_dir) / suite.name}.{{json,md,png}}")
+    return 0
+
+
+def cmd_adapt(args) -> int:
+    from app.commands.policy import _data_dir
+    from app.commands.provenance import provenance
+    from backend.library.config import RECORDINGS_DIR
+    from backend.runtime.rollout.adapt import AdaptSpec, run_adapt
+    from backend.runtime.rollout.adapt_demos import AdaptationError
+    from models.planner.errors import DetectorCheckpointError
+    from models.retriever.errors import RetrieverError
+    from sim.tasks import list_variants
+
+    data_dir = _data_dir(args)
+    checkpoint = args.checkpoint
+    if checkpoint is None and args.checkpoint_root and args.variant != "nn-replay":
+        checkpoint = str(Path(args.checkpoint_root) / f"policy-{args.variant}" / "checkpoint")
+    try:
+        spec = AdaptSpec(
+            variants=args.variants or list_variants(), demos=args.demos, teleop=args.teleop,
+            teleop_demos=args.teleop_demos, episodes=args.episodes, policy_variant=args.variant,
+            checkpoint=checkpoint, retriever=args.retriever, data_dir=str(data_dir), workers=args.workers,
+            rollout={"tracker": args.tracker,
+                     "tracker_checkpoint": args.tracker_checkpoint if args.tracker == "visual" else None}
+            | ({"max_steps": args.max_steps} if args.max_steps else {}),
+            recordings_dir=None if args.no_record else str(data_dir / RECORDINGS_DIR),
+            teleop_speed=args.teleop_speed or None, plan=args.plan)
+        doc = run_adapt(spec, args.out_dir, progress=not args.json, provenance=provenance())
+    except (ValueError, FileNotFoundError, LookupError, RetrieverError, DetectorCheckpointError,
+            AdaptationError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(doc, default=float))
+    else:
+        from backend.runtime.rollout.adapt_report import render_markdown
+
+        print(render_markdown(doc))
+        print(f"→ {Path(args.out_dir) / 'adapt'}.{{json,md,png}}")
     return 0
 
 
