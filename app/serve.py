@@ -55,14 +55,14 @@ class Workbench:
                  seed: int = 0, env_config=None, speed: float | None = 1.0, recordings_dir=None, data_dir=None,
                  token: str | None = None, allow_hosts=(), allow_origins=(),
                  max_body_bytes: int = DEFAULT_MAX_BODY_BYTES, retriever=None, policy=None, rollout_config=None):
-        from sim import list_tasks
+        from sim import list_tasks, list_variants
 
         self.host, self._api_port, self._viser_port = host, api_port, viser_port
         if token is None and not is_loopback(host):
             token = os.environ.get(TOKEN_ENV) or None
         self.trust = TrustPolicy.for_bind(host, None, token=token,
                                           hosts=allow_hosts, origins=allow_origins, max_body_bytes=max_body_bytes)
-        self.tasks = list_tasks()
+        self.tasks = list_tasks() + list_variants()  # the variants too: a user teleoperates their demos
         self.task = task or self.tasks[0]
         self.seed = seed
         self.data_dir = data_dir

@@ -23,7 +23,7 @@ _EXPORTS = {
     "AlohaEnv": "sim.env", "EnvConfig": "sim.env", "Observation": "sim.env",
     "InvalidActionError": "sim.errors", "PhysicsDivergedError": "sim.errors", "SimError": "sim.errors",
     "UnknownTaskError": "sim.errors",
-    "list_tasks": "sim.tasks", "make_task": "sim.tasks",
+    "list_tasks": "sim.tasks", "list_variants": "sim.tasks", "make_task": "sim.tasks",
 }
 
 
@@ -50,5 +50,5 @@ def __dir__() -> list[str]:
 
 __all__ = [
     "AlohaEnv", "EnvConfig", "InvalidActionError", "Observation", "PhysicsDivergedError", "SimError",
-    "UnknownTaskError", "list_tasks", "make_env", "make_task",
+    "UnknownTaskError", "list_tasks", "list_variants", "make_env", "make_task",
 ]
