@@ -13,7 +13,7 @@ import torch
 from app.cli import main
 from backend.library import Library, LibraryConfig
 from backend.library.partitions import EVALUATION, LIBRARY, partition_of
-from backend.runtime.rollout.adapt import sha256_file
+from backend.runtime.rollout.adapt_weights import sha256_file
 from backend.runtime.rollout.adapt_demos import DemoJournal, episode_ids
 from library_fixtures import cache_dir as _cache_dir, write_builder_files
 from policy_fixtures import episodes
@@ -65,6 +65,7 @@ def test_adapt_runs_both_cells_and_leaves_library_and_weights_as_found(data_dir,
     monkeypatch.setattr(adapt.AdaptSpec, "env_config", lambda self: _small_env())  # cheap demo cameras
     lib = Library(LibraryConfig(data_dir=data_dir))
     found = episode_ids(lib)
+    caches = set((data_dir / "cache" / "policy").iterdir())
     weights = checkpoint / "model.safetensors"
     sha = sha256_file(weights)
     out = tmp_path / "eval"
@@ -92,6 +93,7 @@ def test_adapt_runs_both_cells_and_leaves_library_and_weights_as_found(data_dir,
     assert episode_ids(Library(LibraryConfig(data_dir=data_dir))) == found
     assert doc["library"]["same_episode_set"] and doc["library"]["episodes_after"] == len(found)
     assert not DemoJournal(data_dir).path.exists()
+    assert set((data_dir / "cache" / "policy").iterdir()) == caches  # the cells' pool caches are gone again
     md = (out / "adapt.md").read_text()
     assert f"| {VARIANT} |" in md and "unchanged" in md
     assert (out / "adapt.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -125,7 +127,7 @@ def test_a_library_holding_the_variant_is_refused(data_dir, checkpoint, tmp_path
 
 
 def test_changed_weights_fail_loudly(tmp_path):
-    from backend.runtime.rollout.adapt import _check_unchanged, weights_hashes
+    from backend.runtime.rollout.adapt_weights import check_unchanged as _check_unchanged, weights_hashes
     from backend.runtime.rollout.adapt_demos import AdaptationError
 
     f = tmp_path / "model.safetensors"

@@ -13,7 +13,8 @@ the Teleoperate panel's session driven by a scripted operator (segmenter, Save);
 demos are deleted again. ``adapt_demos.DemoJournal`` makes (2)–(4) recoverable: a killed run's demos are deleted
 by the next run before anything else. The SHA-256 of every learned part's weights file (policy, retriever, completion
 detector) is taken before and after each variant; a change is an ``AdaptationError``. Each finished cell is kept in
-``<out_dir>/adapt/<variant>-<cell>.json`` and skipped by a rerun with the same settings.
+``<out_dir>/adapt/<variant>-<cell>.json`` and skipped by a rerun with the same settings. The retrieval-pool caches
+the cells build (``<data dir>/cache/policy/``, keyed by library versions no later reader sees) are deleted at the end.
 """
 
 from __future__ import annotations
@@ -21,12 +22,15 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import shutil
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from backend.runtime.rollout.adapt_demos import (AdaptationError, DemoJournal, demo_seeds, episode_ids,
                                                  record_expert_demo)
+from backend.runtime.rollout.adapt_weights import check_unchanged, weights_files, weights_hashes
 from backend.runtime.rollout.config import RolloutConfig
 from backend.runtime.rollout.evaluate import EvalSpec, summarize, trained_retriever
 
@@ -100,49 +104,6 @@ class AdaptSpec:
         return EnvConfig(camera_sizes=dict(self.camera_sizes)) if self.camera_sizes else EnvConfig()
 
 
-# ---------------------------------------------------------------------------------------------- weights
-def sha256_file(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def weights_files(spec: EvalSpec) -> dict[str, str]:
-    """The weights file of every learned part ``spec`` runs: policy, retriever (if any), completion detector."""
-    from models.policy.checkpoint import WEIGHTS as POLICY_WEIGHTS
-    from models.policy.retriever_contexts import resolve_checkpoint
-    from models.retriever.checkpoint import WEIGHTS as RETRIEVER_WEIGHTS
-
-    out = {}
-    ck = spec.checkpoint_dir
-    if ck is not None:
-        out["policy"] = str(ck / POLICY_WEIGHTS)
-        retriever = spec.retriever or trained_retriever(ck)
-        if retriever:
-            out["retriever"] = str(resolve_checkpoint(retriever) / RETRIEVER_WEIGHTS)
-    if spec.rollout.tracker_checkpoint:
-        out["detector"] = str(spec.rollout.tracker_checkpoint)
-    return out
-
-
-def weights_hashes(files: dict[str, str]) -> dict[str, str]:
-    missing = [p for p in files.values() if not Path(p).is_file()]
-    if missing:
-        raise FileNotFoundError(f"weights file not found: {missing[0]}")
-    return {k: sha256_file(p) for k, p in files.items()}
-
-
-def _check_unchanged(before: dict, files: dict, when: str) -> dict:
-    after = weights_hashes(files)
-    changed = [k for k in before if after.get(k) != before[k]]
-    if changed:
-        raise AdaptationError(f"weights changed {when}: {', '.join(f'{k} ({files[k]})' for k in changed)} — "
-                              f"adaptation must not touch them (before {before}, after {after})")
-    return after
-
-
 # ---------------------------------------------------------------------------------------------- demos
 def add_demos(spec: AdaptSpec, variant: str, lib, progress: bool = True) -> list[dict]:
     """Record ``spec.demos`` demonstrations of ``variant`` and add them to ``lib``; one dict per demo."""
@@ -212,7 +173,8 @@ def run_adapt(spec: AdaptSpec, out_dir: str | Path = "results/eval", progress: b
     cell_dir = Path(out_dir) / "adapt"
     cell_dir.mkdir(parents=True, exist_ok=True)
     rows = []
-    with journal.lock():
+    caches = _pool_caches(spec.data_dir)
+    with journal.lock(), _drop_new(caches):
         recovered = journal.recover(lib, spec.variants)
         found = episode_ids(lib)
         held = {v: episode_ids(lib, v) for v in spec.variants}
@@ -228,7 +190,7 @@ def run_adapt(spec: AdaptSpec, out_dir: str | Path = "results/eval", progress: b
             row = {"variant": variant, "weights": files, "sha256_before": before}
             row[WITHOUT] = _cell(spec, variant, WITHOUT, lib, found, cell_dir, progress)
             row[WITH] = _cell(spec, variant, WITH, lib, found, cell_dir, progress, journal)
-            row["sha256_after"] = _check_unchanged(before, files, f"while adapting to {variant}")
+            row["sha256_after"] = check_unchanged(before, files, f"while adapting to {variant}")
             rows.append(row)
         after = episode_ids(lib)
         if after != found:
@@ -239,6 +201,22 @@ def run_adapt(spec: AdaptSpec, out_dir: str | Path = "results/eval", progress: b
                 "episode_set_sha256": _ids_hash(found), "recovered_from_a_killed_run": recovered,
                 "embedded_on_insert_with": embedded_with}
     return write_adapt_report(spec, rows, lib_info, Path(out_dir), provenance or {})
+
+
+def _pool_caches(data_dir) -> Path:
+    return Path(data_dir) / "cache" / "policy"
+
+
+@contextmanager
+def _drop_new(cache_dir: Path):
+    """Delete the retrieval-pool caches (and their retriever vectors) made while inside: each is keyed by a library
+    version that the demos' add or delete has already moved past, so nothing would ever read them again."""
+    before = set(cache_dir.iterdir()) if cache_dir.is_dir() else set()
+    try:
+        yield
+    finally:
+        for p in (set(cache_dir.iterdir()) if cache_dir.is_dir() else set()) - before:
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
 
 
 def _ids_hash(ids) -> str:
@@ -288,5 +266,4 @@ def _cell(spec, variant, cell, lib, found, cell_dir: Path, progress, journal: De
     return row
 
 
-__all__ = ["AdaptSpec", "CELLS", "MAX_DEMOS", "add_demos", "run_adapt", "sha256_file",
-           "weights_files", "weights_hashes"]
+__all__ = ["AdaptSpec", "CELLS", "MAX_DEMOS", "PLANS", "add_demos", "run_adapt"]
