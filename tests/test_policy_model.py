@@ -297,3 +297,32 @@ def test_confidence_threshold_check_separates_bad_chunks_when_confidence_tracks_
     assert good["auroc_low_confidence_for_bad"] > 0.95 and good["best_youden_j"] > 0.8
     assert 0.3 < bad["auroc_low_confidence_for_bad"] < 0.7
     assert 0 <= good["bad_below_paper"] <= 1 and "unavailable" in threshold_check({}, {})
+
+
+def test_value_aware_number_embeddings_stay_in_the_tied_head_and_round_trip(tmp_path):
+    """number_embedding='value': numbers' embeddings (input and tied output) are free vectors plus a learned map of
+    their value's features; the head is still the tied vocabulary head; a checkpoint reloads to the same outputs."""
+    cfg = replace(CFG, number_embedding="value")
+    pol = _policy(cfg=cfg)
+    net, v, bins = pol.model.transformer, pol.vocab, cfg.text.bins
+    table = net.embedding_matrix()
+    assert table.shape == net.wte.weight.shape
+    num = slice(v.number_offset, v.number_offset + bins)
+    assert not torch.allclose(table[num], net.wte.weight[num])  # numbers carry their value's map
+    torch.testing.assert_close(table[: v.number_offset], net.wte.weight[: v.number_offset])  # words do not
+    with torch.no_grad():  # the map gets gradients through the output head too
+        net.number_proj.weight.mul_(50.0)
+    e = net.embedding_matrix()[num].detach()
+    e = e / e.norm(dim=1, keepdim=True)
+    mid = bins // 2
+    assert (e @ e.T)[mid, mid + 1] > (e @ e.T)[mid, bins - 1]
+    rng = np.random.default_rng(0)
+    w = _window(rng, cfg, actions=False)
+    obs = {"images": w.images, "proprio": w.proprio, "instruction": "pick up the red cube",
+           "subtask_instruction": w.subtask_instruction}
+    a = pol.infer(obs)
+    pol.save(tmp_path / "ck")
+    b = TextActionPolicy.from_checkpoint(tmp_path / "ck").infer(obs)
+    np.testing.assert_array_equal(a["actions"], b["actions"])
+    with pytest.raises(ValueError, match="number_embedding"):
+        replace(CFG, number_embedding="digits")

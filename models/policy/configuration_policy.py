@@ -68,6 +68,11 @@ class PolicyConfig:
         this input the model's first label was off by 0.010 rad.
     number_init: "fourier" starts the number tokens' embeddings (tied to the output head) as sines/cosines of
         their level, so the model begins knowing that 137 lies between 136 and 138; "random" as every other token.
+    number_embedding: "token" (every number level a free embedding, like any word) or "value": each level's
+        embedding — input and, tied, output head — is its free vector plus a learned linear map of fixed sines and
+        cosines of the level, for the whole training (``number_init="fourier"`` only starts there). The model then
+        reads proprio and previous actions as values and its head scores neighbouring levels alike: what a
+        pretrained language model's number tokens bring to VLA-0. Still the ordinary tied next-token head.
     anchor_positions: every prompt ends at the block's last position (positions count back from the chunk's last
         token), so the query and its chunk see the same position embeddings whatever N_e. Without it (positions
         from 0) the query moved by ~170 tokens per demo: the targets of N_e = 0..5 trained six different position
@@ -97,6 +102,7 @@ class PolicyConfig:
     relative_to: str = "true"
     anchor_positions: bool = True
     number_init: str = "random"
+    number_embedding: str = "token"
     use_last_action: bool = True
     augment_shift: int = 0
     goal_tokens: bool = False
@@ -135,6 +141,8 @@ class PolicyConfig:
         check_frame(self.action_frame)
         if self.number_init not in ("random", "fourier"):
             raise ValueError(f"number_init must be 'random' or 'fourier', got {self.number_init!r}")
+        if self.number_embedding not in ("token", "value"):
+            raise ValueError(f"number_embedding must be 'token' or 'value', got {self.number_embedding!r}")
         if self.relative_to not in ("input", "true"):
             raise ValueError(f"relative_to must be 'input' or 'true', got {self.relative_to!r}")
         if self.augment_shift < 0:

@@ -34,11 +34,17 @@ def fourier_number_embeddings(bins: int, n_embd: int, std: float = 0.02) -> torc
 class TextActionVLM(nn.Module):
     def __init__(self, cfg: PolicyConfig, vocab_size: int, img_id: int, number_offset: int | None = None):
         """``number_offset``: id of level 0 (with ``cfg.number_init == "fourier"`` the number tokens' embeddings,
-        tied to the output head, start as ``fourier_number_embeddings``)."""
+        tied to the output head, start as ``fourier_number_embeddings``; with ``cfg.number_embedding == "value"``
+        they keep a learned linear map of those features for good, ``Transformer.add_number_values``)."""
         super().__init__()
         self.cfg, self.img_id = cfg, img_id
         self.tower = ImageTower(cfg)
         self.transformer = Transformer(vocab_size, cfg.block_size, cfg.n_layer, cfg.n_head, cfg.n_embd, cfg.dropout)
+        if cfg.number_embedding == "value":
+            if number_offset is None:
+                raise ValueError("number_embedding='value' needs the vocabulary's number_offset")
+            feats = fourier_number_embeddings(cfg.text.bins, cfg.n_embd)
+            self.transformer.add_number_values(number_offset, feats / feats.std())
         if cfg.number_init == "fourier" and number_offset is not None:
             with torch.no_grad():
                 w = self.transformer.wte.weight

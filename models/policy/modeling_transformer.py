@@ -109,6 +109,7 @@ class Transformer(nn.Module):
         self.ln_f = nn.LayerNorm(n_embd)
         self.lm_head = nn.Linear(n_embd, vocab_size, bias=False)
         self.lm_head.weight = self.wte.weight  # weight tying (https://paperswithcode.com/method/weight-tying)
+        self.number_start, self.number_proj = None, None  # see add_number_values
         self.apply(self._init_weights)
         for name, p in self.named_parameters():  # GPT-2's scaled init of the residual projections
             if name.endswith("c_proj.weight"):
@@ -122,6 +123,22 @@ class Transformer(nn.Module):
                 nn.init.zeros_(module.bias)
         elif isinstance(module, nn.Embedding):
             nn.init.normal_(module.weight, mean=0.0, std=0.02)
+
+    def add_number_values(self, start: int, features: torch.Tensor) -> None:
+        """Make the tokens ``start .. start + len(features) - 1`` know their value: their embedding (input and,
+        tied, output) becomes the free vector plus a learned linear map of fixed ``features`` (N, F) of the value."""
+        self.number_start = int(start)
+        self.register_buffer("number_features", features.float(), persistent=False)
+        self.number_proj = nn.Linear(features.shape[1], self.n_embd, bias=False)
+        nn.init.normal_(self.number_proj.weight, mean=0.0, std=0.02 / math.sqrt(features.shape[1]))
+
+    def embedding_matrix(self) -> torch.Tensor:
+        """(V, C): the token embeddings, which are also the output head's weights."""
+        w = self.wte.weight
+        if self.number_proj is None:
+            return w
+        a, b = self.number_start, self.number_start + self.number_features.shape[0]
+        return torch.cat([w[:a], w[a:b] + self.number_proj(self.number_features), w[b:]])
 
     def new_cache(self, batch: int = 1) -> KVCache:
         p = next(self.parameters())
@@ -139,7 +156,8 @@ class Transformer(nn.Module):
         start = cache.pos if cache is not None else 0
         if start + T > self.block_size:
             raise ValueError(f"sequence of {start + T} tokens is longer than block_size {self.block_size}")
-        x = self.wte(idx)  # (B, T, C)
+        table = self.embedding_matrix()
+        x = F.embedding(idx, table)  # (B, T, C)
         if embeds is not None:
             mask, values = embeds
             x = x.masked_scatter(mask.unsqueeze(-1), values.to(x.dtype))
@@ -158,7 +176,7 @@ class Transformer(nn.Module):
         x = self.ln_f(x)
         if last_only:
             x = x[:, -1:]
-        logits = self.lm_head(x)  # (B, T, V)
+        logits = F.linear(x, table)  # (B, T, V): the tied head (lm_head.weight is wte.weight)
         loss = None
         if targets is not None:
             loss = F.cross_entropy(logits.view(-1, logits.size(-1)), targets.reshape(-1), ignore_index=-1)

@@ -110,7 +110,7 @@ class TextActionPolicy:
         if len(vocab) != meta.get("vocab_size"):
             raise ckpt.CheckpointError(f"{path}/config.json: vocabulary rebuilds to {len(vocab)} tokens, "
                                        f"the checkpoint has {meta.get('vocab_size')}")
-        model = TextActionVLM(cfg, len(vocab), vocab.img_id)
+        model = TextActionVLM(cfg, len(vocab), vocab.img_id, vocab.number_offset)
         ckpt.load_weights(path, model, meta)
         return cls(model, cfg, vocab, stats, device)
 
