@@ -29,6 +29,13 @@ class DrawerThenSort(Task):
         add_color_bin(spec, "blue_bin", "blue")
 
     def reset(self, rng, state) -> Episode:
+        cube_arm, drawer_arm = self.layout(rng, state)
+        subtasks = self.subtasks(drawer_arm, cube_arm)
+        return Episode(self.pick(rng, self.instructions), subtasks, self.params(drawer_arm, cube_arm))
+
+    def layout(self, rng, state) -> tuple[str, str]:
+        """Drawer, cubes and bin placed; the red cube on the cube arm's side, the blue cube and its bin on the drawer
+        arm's. Returns (cube_arm, drawer_arm)."""
         place_drawer(state, rng, self.config)
         cube_arm = self.pick(rng, ("left", "right"))
         drawer_arm = "right" if cube_arm == "left" else "left"
@@ -38,11 +45,18 @@ class DrawerThenSort(Task):
         self.set_free_pose(state, "blue_cube", (sd * rng.uniform(0.16, 0.24), rng.uniform(-0.16, -0.1), CUBE_HALF),
                            rng.uniform(-0.7, 0.7))
         move_bin(state, "blue_bin", (sd * rng.uniform(0.22, 0.27), rng.uniform(0.04, 0.1)))
-        subtasks = drawer_subtasks(drawer_arm, cube_arm, "red", cube="red_cube") + [
-            Subtask("place_blue", f"put the blue cube in the blue bin with the {drawer_arm} gripper",
-                    lambda s: cube_in_bin(s, "blue_cube", "blue_bin")),
-        ]
-        return Episode(self.pick(rng, self.instructions), subtasks, {"drawer_arm": drawer_arm, "cube_arm": cube_arm})
+        return cube_arm, drawer_arm
+
+    @staticmethod
+    def place_blue(drawer_arm: str) -> Subtask:
+        return Subtask("place_blue", f"put the blue cube in the blue bin with the {drawer_arm} gripper",
+                       lambda s: cube_in_bin(s, "blue_cube", "blue_bin"))
+
+    def subtasks(self, drawer_arm: str, cube_arm: str) -> list[Subtask]:
+        return drawer_subtasks(drawer_arm, cube_arm, "red", cube="red_cube") + [self.place_blue(drawer_arm)]
+
+    def params(self, drawer_arm: str, cube_arm: str) -> dict:
+        return {"drawer_arm": drawer_arm, "cube_arm": cube_arm}
 
 
 class SortThenLift(Task):

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 from sim.tasks.base import Episode, Subtask, Task
 from sim.tasks.bin_place import CUBE_HALF, add_color_bin, add_cube, cube_in_bin, move_bin
-from sim.tasks.drawer import add_drawer_scene, drawer_subtasks, place_drawer
+from sim.tasks.drawer import drawer_subtasks
+from sim.tasks.long_horizon import DrawerThenSort
 from sim.tasks.sort_cubes import COLORS_USED, default_config as sort_default_config
 
 
@@ -62,45 +63,23 @@ class SortCubesSwapped(Task):
                                          "arm_of": dict(sides)})
 
 
-class SortThenDrawer(Task):
+class SortThenDrawer(DrawerThenSort):
+    """DrawerThenSort's scene (same layout draws, seed for seed) with its subtasks in a new order."""
+
     name = "SortThenDrawer"
     variant_of = "DrawerThenSort"
-    max_steps = 1400
     description = "Put the blue cube in the blue bin, and then put the red cube in the drawer and close it."
     instructions = (
         "put the blue cube in the blue bin, and then put the red cube in the drawer and close it",
         "first drop the blue cube into the blue bin, then store the red cube in the drawer and shut it",
     )
 
-    @staticmethod
-    def default_config() -> dict:
-        return {"drawer_x": (-0.03, 0.03), "drawer_y": (0.17, 0.19)}
+    def subtasks(self, drawer_arm: str, cube_arm: str) -> list[Subtask]:
+        return [self.place_blue(drawer_arm), *drawer_subtasks(drawer_arm, cube_arm, "red", cube="red_cube")]
 
-    def add_objects(self, spec) -> None:
-        add_drawer_scene(spec)
-        add_cube(spec, "red_cube", "red")
-        add_cube(spec, "blue_cube", "blue")
-        add_color_bin(spec, "blue_bin", "blue")
-
-    def reset(self, rng, state) -> Episode:
-        # DrawerThenSort's layout: the red cube on the cube arm's side, the blue cube and its bin on the drawer arm's
-        place_drawer(state, rng, self.config)
-        cube_arm = self.pick(rng, ("left", "right"))
-        drawer_arm = "right" if cube_arm == "left" else "left"
-        sc, sd = (-1.0 if cube_arm == "left" else 1.0), (-1.0 if drawer_arm == "left" else 1.0)
-        self.set_free_pose(state, "red_cube", (sc * rng.uniform(0.12, 0.22), rng.uniform(-0.15, -0.07), CUBE_HALF),
-                           rng.uniform(-0.7, 0.7))
-        self.set_free_pose(state, "blue_cube", (sd * rng.uniform(0.16, 0.24), rng.uniform(-0.16, -0.1), CUBE_HALF),
-                           rng.uniform(-0.7, 0.7))
-        move_bin(state, "blue_bin", (sd * rng.uniform(0.22, 0.27), rng.uniform(0.04, 0.1)))
-        subtasks = [
-            Subtask("place_blue", f"put the blue cube in the blue bin with the {drawer_arm} gripper",
-                    lambda s: cube_in_bin(s, "blue_cube", "blue_bin")),
-            *drawer_subtasks(drawer_arm, cube_arm, "red", cube="red_cube"),
-        ]
-        return Episode(self.pick(rng, self.instructions), subtasks,
-                       {"drawer_arm": drawer_arm, "cube_arm": cube_arm,
-                        "arm_of": {"blue": drawer_arm, "drawer": drawer_arm, "red": cube_arm}})
+    def params(self, drawer_arm: str, cube_arm: str) -> dict:
+        return super().params(drawer_arm, cube_arm) | {
+            "arm_of": {"blue": drawer_arm, "drawer": drawer_arm, "red": cube_arm}}
 
 
 VARIANTS: tuple[type[Task], ...] = (SortCubesSwapped, SortThenDrawer)
