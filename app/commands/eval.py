@@ -105,14 +105,9 @@ def cmd_suite(args) -> int:
     except (ValueError, FileNotFoundError, LookupError, RetrieverError, DetectorCheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if args.json:
-        print(json.dumps(doc, default=float))
-    else:
-        from backend.runtime.rollout.suite_report import render_markdown
+    from backend.runtime.rollout.suite_report import render_markdown
 
-        print(render_markdown(doc))
-        print(f"→ {Path(args.out_dir) / suite.name}.{{json,md,png}}")
-    return 0
+    return _report(args, doc, render_markdown, suite.name)
 
 
 def cmd_adapt(args) -> int:
@@ -144,13 +139,18 @@ def cmd_adapt(args) -> int:
             AdaptationError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    from backend.runtime.rollout.adapt_report import render_markdown
+
+    return _report(args, doc, render_markdown, "adapt")
+
+
+def _report(args, doc: dict, render, stem: str) -> int:
+    """Print a suite's result: JSON with --json, else its markdown and where its files went."""
     if args.json:
         print(json.dumps(doc, default=float))
     else:
-        from backend.runtime.rollout.adapt_report import render_markdown
-
-        print(render_markdown(doc))
-        print(f"→ {Path(args.out_dir) / 'adapt'}.{{json,md,png}}")
+        print(render(doc))
+        print(f"→ {Path(args.out_dir) / stem}.{{json,md,png}}")
     return 0
 
 
