@@ -236,7 +236,7 @@ def test_fourier_number_embeddings_know_their_order():
 
 
 def test_config_overrides_from_the_command_line():
-    from models.policy.train import config_with_overrides
+    from models.policy.variants import config_with_overrides
 
     cfg = config_with_overrides(PolicyConfig.baby(), ["proprio_noise=0.02", "relative_to=input", "n_layer=3"])
     assert (cfg.proprio_noise, cfg.relative_to, cfg.n_layer) == (0.02, "input", 3)

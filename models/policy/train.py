@@ -41,7 +41,7 @@ from models.policy.contexts import make_provider
 from models.policy.data import WindowCache
 from models.policy.masking import mask_targets
 from models.policy.policy import TextActionPolicy, fit_goal_bounds
-from models.policy.variants import VARIANTS, add_arguments
+from models.policy.variants import VARIANTS, add_arguments, config_with_overrides
 from models.policy.vision_pretrain import VisionPretrainConfig, pretrain_tower
 from models.normalization import NormStats
 
@@ -344,20 +344,6 @@ def _retriever_context(tc: TrainConfig, args) -> tuple[TrainConfig, dict | None]
     from models.policy.retriever_contexts import register_retriever
 
     return tc, register_retriever(name, path)
-
-
-def config_with_overrides(cfg: PolicyConfig, pairs) -> PolicyConfig:
-    """``cfg`` with ``KEY=VALUE`` overrides (VALUE parsed as JSON, else taken as a string); unknown keys raise."""
-    d = cfg.to_dict()
-    for pair in pairs:
-        key, sep, raw = pair.partition("=")
-        if not sep or key not in d:
-            raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY one of {sorted(d)}")
-        try:
-            d[key] = json.loads(raw)
-        except json.JSONDecodeError:
-            d[key] = raw
-    return PolicyConfig.from_dict(d)
 
 
 def run_cli(args) -> int:

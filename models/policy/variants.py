@@ -6,6 +6,10 @@ contexts (``retriever``), as the reported numbers must. ``no-dtw`` / ``no-semant
 
 from __future__ import annotations
 
+import json
+
+from models.policy.configuration_policy import PolicyConfig
+
 VARIANTS = {
     "full": {"mask": True, "context": "phase-nn"},
     "naive-icl": {"mask": False, "context": "phase-nn"},
@@ -48,4 +52,18 @@ def add_arguments(p) -> None:
     p.add_argument("--json", action="store_true")
 
 
-__all__ = ["VARIANTS", "add_arguments"]
+def config_with_overrides(cfg: PolicyConfig, pairs) -> PolicyConfig:
+    """``cfg`` with ``KEY=VALUE`` overrides (VALUE parsed as JSON, else taken as a string); unknown keys raise."""
+    d = cfg.to_dict()
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or key not in d:
+            raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY one of {sorted(d)}")
+        try:
+            d[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            d[key] = raw
+    return PolicyConfig.from_dict(d)
+
+
+__all__ = ["VARIANTS", "add_arguments", "config_with_overrides"]
