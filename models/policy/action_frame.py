@@ -1,4 +1,5 @@
-"""Which frame the policy writes its action chunks in: absolute joint targets, or arm joints relative to the proprio.
+"""Which frame the policy writes its action chunks in: absolute joint targets, arm joints relative to the proprio,
+or gripper poses relative to the measured gripper poses.
 
     frame = "relative"
     model_actions = to_model(actions, origin, frame)     # (k, 14): arm joints - origin's arm joints; grippers as is
@@ -12,17 +13,41 @@ approach lagged and 43/50 rollouts never reached the cube. Written relative to t
 the range of chunk *motions* (a few tenths of a radian), ~20× finer, and a retrieved demo's chunk says how its arm
 moved rather than where another scene's cube was, so it transfers. Grippers stay absolute: their command (0..1) is
 not in the proprio's units and open/closed is a state, not a motion.
+
+Why "ee" (gripper frame): per arm ``[dx, dy, dz, rx, ry, rz, grip]`` — the target gripper-site position minus the
+measured one at the window start (world axes, metres) and the target orientation relative to the measured one
+(rotation vector in the measured gripper's own axes, radians); the same 14 slots, grippers where they were. The
+relative frame still asks the model to turn "the cube is 14 cm to the left" into six joint deltas, a map that
+changes with the arm's configuration: measured, the relative-frame policies moved only 0.3–0.8 of the expert's
+sideways displacement per chunk, even with the true goal handed to them (results/policy_experiments.md, steering).
+In the gripper frame that displacement *is* the action. ``to_robot`` turns the poses back into joint targets with
+the experts' own IK, chained from the window's proprio (``sim.kinematics.GripperKinematics.follow``): recorded
+chunks survive the round trip to ~1e-3 rad.
 """
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from models.normalization import Bounds, NormStats
-from sim.constants import GRIPPER_DIMS, JOINT_DIMS
+from sim.constants import ARM_OFFSET, ARMS, GRIPPER_DIMS, JOINT_DIMS
 
-ACTION_FRAMES = ("absolute", "relative")
+ACTION_FRAMES = ("absolute", "relative", "ee")
 _JOINTS = list(JOINT_DIMS)
+_KIN = None
+_KIN_LOCK = threading.Lock()  # one kinematics model per process; its MjData is scratch space
+
+
+def _kinematics():
+    global _KIN
+    if _KIN is None:
+        from sim.kinematics import GripperKinematics
+
+        _KIN = GripperKinematics()
+    return _KIN
 
 
 def check_frame(frame: str) -> str:
@@ -37,6 +62,8 @@ def to_model(actions, origin, frame: str) -> np.ndarray:
     if check_frame(frame) == "relative":
         o = np.asarray(origin, np.float64)
         a[..., _JOINTS] -= o[..., None, _JOINTS]
+    elif frame == "ee":
+        a = _ee_to_model(a, np.asarray(origin, np.float64))
     return a
 
 
@@ -46,7 +73,54 @@ def to_robot(actions, origin, frame: str) -> np.ndarray:
     if check_frame(frame) == "relative":
         o = np.asarray(origin, np.float64)
         a[..., _JOINTS] += o[..., None, _JOINTS]
+    elif frame == "ee":
+        o = np.asarray(origin, np.float64)
+        if a.ndim == 2:
+            a = _ee_to_robot(a, o)
+        else:
+            flat, origins = a.reshape(-1, *a.shape[-2:]), np.broadcast_to(o, a.shape[:-2] + o.shape[-1:])
+            a = np.stack([_ee_to_robot(c, oo) for c, oo in zip(flat, origins.reshape(-1, o.shape[-1]))]
+                         ).reshape(a.shape)
     return a.astype(np.float32)
+
+
+def _ee_to_model(a: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """(..., k, 14) joint targets, origin (..., 14) → (..., k, 14) gripper-frame actions (module docstring)."""
+    lead, k = a.shape[:-2], a.shape[-2]
+    with _KIN_LOCK:
+        kin = _kinematics()
+        p, r = kin.batch_poses(a.reshape(-1, a.shape[-1]))
+        p0, r0 = kin.batch_poses(np.broadcast_to(origin, lead + origin.shape[-1:]).reshape(-1, origin.shape[-1]))
+    p, r = p.reshape(-1, k, 2, 3), r.reshape(-1, k, 2, 3, 3)
+    p0, r0 = p0.reshape(-1, 1, 2, 3), r0.reshape(-1, 1, 2, 3, 3)
+    rel = np.swapaxes(r0, -1, -2) @ r  # target orientation in the measured gripper's axes
+    rv = Rotation.from_matrix(rel.reshape(-1, 3, 3)).as_rotvec().reshape(p.shape)
+    out = a.reshape(-1, k, a.shape[-1]).copy()
+    for i, arm in enumerate(ARMS):
+        off = ARM_OFFSET[arm]
+        out[..., off:off + 3] = p[..., i, :] - p0[..., i, :]
+        out[..., off + 3:off + 6] = rv[..., i, :]
+    return out.reshape(a.shape)
+
+
+def _ee_to_robot(a: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """One (k, 14) gripper-frame chunk → (k, 14) joint targets, by IK chained from the proprio ``origin``."""
+    if a.ndim != 2 or origin.shape != a.shape[-1:]:
+        raise ValueError(f"expected a (k, 14) chunk and a (14,) origin, got {a.shape} and {origin.shape}")
+    with _KIN_LOCK:
+        kin = _kinematics()
+        p0, r0 = kin.poses(origin)
+        pos, rot = np.empty((len(a), 2, 3)), np.empty((len(a), 2, 3, 3))
+        for i, arm in enumerate(ARMS):
+            off = ARM_OFFSET[arm]
+            pos[:, i] = p0[i] + a[:, off:off + 3]
+            rot[:, i] = r0[i] @ Rotation.from_rotvec(a[:, off + 3:off + 6]).as_matrix()
+        joints = kin.follow(origin, pos, rot)
+    out = a.copy()
+    for i, arm in enumerate(ARMS):
+        off = ARM_OFFSET[arm]
+        out[:, off:off + 6] = joints[:, i]
+    return out
 
 
 def rest_action(proprio) -> np.ndarray:
@@ -58,8 +132,8 @@ def rest_action(proprio) -> np.ndarray:
 
 
 def fit_frame_stats(stats: NormStats, chunks, proprio, frame: str, margin: float = 0.05) -> NormStats:
-    """The bounds the codec bins the model's actions with. Absolute: ``stats`` as they are. Relative: arm-joint
-    bounds of ``chunks - proprio`` over the training windows (``chunks`` (N, k, 14), ``proprio`` (N, 14)), widened
+    """The bounds the codec bins the model's actions with. Absolute: ``stats`` as they are. Relative (and "ee"):
+    arm-joint (gripper-pose) bounds of the chunks in the model's frame over the training windows (``chunks`` (N, k, 14), ``proprio`` (N, 14)), widened
     by ``margin`` × their width; gripper bounds and the proprio bounds are kept."""
     if check_frame(frame) == "absolute":
         return stats

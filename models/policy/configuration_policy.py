@@ -49,8 +49,9 @@ class PolicyConfig:
         The target chunk stays anchored at the true proprio (the label does not move with the noise). Default 0:
         with relative chunks and the last action in the input, every row of results/policy_experiments.md was
         trained without it (0.04 gave 0/12 against 1/12 without, within noise).
-    action_frame: "relative" (arm joints written relative to the window's proprio, grippers absolute) or
-        "absolute" (joint targets); see ``action_frame.py`` for why relative is the default.
+    action_frame: "relative" (arm joints written relative to the window's proprio, grippers absolute),
+        "absolute" (joint targets) or "ee" (gripper-site poses relative to the measured ones, turned back into
+        joint targets by IK); see ``action_frame.py`` for why.
     relative_to: in the relative frame, which proprio a training chunk is written relative to when the input
         carries ``proprio_noise``: "input" (what the model reads: the label becomes the correction back to the
         expert's targets from where the noisy reading says the arm is, consistent with its input) or "true" (the

@@ -1,0 +1,129 @@
+"""The gripper ("ee") action frame: a recorded chunk survives joint → gripper pose → IK → joint, a written
+displacement moves the gripper by that much, the expert's own chunks still solve the task when executed through it,
+and a policy in that frame hands out joint targets."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from models.normalization import NormStats
+from models.policy.action_frame import fit_frame_stats, to_model, to_robot
+from models.policy.configuration_policy import PolicyConfig
+from models.policy.policy import TextActionPolicy
+from sim.constants import ARM_OFFSET, GRIPPER_DIMS
+from sim.env import NEUTRAL_ARM, AlohaEnv, EnvConfig
+from sim.experts.runner import run_expert
+from sim.kinematics import GripperKinematics
+from sim.tasks import make_task
+
+RIGHT = ARM_OFFSET["right"]
+
+
+@pytest.fixture(scope="module")
+def kin():
+    return GripperKinematics()
+
+
+@pytest.fixture(scope="module")
+def episode():
+    env = AlohaEnv(make_task("SingleArmGrasp"), EnvConfig(render=False))
+    return env, run_expert(env, 0)
+
+
+def _chunks(rec, every=40):
+    """(origin proprio, 8 labels 5 steps apart) at every ``every``-th control step: the policy's windows."""
+    for s in range(0, len(rec.actions) - 40, every):
+        yield rec.proprio[s].astype(np.float64), rec.actions[s:s + 40:5].astype(np.float64)
+
+
+def _neutral():
+    return np.concatenate([NEUTRAL_ARM, [1.0], NEUTRAL_ARM, [1.0]])
+
+
+def test_recorded_chunks_survive_the_round_trip_as_gripper_poses(kin, episode):
+    _, rec = episode
+    worst_pos, worst_rot = 0.0, 0.0
+    for origin, chunk in _chunks(rec):
+        model = to_model(chunk, origin, "ee")
+        assert model.shape == chunk.shape
+        np.testing.assert_array_equal(model[:, list(GRIPPER_DIMS)], chunk[:, list(GRIPPER_DIMS)])  # grippers as is
+        back = to_robot(model, origin, "ee")
+        p_back, r_back = kin.batch_poses(back)
+        p_rec, r_rec = kin.batch_poses(chunk)
+        worst_pos = max(worst_pos, float(np.linalg.norm(p_back - p_rec, axis=-1).max()))
+        cos = (np.trace(np.swapaxes(r_back, -1, -2) @ r_rec, axis1=-2, axis2=-1) - 1) / 2
+        worst_rot = max(worst_rot, float(np.arccos(np.clip(cos, -1, 1)).max()))
+    assert worst_pos < 0.004 and worst_rot < 0.03, (worst_pos, worst_rot)
+
+
+def test_a_written_displacement_moves_the_gripper_by_that_much(kin):
+    q = _neutral()
+    p0, _ = kin.poses(q)
+    model = np.zeros((8, 14))
+    model[:, list(GRIPPER_DIMS)] = 1.0
+    model[:, RIGHT] = np.linspace(0.01, 0.08, 8)  # right gripper 1..8 cm along world x
+    model[:, RIGHT + 2] = -0.03  # and 3 cm down
+    joints = to_robot(model, q, "ee")
+    p, _ = kin.batch_poses(joints)
+    want = p0[1] + np.stack([np.linspace(0.01, 0.08, 8), np.zeros(8), np.full(8, -0.03)], axis=1)
+    assert np.linalg.norm(p[:, 1] - want, axis=-1).max() < 0.003
+    assert np.linalg.norm(p[:, 0] - p0[0], axis=-1).max() < 1e-3  # the left arm, told to hold, holds
+    assert np.abs(joints[:, RIGHT:RIGHT + 6] - q[RIGHT:RIGHT + 6]).max() > 0.05  # the joints did move
+    # and writing those joint targets in the frame gives the displacement back
+    np.testing.assert_allclose(to_model(joints, q, "ee")[:, RIGHT:RIGHT + 3], model[:, RIGHT:RIGHT + 3], atol=3e-3)
+
+
+def test_the_experts_chunks_executed_through_the_frame_still_grasp(episode):
+    env, rec = episode
+    env.reset(0)
+    ok = False
+    for s in range(0, len(rec.actions), 40):
+        origin = env.state.proprio().astype(np.float64)
+        idx = np.minimum(s + 5 * np.arange(8), len(rec.actions) - 1)
+        for a in to_robot(to_model(rec.actions[idx], origin, "ee"), origin, "ee"):
+            for _ in range(5):
+                _, info = env.step(a)
+                ok = ok or info["success"]
+                if ok or info["terminated"] or info["truncated"]:
+                    break
+            if ok or info["terminated"] or info["truncated"]:
+                break
+        if ok or info["terminated"] or info["truncated"]:
+            break
+    assert ok
+
+
+def test_fitted_bins_span_the_gripper_motions(episode):
+    _, rec = episode
+    origins, chunks = map(np.stack, zip(*_chunks(rec, every=10)))
+    stats = NormStats.fit([rec.actions], [rec.proprio])
+    fitted = fit_frame_stats(stats, chunks, origins, "ee")
+    np.testing.assert_array_equal(fitted.action.low[list(GRIPPER_DIMS)], stats.action.low[list(GRIPPER_DIMS)])
+    model = to_model(chunks, origins, "ee").reshape(-1, 14)
+    assert np.all(model >= fitted.action.low - 1e-9) and np.all(model <= fitted.action.high + 1e-9)
+    width = (fitted.action.high - fitted.action.low)[RIGHT:RIGHT + 3]
+    assert np.all(width < 0.5) and np.all(width > 0.01)  # metres of chunk motion, not the joint range
+    assert fitted.meta["action_frame"] == "ee"
+
+
+def test_a_policy_in_the_gripper_frame_hands_out_joint_targets(episode):
+    _, rec = episode
+    cfg = replace(PolicyConfig.baby(), action_frame="ee")
+    origins, chunks = map(np.stack, zip(*_chunks(rec, every=10)))
+    stats = fit_frame_stats(NormStats.fit([rec.actions], [rec.proprio]), chunks, origins, "ee")
+    pol = TextActionPolicy.create(cfg, stats, ["pick up the red cube", "grasp the red cube"])
+    rng = np.random.default_rng(0)
+    imgs = {c: rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for c, (w, h) in cfg.image_sizes.items()}
+    out = pol.infer({"images": imgs, "proprio": origins[0], "instruction": "pick up the red cube",
+                     "subtask_instruction": "grasp the red cube"})
+    k = cfg.text.chunk_len
+    assert out["action_frame"] == "ee" and out["actions"].shape == (k, 14)
+    # whatever an untrained model writes, the answer is reachable joint targets near the arm, not gripper offsets
+    assert np.all(np.isfinite(out["actions"]))
+    assert np.abs(out["actions"][:, RIGHT:RIGHT + 6] - origins[0][RIGHT:RIGHT + 6]).max() < 1.5
+    written = pol.codec.decode_actions(out["text"]).actions  # what the model wrote: gripper offsets
+    np.testing.assert_allclose(out["actions"], to_robot(written, origins[0], "ee"), atol=1e-6)
+    assert not np.allclose(out["actions"][:, :6], written[:, :6], atol=1e-3)
