@@ -68,3 +68,27 @@ def test_phase_neighbours_come_from_other_episodes_of_the_same_subtask(library):
         assert all(cache.subtask_name[c] == cache.subtask_name[qi] for c in rng_ctx)
     with pytest.raises(NotImplementedError, match="RD-Encoder"):
         make_provider("retriever-no-dtw", cache, cache)
+
+
+def test_episode_caches_split_over_processes_equal_the_serial_one(tmp_path):
+    """`policy train --cache-workers 2` decodes contiguous runs of episodes in two processes and joins them in
+    episode order: the cache is the serial one, window for window."""
+    from backend.library.build import fit_training_stats, install_stats
+    from backend.library.generate import GenerateConfig, generate
+    from models.policy.data import demos_from_episodes, episodes_cache
+
+    cams = {"overhead": (64, 48), "wrist_left": (48, 36), "wrist_right": (48, 36)}
+    out = tmp_path / "episodes"
+    generate(GenerateConfig(name="t", tasks=("SingleArmGrasp",), camera_sizes=cams,
+                            episodes={"policy_train": 3}), out, workers=2)
+    install_stats(tmp_path, *fit_training_stats(out))
+    serial = episodes_cache(out, "policy_train", tmp_path, CFG, {"source": "x"})
+    split = episodes_cache(out, "policy_train", tmp_path, CFG, {"source": "x"}, workers=2)
+    assert len(serial) == len(split) == sum(1 for _ in demos_from_episodes(out, "policy_train", tmp_path))
+    assert len(set(serial.episode_id)) == 3 and serial.text == split.text and split.meta["source"] == "x"
+    for name in ("subtask_index", "phase", "proprio", "actions", "last_action", "goal"):
+        np.testing.assert_array_equal(getattr(serial, name), getattr(split, name))
+    for cam in CFG.cameras:
+        np.testing.assert_array_equal(serial.images[cam], split.images[cam])
+    two = list(demos_from_episodes(out, "policy_train", tmp_path, episodes=slice(1, 3)))
+    assert {d.episode_id for d in two} == set(serial.episode_id) - {serial.episode_id[0]}

@@ -4,6 +4,8 @@ JPEG or video again.
     demos = Library(LibraryConfig(data_dir)).demos(partition="library")           # the retrieval pool
     demos = demos_from_episodes(episodes_dir, "policy_train", data_dir)            # windows of a generated partition
     cache = WindowCache.from_demos(demos, cfg)                                     # decode + resize every image once
+    cache = episodes_cache(episodes_dir, "policy_train", data_dir, cfg, workers=2)  # the same, episodes split over
+                                                                                   # processes, joined in order
     cache.save(dir); cache = WindowCache.load(dir)                                 # images come back memory-mapped
     window = cache.window(i)                                                       # a prompt.Window
 
@@ -184,6 +186,26 @@ class WindowCache:
     def instructions(self) -> list[str]:
         return sorted(set(self.global_instruction) | set(self.subtask_instruction))
 
+    @classmethod
+    def concat(cls, parts: list["WindowCache"]) -> "WindowCache":
+        """The windows of ``parts`` one after the other (same cameras and columns; the first part's meta)."""
+        if not parts:
+            raise ValueError("nothing to concatenate")
+
+        def opt(name):
+            cols = [getattr(p, name) for p in parts]
+            if all(c is None for c in cols):
+                return None
+            return np.concatenate([np.full((len(p),) + parts[0].proprio.shape[1:] if name == "last_action"
+                                           else (len(p), 2, 3), np.nan, np.float32) if c is None else np.asarray(c)
+                                   for p, c in zip(parts, cols)])
+
+        return cls({c: [x for p in parts for x in p.text[c]] for c in parts[0].text},
+                   np.concatenate([p.subtask_index for p in parts]), np.concatenate([p.phase for p in parts]),
+                   np.concatenate([p.proprio for p in parts]), np.concatenate([p.actions for p in parts]),
+                   {c: np.concatenate([p.images[c] for p in parts]) for c in parts[0].images}, dict(parts[0].meta),
+                   opt("last_action"), opt("goal"))
+
     def subset(self, idx) -> "WindowCache":
         idx = np.asarray(idx, np.int64)
         return WindowCache({c: [v[i] for i in idx] for c, v in self.text.items()}, self.subtask_index[idx],
@@ -193,9 +215,11 @@ class WindowCache:
                            None if self.goal is None else self.goal[idx])
 
 
-def demos_from_episodes(episodes_dir, partition: str, data_dir, stride: int | None = None):
+def demos_from_episodes(episodes_dir, partition: str, data_dir, stride: int | None = None,
+                        episodes: slice | None = None):
     """Micro-demos of every episode of a generated partition (``icivla data generate`` output), cut with the
-    library's statistics (``<data_dir>/library/norm_stats.json`` and ``workspace.json``). A generator."""
+    library's statistics (``<data_dir>/library/norm_stats.json`` and ``workspace.json``). A generator.
+    ``episodes``: only this slice of the partition's episodes (in episode order)."""
     from backend.library.lerobot import iter_episodes
     from backend.library.microdemo import MicroDemoBuilder, MicroDemoConfig
     from backend.library import NORM_STATS_FILE, WORKSPACE_FILE
@@ -211,8 +235,43 @@ def demos_from_episodes(episodes_dir, partition: str, data_dir, stride: int | No
         raise FileNotFoundError(f"no {partition} dataset under {episodes_dir}")
     mcfg = MicroDemoConfig() if stride is None else MicroDemoConfig(stride=stride)
     builder = MicroDemoBuilder(mcfg, NormStats.load(root / NORM_STATS_FILE), WorkspaceBounds.load(root / WORKSPACE_FILE))
-    for ep in iter_episodes(part, images=True):
+    from backend.library.lerobot.reader import list_episodes, read_episode
+
+    metas = list_episodes(part)
+    for meta in metas[episodes] if episodes is not None else metas:
+        ep = read_episode(part, meta["episode_index"], images=True, meta=meta)
         yield from with_last_actions(ep, builder.from_episode(ep))
+
+
+def _cache_part(args) -> str:
+    episodes_dir, partition, data_dir, stride, cfg_dict, meta, lo, hi, out = args
+    cfg = PolicyConfig.from_dict(cfg_dict)
+    cache = WindowCache.from_demos(demos_from_episodes(episodes_dir, partition, data_dir, stride, slice(lo, hi)),
+                                   cfg, meta)
+    return str(cache.save(out))
+
+
+def episodes_cache(episodes_dir, partition: str, data_dir, cfg: PolicyConfig, meta: dict | None = None,
+                   stride: int | None = None, workers: int = 1) -> WindowCache:
+    """``WindowCache.from_demos(demos_from_episodes(...))``, with the episodes split into ``workers`` contiguous
+    runs decoded by as many processes and joined in episode order: the same windows in the same order as one
+    process would make (video decoding and resizing are most of the time; ~2x faster on 2 cores)."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+    import tempfile
+
+    from backend.library.lerobot.reader import list_episodes
+
+    if workers <= 1:
+        return WindowCache.from_demos(demos_from_episodes(episodes_dir, partition, data_dir, stride), cfg, meta)
+    n = len(list_episodes(Path(episodes_dir) / partition))
+    bounds = np.linspace(0, n, min(workers, n) + 1).astype(int)
+    with tempfile.TemporaryDirectory(prefix="icivla-cache-") as tmp:
+        jobs = [(str(episodes_dir), partition, str(data_dir), stride, cfg.to_dict(), meta, int(lo), int(hi),
+                 str(Path(tmp) / f"part{i}")) for i, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])) if hi > lo]
+        with ProcessPoolExecutor(len(jobs), mp_context=get_context("spawn")) as pool:
+            parts = [WindowCache.load(p, mmap=False) for p in pool.map(_cache_part, jobs)]
+        return WindowCache.concat(parts)
 
 
 def with_last_actions(ep, demos):
@@ -240,4 +299,4 @@ def cached(path: Path, make: Callable[[], WindowCache]) -> WindowCache:
     return WindowCache.load(path)
 
 
-__all__ = ["WindowCache", "cache_key", "cached", "demo_images", "demos_from_episodes"]
+__all__ = ["WindowCache", "cache_key", "cached", "demo_images", "demos_from_episodes", "episodes_cache"]

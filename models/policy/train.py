@@ -289,7 +289,7 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
 # ---------------------------------------------------------------------------------------------------------- CLI
 def load_caches(args, cfg: PolicyConfig, data_dir: Path):
     """(train, pool, val, stats, data_meta) from saved caches or from the library + a generated dir."""
-    from models.policy.data import cache_key, cached, demos_from_episodes
+    from models.policy.data import cache_key, cached, episodes_cache
 
     if args.train_cache:
         train_c = WindowCache.load(args.train_cache)
@@ -316,9 +316,9 @@ def load_caches(args, cfg: PolicyConfig, data_dir: Path):
         s = stride if part == "policy_train" else None  # validation keeps the library's windows
         key = cache_key(str(Path(args.episodes).resolve()), part, sizes, stats.to_json(), "last_action+goal",
                         *([s] if s else []))
-        out[part] = cached(root / f"{part}-{key}", lambda part=part, s=s: WindowCache.from_demos(
-            demos_from_episodes(args.episodes, part, data_dir, s), cfg,
-            meta | {"source": f"{args.episodes}:{part}", "window_stride": s}))
+        out[part] = cached(root / f"{part}-{key}", lambda part=part, s=s: episodes_cache(
+            args.episodes, part, data_dir, cfg, meta | {"source": f"{args.episodes}:{part}", "window_stride": s},
+            s, workers=getattr(args, "cache_workers", 1) or 1))
     return out["policy_train"], pool_c, out["validation"], stats, {
         "episodes": str(args.episodes), "library": str(lib.root), "library_version": version,
         **({"window_stride": stride} if stride else {})}

@@ -37,6 +37,8 @@ def add_arguments(p) -> None:
                         "{full,no_dtw,no_semantic_filter})")
     p.add_argument("--window-stride", type=int, help="frames between training windows inside a subtask (default: "
                                                        "the library's 10; 5 = every camera frame, twice the windows)")
+    p.add_argument("--cache-workers", type=int, default=2,
+                   help="processes that decode the episodes into a missing window cache (same cache as one; default 2)")
     p.add_argument("--steps", type=int)
     p.add_argument("--batch-size", type=int)
     p.add_argument("--lr", type=float)
