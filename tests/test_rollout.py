@@ -25,7 +25,7 @@ from models.policy.nn_replay import NNReplayConfig, NNReplayPolicy
 from policy_fixtures import episodes
 from rollout_fixtures import Spy, SpyContext, Untouchable, baby_policy_and_pool, first_subtask_tracker
 from sim import EnvConfig, make_env
-from sim.constants import CAMERA_KEYS
+from sim.constants import CAMERA_KEYS, JOINT_DIMS
 
 torch.set_num_threads(1)
 TASK = "SingleArmGrasp"
@@ -181,6 +181,32 @@ def test_nn_replay_copies_its_nearest_window_and_solves_the_episode_it_copies(nn
     assert [r["subtask_index"] for r in res.retrieval_log] == [0, 1, 2]
     plain = run_rollout(env, 0, Rollout(nn, ctx, None, RolloutConfig()))  # nn-replay itself: never retrieves
     assert plain.success and plain.retrievals == 0
+
+
+def test_nn_replay_carries_the_neighbours_motion_over_in_the_relative_and_gripper_frames(nn):
+    """The same nearest window, asked from joints 0.05 rad away: "absolute" replays its targets, "relative" its
+    joint motion from the query's joints, "ee" its gripper motion from the query's gripper (by IK)."""
+    from dataclasses import replace
+
+    from models.policy.action_frame import to_model
+
+    pool, i = nn.pool, 5
+    q = np.asarray(pool.proprio[i], np.float64) + np.where(np.isin(np.arange(14), JOINT_DIMS), 0.05, 0.0)
+    obs = {"images": {c: pool.images[c][i] for c in pool.images}, "proprio": q,
+           "instruction": pool.global_instruction[i], "subtask_instruction": pool.subtask_instruction[i]}
+    demo, origin = np.asarray(pool.actions[i], np.float64), np.asarray(pool.proprio[i], np.float64)
+    outs = {}
+    for frame in ("absolute", "relative", "ee"):
+        p = NNReplayPolicy(pool, nn.stats, replace(nn.cfg, frame=frame))
+        outs[frame] = p.infer(obs)
+        assert outs[frame]["demo_id"] == pool.demo_id[i]
+    np.testing.assert_array_equal(outs["absolute"]["actions"], pool.actions[i])
+    np.testing.assert_allclose(outs["relative"]["actions"] - q * np.isin(np.arange(14), JOINT_DIMS),
+                               to_model(demo, origin, "relative"), atol=1e-5)
+    np.testing.assert_allclose(to_model(outs["ee"]["actions"], q, "ee"), to_model(demo, origin, "ee"), atol=4e-3)
+    assert np.abs(outs["ee"]["actions"] - outs["absolute"]["actions"]).max() > 0.02
+    with pytest.raises(ValueError, match="action_frame"):
+        replace(nn.cfg, frame="sideways")
 
 
 def test_lazy_frames_render_only_what_is_read_and_change_nothing_the_policy_sees(nn, env):

@@ -44,6 +44,9 @@ def register(groups) -> None:
     e.add_argument("--tracker-checkpoint", metavar="FILE",
                    help="the completion detector for --tracker visual (`icivla planner train`; default "
                         "data/planner/detector.safetensors)")
+    e.add_argument("--replay-frame", choices=["absolute", "relative", "ee"], default="absolute",
+                   help="nn-replay: how the neighbour's chunk is carried over (recorded joint targets, its joint "
+                        "motion, or its gripper motion by IK)")
     e.add_argument("--seed-offset", type=int, default=0, help="first evaluation seed, counted into the range")
     e.add_argument("--no-record", action="store_true", help="do not write an .rrd per rollout")
     e.add_argument("--out", default="results/policy_eval.json", help="results JSON (a .md is written beside it)")
@@ -105,7 +108,7 @@ def cmd_eval(args) -> int:
                                   tracker_checkpoint=(args.tracker_checkpoint or "data/planner/detector.safetensors")
                                   if args.tracker == "visual" else None),
             recordings_dir=None if args.no_record else str(data_dir / RECORDINGS_DIR), seed_offset=args.seed_offset,
-            retriever=args.retriever)
+            retriever=args.retriever, replay_frame=args.replay_frame)
         spec.seeds()
         results = evaluate(spec, progress=not args.json)
     except (ValueError, FileNotFoundError, NotImplementedError, LookupError, RetrieverError,

@@ -11,6 +11,12 @@ instructions; the subtask comes from the rollout's tracker): ``w_overhead · mse
 pixels in [0, 1] at ``image_sizes``, proprio min–max normalised with the library's statistics. With
 ``neighbours`` > 1 the chunks of the nearest windows are averaged with weights softmax(−d / temperature) (VINN).
 It takes no retrieved context (``uses_context = False``) and has no confidence (None).
+
+``frame`` says how a neighbour's chunk is carried over to the query (``models.policy.action_frame``): "absolute"
+replays its joint targets as recorded (the arm goes where the demo's arm went); "relative" adds the demo's joint
+motion to the query's joints; "ee" applies the demo's gripper motion (offset and rotation from the demo's own
+gripper pose) to the query's gripper pose, solved by IK — the question in-context imitation asks of a frame: does a
+demonstration's motion transfer to a scene that is not exactly its own?
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ class NNReplayConfig:
     temperature: softmax temperature of the distances when averaging.
     chunk_len: steps of the window's chunk executed (None: all the library's k).
     chunk_rate: control steps between the library chunks' labels (the library's ``TextActionConfig.chunk_rate``).
+    frame: "absolute" | "relative" | "ee" — how a neighbour's chunk is carried over to the query (module docstring).
     """
 
     cameras: tuple[str, ...] = CAMERAS
@@ -49,8 +56,12 @@ class NNReplayConfig:
     temperature: float = 0.01
     chunk_len: int | None = None
     chunk_rate: int = 5
+    frame: str = "absolute"
 
     def __post_init__(self):
+        from models.policy.action_frame import check_frame
+
+        check_frame(self.frame)
         self.cameras = tuple(self.cameras)
         self.image_sizes = {k: tuple(v) for k, v in self.image_sizes.items()}
         missing = [c for c in self.cameras if c not in self.image_sizes]
@@ -139,13 +150,17 @@ class NNReplayPolicy:
         d = self.distances(observation, idx, key)
         k = self.cfg.chunk_len or self.pool.actions.shape[1]
         order = np.argsort(d, kind="stable")[: self.cfg.neighbours]
-        if len(order) == 1:
-            actions = np.asarray(self.pool.actions[idx[order[0]]][:k], np.float32)
-        else:
-            w = np.exp(-(d[order] - d[order[0]]) / self.cfg.temperature)
-            w /= w.sum()
-            actions = np.tensordot(w, np.asarray(self.pool.actions[idx[order]][:, :k], np.float64), 1).astype(
-                np.float32)
+        chunks = np.asarray(self.pool.actions[idx[order]][:, :k], np.float64)  # (n, k, 14) as recorded
+        frame = self.cfg.frame
+        if frame != "absolute":  # each neighbour's motion from its own start, applied from the query's
+            from models.policy.action_frame import to_model, to_robot
+
+            chunks = to_model(chunks, np.asarray(self.pool.proprio[idx[order]], np.float64), frame)
+        w = np.exp(-(d[order] - d[order[0]]) / self.cfg.temperature)
+        actions = np.tensordot(w / w.sum(), chunks, 1)
+        if frame != "absolute":
+            actions = to_robot(actions, np.asarray(observation["proprio"], np.float64), frame)
+        actions = np.asarray(actions, np.float32)
         best = int(idx[order[0]])
         return {"actions": actions, "text": "", "confidence": None, "confidence_min": None,
                 "demo_id": self.pool.demo_id[best], "distance": float(d[order[0]]), "n_context": 0,

@@ -45,6 +45,7 @@ class EvalSpec:
     retriever: RD-Encoder checkpoint or run dir for the context (``RetrieverContext``): full / naive-icl retrieve
         with it instead of the phase-nn stand-in; no-dtw / no-semantic need one trained with that ablation. None:
         the retriever the policy was trained with (its provenance), if any.
+    replay_frame: nn-replay only: how a neighbour's chunk is carried over (``NNReplayConfig.frame``).
     """
 
     variant: str
@@ -58,9 +59,13 @@ class EvalSpec:
     seed_offset: int = 0
     threads: int = 1
     retriever: str | None = None
+    replay_frame: str = "absolute"
 
     def __post_init__(self):
+        from models.policy.action_frame import check_frame
         from models.policy.variants import VARIANTS
+
+        check_frame(self.replay_frame)
 
         known = sorted(VARIANTS) + [NN_REPLAY]
         if self.variant not in known:
@@ -95,7 +100,7 @@ def load_policy(spec: EvalSpec):
     if spec.variant == NN_REPLAY:
         from models.policy.nn_replay import NNReplayConfig, NNReplayPolicy
 
-        cfg = NNReplayConfig()
+        cfg = NNReplayConfig(frame=spec.replay_frame)
         stats = NormStats.load(library_root(spec.data_dir) / NORM_STATS_FILE)
         return NNReplayPolicy(library_pool(spec.data_dir, cfg.window_config()), stats, cfg), None
     from models.policy.policy import TextActionPolicy
