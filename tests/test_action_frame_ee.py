@@ -127,3 +127,36 @@ def test_a_policy_in_the_gripper_frame_hands_out_joint_targets(episode):
     written = pol.codec.decode_actions(out["text"]).actions  # what the model wrote: gripper offsets
     np.testing.assert_allclose(out["actions"], to_robot(written, origins[0], "ee"), atol=1e-6)
     assert not np.allclose(out["actions"][:, :6], written[:, :6], atol=1e-3)
+
+
+def test_goal_tokens_in_the_gripper_frame_are_the_offset_from_where_each_gripper_is(episode):
+    """goal_frame="gripper": the 6 goal numbers are each gripper's subtask-end position minus its position now
+    (forward kinematics of the window's proprio), and decoding them adds that position back."""
+    from models.policy.action_frame import gripper_positions
+    from models.policy.policy import fit_goal_bounds
+    from models.policy.prompt import Window
+
+    _, rec = episode
+    cfg = replace(PolicyConfig.baby(), action_frame="ee", goal_tokens=True, goal_frame="gripper")
+    origins, chunks = map(np.stack, zip(*_chunks(rec, every=10)))
+    goals = np.repeat(rec.gripper_pos[-1][None].astype(np.float64), len(origins), 0)  # (N, 2, 3) base frame
+    here = gripper_positions(origins)
+    np.testing.assert_allclose(here[0], rec.gripper_pos[0], atol=1e-4)  # FK = the episode's own gripper positions
+    stats = fit_goal_bounds(fit_frame_stats(NormStats.fit([rec.actions], [rec.proprio]), chunks, origins, "ee"),
+                            goals, proprio=origins)
+    lo, hi = (np.asarray(stats.meta["goal_bounds"][b]) for b in ("low", "high"))
+    assert np.all(lo <= (goals - here).min((0, 1))) and np.all(hi >= (goals - here).max((0, 1)))
+    pol = TextActionPolicy.create(cfg, stats, ["pick up the red cube", "grasp the red cube"])
+    rng = np.random.default_rng(0)
+    imgs = {c: rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for c, (w, h) in cfg.image_sizes.items()}
+    i = len(origins) // 2
+    w = Window("grasp the red cube", origins[i], imgs, chunks[i], goal=goals[i])
+    p = pol.builder.build("pick up the red cube", w, [], with_target=True)
+    levels = pol.vocab.levels(p.ids[p.target_start:p.target_start + 6])
+    bins = cfg.text.bins
+    want = np.rint((goals[i] - here[i] - lo) / (hi - lo) * (bins - 1)).ravel()
+    np.testing.assert_array_equal(levels, want)
+    back = pol.builder.goal_from_levels(levels, origins[i])
+    assert np.abs(back - goals[i]).max() <= (hi - lo).max() / (bins - 1)  # within one level
+    with pytest.raises(ValueError, match="goal_frame"):
+        replace(cfg, goal_frame="sideways")

@@ -84,6 +84,15 @@ def to_robot(actions, origin, frame: str) -> np.ndarray:
     return a.astype(np.float32)
 
 
+def gripper_positions(proprio) -> np.ndarray:
+    """(..., 14) joints → (..., 2, 3) both gripper sites in the robot base frame [m] (forward kinematics; the frame
+    of the episodes' ``gripper_pos`` and of the windows' goals)."""
+    q = np.asarray(proprio, np.float64)
+    with _KIN_LOCK:
+        out = _kinematics().batch(q.reshape(-1, q.shape[-1]))
+    return out.reshape(q.shape[:-1] + (2, 3))
+
+
 def _ee_to_model(a: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """(..., k, 14) joint targets, origin (..., 14) → (..., k, 14) gripper-frame actions (module docstring)."""
     lead, k = a.shape[:-2], a.shape[-2]
@@ -148,4 +157,5 @@ def fit_frame_stats(stats: NormStats, chunks, proprio, frame: str, margin: float
     return NormStats(Bounds(low, high), stats.proprio, meta)
 
 
-__all__ = ["ACTION_FRAMES", "check_frame", "fit_frame_stats", "rest_action", "to_model", "to_robot"]
+__all__ = ["ACTION_FRAMES", "check_frame", "fit_frame_stats", "gripper_positions", "rest_action", "to_model",
+           "to_robot"]

@@ -61,6 +61,9 @@ class PolicyConfig:
         "thought" supervised by the demonstrations themselves (no simulator state: the episodes' own gripper
         positions), so that *where the cube is* gets a direct training signal instead of one filtered through
         inverse kinematics. The runtime executes only the chunk; the goal is returned with it.
+    goal_frame: "absolute" (goal tokens are the positions themselves) or "gripper" (each gripper's goal minus where
+        that gripper is now, by forward kinematics of the window's proprio — in the "ee" action frame the chunk's
+        position slots are the same kind of number, so the chunk can copy from the goal instead of computing it).
     augment_shift: training only: every image is shifted by up to this many px (edges replicated); 0 = off.
     use_last_action: the query also reads the action the robot was last sent, written like its chunk (arm joints
         relative to the proprio, in the action bins): under position control a target leads the measured joints by
@@ -107,6 +110,7 @@ class PolicyConfig:
     use_last_action: bool = True
     augment_shift: int = 0
     goal_tokens: bool = False
+    goal_frame: str = "absolute"
 
     def __post_init__(self):
         if isinstance(self.text, dict):
@@ -144,6 +148,8 @@ class PolicyConfig:
             raise ValueError(f"number_init must be 'random' or 'fourier', got {self.number_init!r}")
         if self.number_embedding not in ("token", "value"):
             raise ValueError(f"number_embedding must be 'token' or 'value', got {self.number_embedding!r}")
+        if self.goal_frame not in ("absolute", "gripper"):
+            raise ValueError(f"goal_frame must be 'absolute' or 'gripper', got {self.goal_frame!r}")
         if self.relative_to not in ("input", "true"):
             raise ValueError(f"relative_to must be 'input' or 'true', got {self.relative_to!r}")
         if self.augment_shift < 0:

@@ -78,7 +78,7 @@ class TextActionPolicy:
         self.codec = TextActionCodec(cfg.text, stats)
         self.builder = PromptBuilder(vocab, self.codec, cfg.visual_tokens_per_window, cfg.block_size,
                                      cfg.max_context, cfg.action_frame, cfg.relative_to, cfg.use_last_action,
-                                     goal_bounds(stats) if cfg.goal_tokens else None)
+                                     goal_bounds(stats) if cfg.goal_tokens else None, cfg.goal_frame)
         self.n_goal = self.builder.n_goal
         self.n_numbers = self.n_goal + cfg.text.numbers_per_chunk
         self.steps = 0
@@ -141,7 +141,7 @@ class TextActionPolicy:
         ids, images = self.prompt_tensors(observation, demos, q)
         out = generate_numbers(self.model, ids, images, self.n_numbers, self.vocab.number_offset, self.cfg.text.bins)
         g = self.n_goal
-        goal = self.builder.goal_from_levels(out.levels[:g]) if g else None
+        goal = self.builder.goal_from_levels(out.levels[:g], q.proprio) if g else None
         if g:  # the chunk (and its confidence) is what follows the goal tokens
             out = replace(out, levels=out.levels[g:], probs=out.probs[g:], near=out.near[g:])
         result = chunk_result(self.codec, out, len(demos), int(ids.shape[1]), t0, q.proprio, self.cfg.action_frame)
@@ -160,10 +160,16 @@ def goal_bounds(stats: NormStats) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(gb["low"], np.float64), np.asarray(gb["high"], np.float64)
 
 
-def fit_goal_bounds(stats: NormStats, goals, margin: float = 0.05) -> NormStats:
+def fit_goal_bounds(stats: NormStats, goals, margin: float = 0.05, proprio=None) -> NormStats:
     """``stats`` with ``meta["goal_bounds"]``: the xyz range of both grippers' subtask-end positions ``goals``
-    (N, 2, 3) over the training windows, widened by ``margin`` × the width."""
-    g = np.asarray(goals, np.float64).reshape(-1, 3)
+    (N, 2, 3) over the training windows, widened by ``margin`` × the width. With ``proprio`` (N, 14): the range of
+    the goals minus the grippers' positions at each window (the "gripper" goal frame)."""
+    g = np.asarray(goals, np.float64).reshape(-1, 2, 3)
+    if proprio is not None:
+        from models.policy.action_frame import gripper_positions
+
+        g = g - gripper_positions(np.asarray(proprio, np.float64))
+    g = g.reshape(-1, 3)
     g = g[np.all(np.isfinite(g), axis=1)]
     if not len(g):
         raise ValueError("no finite goals to fit goal bounds on")

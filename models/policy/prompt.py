@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from models.policy.action_frame import check_frame, rest_action, to_model
+from models.policy.action_frame import check_frame, gripper_positions, rest_action, to_model
 from models.text_actions import ActionVocab, TextActionCodec, TextActionConfig
 
 MARKERS = ("<mask>", "<img>", "<demo>", "<query>", "<task>", "<sub>", "<state>", "<act>", "<last>")
@@ -120,7 +120,7 @@ class PromptBuilder:
 
     def __init__(self, vocab: PromptVocab, codec: TextActionCodec, visual_tokens_per_window: int,
                  block_size: int, max_context: int, action_frame: str = "absolute", relative_to: str = "input",
-                 use_last_action: bool = False, goal_bounds: tuple | None = None):
+                 use_last_action: bool = False, goal_bounds: tuple | None = None, goal_frame: str = "absolute"):
         self.vocab, self.codec = vocab, codec
         self.action_frame = check_frame(action_frame)
         self.relative_to = relative_to  # "input": a window's proprio as the model reads it; "true": Window.anchor
@@ -128,6 +128,7 @@ class PromptBuilder:
         # goal tokens: (low (3,), high (3,)) [m] the 6 goal numbers are binned over; None: no goal tokens
         self.goal_bounds = None if goal_bounds is None else tuple(np.asarray(b, np.float64) for b in goal_bounds)
         self.n_goal = 0 if goal_bounds is None else 6
+        self.goal_frame = goal_frame  # "absolute" | "gripper": goal minus the gripper's current position
         self.v = visual_tokens_per_window
         self.block_size, self.max_context = block_size, max_context
         self.k = codec.config.chunk_len
@@ -159,16 +160,22 @@ class PromptBuilder:
             a = to_model(a[: self.k], origin, self.action_frame)
         return self.vocab.number_ids(self.codec.to_bins(a[: self.k]))
 
-    def goal_ids(self, goal) -> list[int]:
+    def goal_ids(self, goal, origin=None) -> list[int]:
+        """Token ids of a (2, 3) goal; ``origin`` (14,): the window's proprio, needed in the "gripper" goal frame."""
         lo, hi = self.goal_bounds
-        u = np.clip((np.asarray(goal, np.float64).reshape(2, 3) - lo) / (hi - lo), 0.0, 1.0)
+        g = np.asarray(goal, np.float64).reshape(2, 3)
+        if self.goal_frame == "gripper":
+            g = g - gripper_positions(origin)
+        u = np.clip((g - lo) / (hi - lo), 0.0, 1.0)
         return self.vocab.number_ids(np.rint(u * (self.codec.config.bins - 1)).astype(np.int64))
 
-    def goal_from_levels(self, levels) -> np.ndarray:
-        """6 generated levels → (2, 3) gripper positions [m]."""
+    def goal_from_levels(self, levels, origin=None) -> np.ndarray:
+        """6 generated levels → (2, 3) gripper positions [m] (robot base frame; ``origin``: the window's proprio,
+        needed in the "gripper" goal frame)."""
         lo, hi = self.goal_bounds
         u = np.asarray(levels, np.float64).reshape(2, 3) / (self.codec.config.bins - 1)
-        return lo + u * (hi - lo)
+        g = lo + u * (hi - lo)
+        return g + gripper_positions(origin) if self.goal_frame == "gripper" else g
 
     def build(self, global_instruction: str, query: Window, demos: list[Window], with_target: bool) -> Prompt:
         """Token ids for ``demos`` (in order) then ``query``; ``with_target`` appends the query's chunk (training)."""
@@ -189,7 +196,7 @@ class PromptBuilder:
             if self.n_goal:
                 if query.goal is None:
                     raise ValueError("this policy writes goal tokens: the training query needs its goal")
-                ids += self.goal_ids(query.goal)
+                ids += self.goal_ids(query.goal, self._origin(query))
             ids += self.action_ids(query.actions, self._origin(query))
             n_targets = self.n_goal + self.k * self.codec.config.dims
         total = len(ids) + (0 if with_target else self.n_goal + self.k * self.codec.config.dims)

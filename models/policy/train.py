@@ -222,7 +222,8 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
         if cfg.goal_tokens:
             if train_cache.goal is None:
                 raise ValueError("goal_tokens needs a training cache with goals (built from episodes)")
-            stats = fit_goal_bounds(stats, np.asarray(train_cache.goal))
+            stats = fit_goal_bounds(stats, np.asarray(train_cache.goal), proprio=np.asarray(train_cache.proprio)
+                                    if cfg.goal_frame == "gripper" else None)
         policy = TextActionPolicy.create(cfg, stats, instructions, seed=tc.seed)
         state = None
         if tc.vision_pretrain_steps:
