@@ -160,3 +160,37 @@ def test_goal_tokens_in_the_gripper_frame_are_the_offset_from_where_each_gripper
     assert np.abs(back - goals[i]).max() <= (hi - lo).max() / (bins - 1)  # within one level
     with pytest.raises(ValueError, match="goal_frame"):
         replace(cfg, goal_frame="sideways")
+
+
+def test_diagnose_goal_check_forces_the_true_goal_and_reports_both_steerings(pytestconfig, tmp_path_factory):
+    """A goal-token policy handed a goal writes exactly that goal and a chunk after it; the diagnostics' goal
+    section compares generated and forced steering, over all sampled windows and the episode-start ones."""
+    from library_fixtures import cache_dir
+    from models.policy.diagnostics import goal_check
+    from models.policy.policy import fit_goal_bounds
+    from policy_fixtures import window_caches
+
+    cfg = replace(PolicyConfig.baby(), action_frame="ee", goal_tokens=True, goal_frame="gripper")
+    (val, _), stats = window_caches(cache_dir(pytestconfig, tmp_path_factory), cfg)
+    k = cfg.text.chunk_len
+    stats = fit_frame_stats(stats, np.asarray(val.actions[:, :k]), np.asarray(val.proprio), "ee")
+    stats = fit_goal_bounds(stats, np.asarray(val.goal), proprio=np.asarray(val.proprio))
+    pol = TextActionPolicy.create(cfg, stats, val.instructions())
+    w = val.window(0)
+    obs = {"images": w.images, "proprio": w.proprio, "instruction": val.global_instruction[0],
+           "subtask_instruction": w.subtask_instruction}
+    out = pol.infer(obs, [], goal=w.goal)
+    np.testing.assert_array_equal(out["goal"], w.goal)
+    assert out["actions"].shape == (k, 14) and len(out["text"].split()) == k * 14  # the chunk only, after the goal
+    gen = pol.infer(obs, [])
+    assert gen["goal"].shape == (2, 3) and len(gen["text"].split()) == k * 14
+    idx = np.arange(len(val))
+    rep = goal_check(pol, val, idx)
+    assert rep["all"]["n"] == len(val) and rep["start"]["n"] >= 1  # the episode's first window is a start
+    for name in ("steering_generated", "steering_forced_goal"):
+        assert set(rep["all"][name]) >= {"x", "y", "z", "n"}
+    assert rep["all"]["goal_error_cm_median"] > 0
+    plain = TextActionPolicy.create(replace(cfg, goal_tokens=False), stats, val.instructions())
+    assert goal_check(plain, val, idx) == {}
+    with pytest.raises(ValueError, match="no goal tokens"):
+        plain.infer(obs, [], goal=w.goal)

@@ -17,6 +17,12 @@ and the mean change of the prediction against the reference. A policy that ignor
 ``swapped-images`` (NOTES: a model that did reached 2/20 in closed loop); one that copies its context changes a lot
 under ``wrong-phase``. For ``reference`` and ``no-context`` the report also says whether the chunks steer the
 gripper where the recorded ones do (``steering.py``: per-axis slope and correlation in task space).
+
+For a policy with goal tokens the report has a ``goal`` section (no-context prompts): the generated goal's error
+against the window's hindsight goal, and steering with the goal tokens *forced* to that true goal — over every
+sampled window and over the episode-start windows (first subtask, phase < ``START_PHASE``). Forced steering near 1
+with generated steering near 0 says the chunk follows its goal and the goal is what is wrong (results/
+policy_experiments.md, row 11: from the start view the goal was 7.7 cm off).
 """
 
 from __future__ import annotations
@@ -33,6 +39,41 @@ from sim.constants import GRIPPER_DIMS, JOINT_DIMS
 
 CONDITIONS = ("reference", "wrong-phase", "wrong-task", "no-context", "swapped-images")
 STEERING_CONDITIONS = ("reference", "no-context")
+START_PHASE = 0.05  # phase within the first subtask below which a window counts as an episode start
+
+
+def goal_check(policy, val, idx) -> dict:
+    """The ``goal`` section of the report (module docstring); {} for a policy without goal tokens."""
+    if not getattr(policy, "n_goal", 0) or val.goal is None:
+        return {}
+    from sim.kinematics import GripperFK
+
+    fk = GripperFK()
+    rows = {"all": [], "start": []}
+    for i in idx:
+        i = int(i)
+        w = val.window(i)
+        if w.goal is None:
+            continue
+        obs, true = _obs(val, i), np.asarray(val.actions[i], np.float64)
+        gen = policy.infer(obs, [])
+        forced = policy.infer(obs, [], goal=w.goal)
+        k = len(forced["actions"])
+        row = (np.asarray(val.proprio[i], np.float64), gen["actions"][-1], forced["actions"][-1], true[k - 1],
+               float(np.linalg.norm(gen["goal"] - w.goal, axis=-1).max()))
+        rows["all"].append(row)
+        if int(val.subtask_index[i]) == 0 and float(val.phase[i]) < START_PHASE:
+            rows["start"].append(row)
+    out = {}
+    for name, rs in rows.items():
+        if not rs:
+            out[name] = {"n": 0}
+            continue
+        p, gen, forced, rec, err = (np.stack(c) if j < 4 else np.asarray(c) for j, c in enumerate(zip(*rs)))
+        out[name] = {"n": len(rs), "goal_error_cm_median": float(np.median(err) * 100),
+                     "steering_generated": steering(p, gen, rec, fk),
+                     "steering_forced_goal": steering(p, forced, rec, fk)}
+    return out
 
 
 def _obs(cache, i: int, images_from: int | None = None) -> dict:
@@ -133,8 +174,9 @@ def diagnose(policy, val, pool, n_context: int = 3, max_windows: int = 200, seed
     for cond, c in conditions.items():
         if "mae" in c and ref_mae is not None:
             c["mae_minus_reference"] = c["mae"] - ref_mae
+    goal = goal_check(policy, val, idx)
     return {"n_windows": int(len(idx)), "n_context": n_context, "chunk_len": k, "conditions": conditions,
-            "confidence_threshold": threshold_check(errs, confs),
+            **({"goal": goal} if goal else {}), "confidence_threshold": threshold_check(errs, confs),
             "units": "joint dims [rad], gripper dims [opening 0..1]", "wall_s": time.perf_counter() - t0}
 
 

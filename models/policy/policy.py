@@ -135,15 +135,28 @@ class TextActionPolicy:
             for c in self.cfg.cameras}
         return ids, images
 
-    def infer(self, observation: Mapping, demos: Sequence = ()) -> dict:
+    def infer(self, observation: Mapping, demos: Sequence = (), goal=None) -> dict:
+        """The next chunk. ``goal`` (2, 3) [m, robot base frame], for a policy with goal tokens only: write these
+        goal tokens instead of generating them and generate the chunk after them (a diagnostic: does the chunk go
+        where it is told? ``icivla policy diagnose`` reports it)."""
         t0 = time.perf_counter()
         q = self.query_window(observation)
         ids, images = self.prompt_tensors(observation, demos, q)
-        out = generate_numbers(self.model, ids, images, self.n_numbers, self.vocab.number_offset, self.cfg.text.bins)
         g = self.n_goal
-        goal = self.builder.goal_from_levels(out.levels[:g], q.proprio) if g else None
-        if g:  # the chunk (and its confidence) is what follows the goal tokens
-            out = replace(out, levels=out.levels[g:], probs=out.probs[g:], near=out.near[g:])
+        if goal is not None:
+            if not g:
+                raise ValueError("this policy writes no goal tokens: it cannot be handed a goal")
+            forced = torch.tensor([self.builder.goal_ids(goal, q.proprio)], dtype=ids.dtype, device=ids.device)
+            ids = torch.cat([ids, forced], dim=1)
+            out = generate_numbers(self.model, ids, images, self.cfg.text.numbers_per_chunk, self.vocab.number_offset,
+                                   self.cfg.text.bins)
+            goal = np.asarray(goal, np.float64).reshape(2, 3)
+        else:
+            out = generate_numbers(self.model, ids, images, self.n_numbers, self.vocab.number_offset,
+                                   self.cfg.text.bins)
+            goal = self.builder.goal_from_levels(out.levels[:g], q.proprio) if g else None
+            if g:  # the chunk (and its confidence) is what follows the goal tokens
+                out = replace(out, levels=out.levels[g:], probs=out.probs[g:], near=out.near[g:])
         result = chunk_result(self.codec, out, len(demos), int(ids.shape[1]), t0, q.proprio, self.cfg.action_frame)
         if goal is not None:
             result["goal"] = goal
