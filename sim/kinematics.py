@@ -26,16 +26,19 @@ class GripperFK:
         model = compile_scene(config or SceneConfig(render_fast=True))
         self.state = SceneState(model, mujoco.MjData(model))
 
-    def __call__(self, q) -> np.ndarray:
+    def _set(self, q) -> None:
+        """Write the (14,) joint vector's arm joints into the scratch state and run forward kinematics."""
         q = np.asarray(q, np.float64)
         if q.shape != (ACTION_DIM,):
             raise ValueError(f"expected a ({ACTION_DIM},) joint vector, got shape {q.shape}")
-        st = self.state
         for arm in ARMS:
             off = ARM_OFFSET[arm]
-            st.set_arm_qpos(arm, q[off:off + 6])
-        mujoco.mj_kinematics(st.model, st.data)
-        return st.gripper_positions_base().astype(np.float64)
+            self.state.set_arm_qpos(arm, q[off:off + 6])
+        mujoco.mj_kinematics(self.state.model, self.state.data)
+
+    def __call__(self, q) -> np.ndarray:
+        self._set(q)
+        return self.state.gripper_positions_base().astype(np.float64)
 
     def batch(self, qs) -> np.ndarray:
         return np.stack([self(q) for q in np.asarray(qs, np.float64).reshape(-1, ACTION_DIM)])
@@ -60,15 +63,6 @@ class GripperKinematics(GripperFK):
         from sim.env import NEUTRAL_ARM  # env imports the tasks; keep the import local (as the experts do)
 
         self.ik = BimanualIK(self.state.model, ik, neutral=NEUTRAL_ARM)
-
-    def _set(self, q) -> None:
-        q = np.asarray(q, np.float64)
-        if q.shape != (ACTION_DIM,):
-            raise ValueError(f"expected a ({ACTION_DIM},) joint vector, got shape {q.shape}")
-        for arm in ARMS:
-            off = ARM_OFFSET[arm]
-            self.state.set_arm_qpos(arm, q[off:off + 6])
-        mujoco.mj_kinematics(self.state.model, self.state.data)
 
     def poses(self, q) -> tuple[np.ndarray, np.ndarray]:
         self._set(q)

@@ -22,7 +22,8 @@ changes with the arm's configuration: measured, the relative-frame policies move
 sideways displacement per chunk, even with the true goal handed to them (results/policy_experiments.md, steering).
 In the gripper frame that displacement *is* the action. ``to_robot`` turns the poses back into joint targets with
 the experts' own IK, chained from the window's proprio (``sim.kinematics.GripperKinematics.follow``): recorded
-chunks survive the round trip to ~1e-3 rad.
+chunks come back to within 4 mm and 0.03 rad of their gripper poses (tests/test_action_frame_ee.py); the joints
+themselves may split the wrist's redundant roll differently from the recording.
 """
 
 from __future__ import annotations

@@ -192,13 +192,13 @@ class WindowCache:
         if not parts:
             raise ValueError("nothing to concatenate")
 
-        def opt(name):
+        def opt(name):  # an optional column: a part without it (None) contributes NaN rows, as from_demos writes
             cols = [getattr(p, name) for p in parts]
-            if all(c is None for c in cols):
+            ref = next((c for c in cols if c is not None), None)
+            if ref is None:
                 return None
-            return np.concatenate([np.full((len(p),) + parts[0].proprio.shape[1:] if name == "last_action"
-                                           else (len(p), 2, 3), np.nan, np.float32) if c is None else np.asarray(c)
-                                   for p, c in zip(parts, cols)])
+            return np.concatenate([np.full((len(p),) + ref.shape[1:], np.nan, np.float32) if c is None
+                                   else np.asarray(c) for p, c in zip(parts, cols)])
 
         return cls({c: [x for p in parts for x in p.text[c]] for c in parts[0].text},
                    np.concatenate([p.subtask_index for p in parts]), np.concatenate([p.phase for p in parts]),
@@ -220,7 +220,7 @@ def demos_from_episodes(episodes_dir, partition: str, data_dir, stride: int | No
     """Micro-demos of every episode of a generated partition (``icivla data generate`` output), cut with the
     library's statistics (``<data_dir>/library/norm_stats.json`` and ``workspace.json``). A generator.
     ``episodes``: only this slice of the partition's episodes (in episode order)."""
-    from backend.library.lerobot import iter_episodes
+    from backend.library.lerobot.reader import list_episodes, read_episode
     from backend.library.microdemo import MicroDemoBuilder, MicroDemoConfig
     from backend.library import NORM_STATS_FILE, WORKSPACE_FILE
     from models.normalization import WorkspaceBounds
@@ -235,8 +235,6 @@ def demos_from_episodes(episodes_dir, partition: str, data_dir, stride: int | No
         raise FileNotFoundError(f"no {partition} dataset under {episodes_dir}")
     mcfg = MicroDemoConfig() if stride is None else MicroDemoConfig(stride=stride)
     builder = MicroDemoBuilder(mcfg, NormStats.load(root / NORM_STATS_FILE), WorkspaceBounds.load(root / WORKSPACE_FILE))
-    from backend.library.lerobot.reader import list_episodes, read_episode
-
     metas = list_episodes(part)
     for meta in metas[episodes] if episodes is not None else metas:
         ep = read_episode(part, meta["episode_index"], images=True, meta=meta)
@@ -255,7 +253,7 @@ def episodes_cache(episodes_dir, partition: str, data_dir, cfg: PolicyConfig, me
                    stride: int | None = None, workers: int = 1) -> WindowCache:
     """``WindowCache.from_demos(demos_from_episodes(...))``, with the episodes split into ``workers`` contiguous
     runs decoded by as many processes and joined in episode order: the same windows in the same order as one
-    process would make (video decoding and resizing are most of the time; ~2x faster on 2 cores)."""
+    process would make (video decoding and resizing are most of the time)."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
     import tempfile
