@@ -220,3 +220,27 @@ def test_policy_run_pretrains_its_tower_and_records_it(caches, tmp_path):
     assert prov["metrics"]["vision_pretrain"]["steps"] == 8
     again = train(tc, cfg, c0, None, c1, stats, tmp_path, progress=False)
     assert again.resumed_from == 6 and again.steps == 12 and again.vision_pretrain == run.vision_pretrain
+
+
+def test_tower_lr_scale_zero_freezes_the_tower_and_trains_the_rest(caches, tmp_path):
+    """tower_lr_scale=0: the image tower's weights are bit-identical after training, the transformer's moved; a
+    scale of 0.5 gives the tower's parameter groups half the step's learning rate."""
+    from models.policy.train import make_optimizer
+
+    c0, c1, stats = caches
+    tc = replace(TrainConfig.baby("no-context"), steps=6, eval_every=6, ckpt_every=6, tower_lr_scale=0.0)
+    cfg = replace(PolicyConfig.baby(), proprio_noise=0.0)
+    torch.manual_seed(0)
+    before = TextActionPolicy.create(cfg, stats, c0.instructions(), seed=tc.seed).model.state_dict()
+    train(tc, cfg, c0, None, c1, stats, tmp_path, progress=False)
+    after = TextActionPolicy.from_checkpoint(tmp_path / "checkpoint").model.state_dict()
+    tower = [k for k in after if k.startswith("tower.")]
+    rest = [k for k in after if not k.startswith("tower.") and after[k].is_floating_point()]
+    assert tower and all(torch.equal(before[k], after[k]) for k in tower)
+    assert any(not torch.equal(before[k], after[k]) for k in rest)
+    model = TextActionPolicy.create(cfg, stats, c0.instructions(), seed=0).model
+    opt = make_optimizer(model, replace(tc, tower_lr_scale=0.5))
+    scales = sorted({g["lr_scale"] for g in opt.param_groups})
+    assert scales == [0.5, 1.0] and sum(len(g["params"]) for g in opt.param_groups) == len(list(model.parameters()))
+    with pytest.raises(ValueError, match="tower_lr_scale"):
+        replace(tc, tower_lr_scale=-1.0)

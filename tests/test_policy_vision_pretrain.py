@@ -65,3 +65,38 @@ def test_pretraining_needs_goals_and_zero_steps_is_a_no_op():
     assert pretrain_tower(tower, no_goal, None, VisionPretrainConfig(steps=0), progress=False) == {"steps": 0}
     with pytest.raises(ValueError):
         VisionPretrainConfig(steps=-1)
+
+
+
+def test_start_weight_draws_episode_starts_more_and_the_report_splits_them_out():
+    """start_weight > 1 puts more episode-start windows (first subtask, phase < start_phase) into each batch, and the
+    report gives their goal error apart from the rest."""
+    from models.policy.vision_pretrain import start_windows
+
+    cfg = replace(PolicyConfig.baby(), image_sizes={"overhead": (32, 24), "wrist_left": (16, 12),
+                                                     "wrist_right": (16, 12)})
+    train_c, val_c = _square_cache(cfg, 64, 0), _square_cache(cfg, 32, 1)
+    for c in (train_c, val_c):  # an eighth of the windows are episode starts, the rest later in the first subtask
+        c.phase[:] = 0.5
+        c.phase[::8] = 0.0
+    assert start_windows(train_c, np.arange(64), 0.05).sum() == 8
+    start_images = {train_c.images["overhead"][i].tobytes() for i in range(0, 64, 8)}
+    share = {}
+    for weight in (1.0, 20.0):
+        drawn = []
+        tower = ImageTower(cfg)
+        orig = tower.forward
+
+        def spy(images, _orig=orig, _drawn=drawn):
+            if images["overhead"].shape[0] == 16:  # a training batch (validation runs in batches of 128)
+                _drawn += [x.permute(1, 2, 0).numpy().tobytes() in start_images for x in images["overhead"][:, 0]]
+            return _orig(images)
+
+        tower.forward = spy
+        rep = pretrain_tower(tower, train_c, val_c, VisionPretrainConfig(steps=40, batch_size=16, eval_every=40,
+                                                                         start_weight=weight), progress=False)
+        share[weight] = np.mean(drawn)
+        assert rep["n_val_start"] == 4 and "val_start_goal_error_cm" in rep and "val_start_mean_goal_error_cm" in rep
+    assert share[1.0] < 0.25 and share[20.0] > 0.6, share  # expected 1/8 and 160 / 216 ≈ 0.74
+    with pytest.raises(ValueError, match="start_weight"):
+        VisionPretrainConfig(start_weight=0)

@@ -61,6 +61,9 @@ class TrainConfig:
     threads: torch intra-op threads (NOTES: under load from other processes 2 threads slowed 3-10x).
     vision_pretrain_steps: before step 0, pretrain the image tower this many steps on the windows' hindsight goals
         (``vision_pretrain.py``; 0: off). Needs a training cache with goals.
+    vision_start_weight: the pretraining's draw weight of episode-start windows (``VisionPretrainConfig.start_weight``).
+    tower_lr_scale: the image tower's learning rate is ``lr`` × this during policy training (0: the tower is frozen,
+        e.g. to keep what vision pretraining taught it; its backward pass is then skipped too).
     """
 
     variant: str = "full"
@@ -79,6 +82,8 @@ class TrainConfig:
     eval_batches: int = 4
     threads: int = 2
     vision_pretrain_steps: int = 0
+    vision_start_weight: float = 1.0
+    tower_lr_scale: float = 1.0
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -94,6 +99,8 @@ class TrainConfig:
             raise ValueError("need 0 < lr < 1, 0 <= min_lr_ratio <= 1, warmup >= 0")
         if self.ckpt_every < 1 or self.eval_every < 1 or self.eval_batches < 0 or self.threads < 1:
             raise ValueError("ckpt_every, eval_every, threads must be >= 1 and eval_batches >= 0")
+        if self.vision_start_weight <= 0 or self.tower_lr_scale < 0:
+            raise ValueError("vision_start_weight must be > 0 and tower_lr_scale >= 0")
 
     @property
     def context_name(self) -> str | None:
@@ -128,11 +135,19 @@ def lr_at(step: int, tc: TrainConfig) -> float:
 
 
 def make_optimizer(model: torch.nn.Module, tc: TrainConfig) -> torch.optim.AdamW:
-    decay, no_decay = [], []
+    """AdamW over weight matrices (decayed) and the rest; the image tower's groups carry ``lr_scale`` =
+    ``tc.tower_lr_scale`` (a frozen tower, scale 0, is left out and stops requiring gradients)."""
+    groups = {}  # (decay?, tower?) -> params
     for name, p in model.named_parameters():
-        (decay if p.dim() >= 2 and "wpe" not in name else no_decay).append(p)
-    return torch.optim.AdamW([{"params": decay, "weight_decay": tc.weight_decay},
-                              {"params": no_decay, "weight_decay": 0.0}], lr=tc.lr, betas=(0.9, 0.95))
+        tower = name.startswith("tower.")
+        if tower and tc.tower_lr_scale == 0:
+            p.requires_grad_(False)
+            continue
+        groups.setdefault((p.dim() >= 2 and "wpe" not in name, tower and tc.tower_lr_scale != 1), []).append(p)
+    return torch.optim.AdamW([{"params": ps, "weight_decay": tc.weight_decay if decay else 0.0,
+                               "lr_scale": tc.tower_lr_scale if tower else 1.0}
+                              for (decay, tower), ps in sorted(groups.items(), reverse=True)],
+                             lr=tc.lr, betas=(0.9, 0.95))
 
 
 @dataclass
@@ -229,7 +244,7 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
         if tc.vision_pretrain_steps:
             vp_val = val_cache if val_cache is not None and val_cache.goal is not None else None
             run.vision_pretrain = pretrain_tower(policy.model.tower, train_cache, vp_val, VisionPretrainConfig(
-                steps=tc.vision_pretrain_steps, seed=tc.seed), progress)
+                steps=tc.vision_pretrain_steps, seed=tc.seed, start_weight=tc.vision_start_weight), progress)
     policy.model.train()
     opt = make_optimizer(policy.model, tc)
     if state is not None:
@@ -255,7 +270,7 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
         rng = np.random.default_rng([tc.seed, step])
         torch.manual_seed(tc.seed * 1_000_003 + step)
         for g in opt.param_groups:
-            g["lr"] = lr_at(step, tc)
+            g["lr"] = lr_at(step, tc) * g["lr_scale"]
         n_ctx = int(rng.choice(tc.context_sizes)) if provider is not None else 0
         idx = rng.choice(len(train_cache), size=tc.batch_size, replace=len(train_cache) < tc.batch_size)
         b = make_batch(train_cache, pool, provider, idx, n_ctx, policy.builder, cfg, rng, cfg.proprio_noise,
@@ -360,7 +375,7 @@ def run_cli(args) -> int:
         return 2
     tc = TrainConfig.named(args.config, args.variant)
     over = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "seed", "threads", "ckpt_every", "context",
-                                                "vision_pretrain_steps")
+                                                "vision_pretrain_steps", "vision_start_weight", "tower_lr_scale")
             if getattr(args, k, None) is not None}
     try:
         tc = replace(tc, **over)

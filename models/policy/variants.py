@@ -48,6 +48,10 @@ def add_arguments(p) -> None:
     p.add_argument("--vision-pretrain-steps", type=int,
                    help="pretrain the image tower this many steps on the windows' hindsight goals before training "
                         "(models/policy/vision_pretrain.py; 0 = off)")
+    p.add_argument("--vision-start-weight", type=float,
+                   help="draw episode-start windows this many times as often in vision pretraining (default 1)")
+    p.add_argument("--tower-lr-scale", type=float,
+                   help="the image tower's learning rate x this in policy training (0 = frozen; default 1)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a PolicyConfig field of the preset (repeatable; VALUE is JSON or a string), e.g. "
                         "--set proprio_noise=0.0 --set relative_to=true")

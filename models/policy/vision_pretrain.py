@@ -34,6 +34,10 @@ class VisionPretrainConfig:
     batch_size, lr, weight_decay, warmup: AdamW with linear warm-up and cosine decay to 10% of ``lr``.
     eval_every: validation cadence [steps] (the goal error on the validation cache, if one is given).
     seed: parameters of the head and the batch stream.
+    start_weight: episode-start windows (first subtask, phase < ``start_phase``) are drawn this many times as often as
+        the others. They are the hard case: the gripper has not moved, the wrist cameras see the cube small or not
+        at all, and the goal is only in the overhead view (1.0: uniform sampling).
+    start_phase: the phase below which a first-subtask window counts as an episode start (also for the report).
     """
 
     steps: int = 1500
@@ -43,10 +47,15 @@ class VisionPretrainConfig:
     warmup: int = 50
     eval_every: int = 500
     seed: int = 0
+    start_weight: float = 1.0
+    start_phase: float = 0.05
 
     def __post_init__(self):
         if self.steps < 0 or self.batch_size < 1 or self.eval_every < 1:
             raise ValueError("steps must be >= 0, batch_size and eval_every >= 1")
+        if self.start_weight <= 0 or not 0 < self.start_phase <= 1:
+            raise ValueError(f"start_weight must be > 0 and start_phase in (0, 1], got {self.start_weight}, "
+                             f"{self.start_phase}")
         if self.lr <= 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
 
@@ -67,6 +76,11 @@ def _goal_rows(cache: WindowCache) -> np.ndarray:
     if cache.goal is None:
         raise ValueError("vision pretraining needs a window cache with goals (built from episodes)")
     return np.where(np.isfinite(np.asarray(cache.goal)).reshape(len(cache), -1).all(1))[0]
+
+
+def start_windows(cache: WindowCache, rows: np.ndarray, start_phase: float) -> np.ndarray:
+    """(len(rows),) bool: the rows that are episode starts (first subtask, phase < ``start_phase``)."""
+    return (np.asarray(cache.subtask_index)[rows] == 0) & (np.asarray(cache.phase)[rows] < start_phase)
 
 
 def _images(tower: ImageTower, cache: WindowCache, idx: np.ndarray) -> dict[str, torch.Tensor]:
@@ -128,13 +142,17 @@ def pretrain_tower(tower: ImageTower, train: WindowCache, val: WindowCache | Non
     val_rows = _goal_rows(val) if val is not None else np.zeros(0, np.int64)
     val_ids = ids(val, val_rows) if len(val_rows) else None
     rng = np.random.default_rng([cfg.seed, 7])
+    p = np.where(start_windows(train, rows, cfg.start_phase), cfg.start_weight, 1.0)
+    p = p / p.sum()
+    val_start = start_windows(val, val_rows, cfg.start_phase) if len(val_rows) else np.zeros(0, bool)
     history, t0 = [], time.perf_counter()
     tower.train(), head.train()
     bar = tqdm(range(cfg.steps), desc="vision pretrain", unit="step", disable=not progress)
     for step in bar:
         for grp in opt.param_groups:
             grp["lr"] = _lr(step, cfg)
-        b = rng.integers(0, len(rows), cfg.batch_size)
+        b = rng.integers(0, len(rows), cfg.batch_size) if cfg.start_weight == 1.0 else \
+            rng.choice(len(rows), cfg.batch_size, p=p)
         out = head(tower(_images(tower, train, rows[b])), torch.from_numpy(train_ids[b]))
         loss = ((out - torch.from_numpy(target[b])) ** 2).mean()
         opt.zero_grad(set_to_none=True)
@@ -145,8 +163,12 @@ def pretrain_tower(tower: ImageTower, train: WindowCache, val: WindowCache | Non
         done = step + 1
         if val_ids is not None and (done % cfg.eval_every == 0 or done == cfg.steps):
             e = goal_errors(tower, head, val, val_rows, val_ids, mean, std)
-            history.append({"step": done, "train_loss": loss.item(), "val_goal_error_cm": float(np.median(e) * 100)})
-            bar.write(f"vision pretrain step {done}: median goal error on validation {np.median(e) * 100:.2f} cm")
+            point = {"step": done, "train_loss": loss.item(), "val_goal_error_cm": float(np.median(e) * 100)}
+            if val_start.any():
+                point["val_start_goal_error_cm"] = float(np.median(e[val_start]) * 100)
+            history.append(point)
+            bar.write(f"vision pretrain step {done}: median goal error on validation {point['val_goal_error_cm']:.2f} cm"
+                      + (f", episode starts {point['val_start_goal_error_cm']:.2f} cm" if val_start.any() else ""))
     report = {"config": asdict(cfg), "steps": cfg.steps, "wall_s": time.perf_counter() - t0,
               "n_windows": int(len(rows)), "final_train_loss": loss.item(), "history": history}
     if val_ids is not None:
@@ -154,7 +176,11 @@ def pretrain_tower(tower: ImageTower, train: WindowCache, val: WindowCache | Non
                                   axis=-1).max(-1)
         report |= {"val_goal_error_cm": history[-1]["val_goal_error_cm"],
                    "val_mean_goal_error_cm": float(np.median(baseline) * 100)}
+        if val_start.any():
+            report |= {"val_start_goal_error_cm": history[-1]["val_start_goal_error_cm"],
+                       "val_start_mean_goal_error_cm": float(np.median(baseline[val_start]) * 100),
+                       "n_val_start": int(val_start.sum())}
     return report
 
 
-__all__ = ["GoalHead", "VisionPretrainConfig", "goal_errors", "pretrain_tower"]
+__all__ = ["GoalHead", "VisionPretrainConfig", "goal_errors", "pretrain_tower", "start_windows"]
