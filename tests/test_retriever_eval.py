@@ -36,3 +36,17 @@ def test_stop_cycle_reads_the_epsilon_rule():
                                         {"cycle": 3, "changed_next": None}]}
     assert stop_cycle(state) == 2 and stop_cycle(state, epsilon=0.01) == 3
     assert stop_cycle({"completed": 7, "cycles": [{"cycle": i, "changed_next": 0.5} for i in range(1, 8)]}) == 5
+
+
+def test_filter_keeps_says_how_often_the_instruction_filter_drops_the_relevant_item():
+    from models.retriever.evaluate import filter_keeps
+
+    # 6 library items: 3 say instruction A, 3 say instruction B (similar to A, cosine 0.8)
+    a, b = np.array([1.0, 0.0]), np.array([0.8, 0.6])
+    lib = np.stack([a, a, a, b, b, b]).astype(np.float32)
+    q = np.stack([a, a]).astype(np.float32)  # both queries say A
+    same = filter_keeps(q, lib, np.array([0, 2]), top=3)  # relevant items say A: inside the filter
+    assert same == {"relevant_kept": 100.0, "relevant_same_instructions": 100.0}
+    other = filter_keeps(q, lib, np.array([4, -1]), top=3)  # the motion matches an item that says B; no relevant
+    assert other == {"relevant_kept": 0.0, "relevant_same_instructions": 0.0}  # the second query is not counted
+    assert filter_keeps(q, lib, np.array([4, 1]), top=4)["relevant_kept"] == 100.0  # a wider filter reaches B

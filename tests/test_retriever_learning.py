@@ -72,3 +72,32 @@ def test_mining_raises_recall_at_1_and_resumes(toy, tmp_path):
     assert (tmp_path / "cycle_2" / "model.safetensors").is_file()
     with pytest.raises(MiningError, match="other settings"):
         train_retriever(tmp_path, emb, ds, table, MiningConfig(**{**CFG.to_dict(), "tau": 0.1}), log=lambda s: None)
+
+
+def test_recall_report_ladder_takes_its_semantic_rung_from_the_no_dtw_run(toy, tmp_path):
+    """`icivla retriever eval`'s report: the paper's "+ semantic filter" rung is the encoder trained on the semantic
+    filter's positives (the no_dtw run); the query-time instruction filter is its own row, with how often it keeps
+    the relevant item; the files are written."""
+    from dataclasses import replace
+
+    from models.retriever.report import EvalData, recall_report, write_report
+
+    emb, ds, table, val = toy
+    one = replace(CFG, max_cycles=1, epochs_per_cycle=2)
+    for name, cfg in (("full", one), ("no_dtw", replace(one, no_dtw=True))):
+        train_retriever(tmp_path / name, Embedder.create(RetrieverConfig.baby(), np.zeros(14), np.ones(14)), ds,
+                        table, cfg, log=lambda s: None)
+    data = EvalData(val.bench, val.q_table, val.lib_table)
+    without = recall_report(tmp_path / "full", data)
+    assert "+ semantic filter" not in without["rows"]
+    res = recall_report(tmp_path / "full", data, ablations={"no_dtw": tmp_path / "no_dtw"})
+    rows = res["rows"]
+    assert list(rows)[:5] == ["frozen features", "text only", "base encoder", "+ semantic filter", "one mining cycle"]
+    assert rows["+ semantic filter"]["recall@1"] == rows["ablation no_dtw"]["recall@1"]
+    qf = rows["base + query-time instruction filter"]
+    assert 0.0 <= qf["relevant_kept"] <= 100.0
+    assert qf["recall@10"] <= qf["relevant_kept"] + 1e-9  # a ranking after the filter cannot find a dropped item
+    paths = write_report(res, tmp_path / "out" / "recall")
+    assert [p.suffix for p in paths] == [".json", ".md", ".png"] and all(p.stat().st_size for p in paths)
+    assert "keeps the relevant item" in paths[1].read_text()
+    assert "needs the `no_dtw` ablation run" in write_report(without, tmp_path / "out" / "w")[1].read_text()

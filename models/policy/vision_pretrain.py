@@ -167,7 +167,8 @@ def pretrain_tower(tower: ImageTower, train: WindowCache, val: WindowCache | Non
             if val_start.any():
                 point["val_start_goal_error_cm"] = float(np.median(e[val_start]) * 100)
             history.append(point)
-            bar.write(f"vision pretrain step {done}: median goal error on validation {point['val_goal_error_cm']:.2f} cm"
+            bar.write(f"vision pretrain step {done}: median goal error on validation "
+                      f"{point['val_goal_error_cm']:.2f} cm"
                       + (f", episode starts {point['val_start_goal_error_cm']:.2f} cm" if val_start.any() else ""))
     report = {"config": asdict(cfg), "steps": cfg.steps, "wall_s": time.perf_counter() - t0,
               "n_windows": int(len(rows)), "final_train_loss": loss.item(), "history": history}

@@ -9,6 +9,7 @@ Rankers (each returns (Q, K) library indices, best first):
     filtered_rank(q_emb, lib_emb, q_text, lib_text, K, top=64)   # semantic hard-filter: keep the library items of
                                                    # the 64 highest instruction cosines (frozen MiniLM; ties kept),
                                                    # rank those by the encoder
+    filter_keeps(q_text, lib_text, relevant)       # how often that filter keeps the relevant item at all
     text_rank(q_text, lib_text, K, rng)            # text-only baseline: instruction cosine (ties broken at random)
     l2_rank(q_feat, lib_feat, K)                   # frozen-features baseline: L2 nearest neighbour
 
@@ -87,6 +88,26 @@ def filtered_rank(q_emb, lib_emb, q_text, lib_text, k: int, top: int = 64) -> np
     return np.concatenate(out)
 
 
+def filter_keeps(q_text, lib_text, relevant: np.ndarray, top: int = 64) -> dict:
+    """What the query-time instruction filter of ``filtered_rank`` does to the relevance target: the share [%] of
+    queries (with a relevant item) whose relevant item survives the filter, and the share whose relevant item has
+    the query's own instructions (cosine 1). Below 100 % the filter removes items the motion would have matched —
+    e.g. the same reach with a cube of another colour, which DTW finds and the instruction cosine ranks lower."""
+    ok = np.nonzero(relevant >= 0)[0]
+    kept, same = [], []
+    for s in range(0, len(ok), CHUNK):
+        q = ok[s:s + CHUNK]
+        tx = q_text[q] @ lib_text.T
+        t = min(top, tx.shape[1])
+        thr = -np.partition(-tx, t - 1, axis=1)[:, t - 1]
+        r = tx[np.arange(len(q)), relevant[q]]
+        kept.append(r >= thr - 1e-6)
+        same.append(r >= 1 - 1e-5)
+    kept, same = (np.concatenate(x) if x else np.zeros(0, bool) for x in (kept, same))
+    return {"relevant_kept": float(100 * kept.mean()) if len(kept) else 0.0,
+            "relevant_same_instructions": float(100 * same.mean()) if len(same) else 0.0}
+
+
 def l2_rank(q_feat: np.ndarray, lib_feat: np.ndarray, k: int) -> np.ndarray:
     lib_sq = (lib_feat ** 2).sum(1)
     return np.concatenate([_topk(-(lib_sq[None] - 2 * q_feat[s:s + CHUNK] @ lib_feat.T), k)
@@ -132,5 +153,5 @@ class RecallBench:
         return out
 
 
-__all__ = ["RecallBench", "cosine_rank", "filtered_rank", "frozen_features", "l2_rank", "relevance", "text_rank",
-           "text_vectors"]
+__all__ = ["RecallBench", "cosine_rank", "filter_keeps", "filtered_rank", "frozen_features", "l2_rank", "relevance",
+           "text_rank", "text_vectors"]

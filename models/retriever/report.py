@@ -9,11 +9,21 @@ from the query's recorded future):
     frozen features    images + proprio through the untrained towers (cycle 0), L2 nearest neighbour
     text only          instruction cosine (frozen MiniLM), ties broken at random
     base encoder       cycle 0 (untrained towers + frozen MiniLM), cosine over the whole library
-    + semantic filter  the base encoder ranking only the library items of the 64 highest instruction cosines
-                       (ties kept: every item with the query's own instructions stays in)
+    + semantic filter  the paper's second rung, read as training supervision: the encoder trained on the semantic
+                       filter's positives alone (the ``no_dtw`` ablation run, when one is given: positive = the
+                       semantic nearest neighbour, no DTW); without that run the rung is left out
     one mining cycle   cycle 1, cosine over the whole library
     full               the cycle where the ε = 5 % rule stops (or 5), cosine over the whole library
-Every trained encoder is also scored with the semantic filter in front (``*_filtered`` in the JSON).
+    base + query-time instruction filter
+                       the base encoder ranking only the library items of the 64 highest instruction cosines
+                       (ties kept: every item with the query's own instructions stays in); ``relevant_kept`` says
+                       how often the relevant item survives that filter at all
+Every trained encoder is also scored with that query-time filter in front (``filtered`` in the curve).
+
+Why the query-time filter is not the rung: a rung that filters with one encoder and ranks with the same encoder is
+the encoder itself, and filtering by instruction text cuts motions the relevance target counts as matches — in
+SingleArmGrasp the DTW-best item is often the same reach towards a cube of another colour, whose instruction the
+filter ranks below the 64 items that name the query's colour.
 """
 
 from __future__ import annotations
@@ -27,7 +37,7 @@ import numpy as np
 from models.retriever.checkpoint import load_checkpoint, read_provenance
 from models.retriever.data import QUERY_PARTITION, DemoSet, partition_demos
 from models.retriever.evaluate import (
-    RecallBench, cosine_rank, filtered_rank, frozen_features, l2_rank, text_rank, text_vectors,
+    RecallBench, cosine_rank, filter_keeps, filtered_rank, frozen_features, l2_rank, text_rank, text_vectors,
 )
 from models.retriever.features import FeatureTable
 
@@ -88,16 +98,22 @@ def recall_report(run_dir, data: EvalData, seed: int = 0, ablations: dict | None
         if progress:
             progress(m)
     full = stop_cycle(state)
-    rows["base encoder"] = {k_: v for k_, v in curve[0].items() if k_ not in ("cycle", "filtered")}
-    rows["+ semantic filter"] = curve[0]["filtered"]
-    if state["completed"] >= 1:
-        rows["one mining cycle"] = {k_: v for k_, v in curve[1].items() if k_ not in ("cycle", "filtered")}
-    rows["full"] = {k_: v for k_, v in curve[full].items() if k_ not in ("cycle", "filtered")}
-    rows["full + semantic filter"] = curve[full]["filtered"]
+    scored = {}
     for name, adir in (ablations or {}).items():
         ast = json.loads((Path(adir) / "state.json").read_text())
         _, qa, la = embed(Path(adir) / f"cycle_{stop_cycle(ast)}")
-        rows[f"ablation {name}"] = b.score(cosine_rank(qa, la, k))
+        scored[name] = b.score(cosine_rank(qa, la, k))
+    rows["base encoder"] = {k_: v for k_, v in curve[0].items() if k_ not in ("cycle", "filtered")}
+    if "no_dtw" in scored:
+        rows["+ semantic filter"] = scored["no_dtw"] | {"what": "trained on the semantic filter's positives (no DTW)"}
+    if state["completed"] >= 1:
+        rows["one mining cycle"] = {k_: v for k_, v in curve[1].items() if k_ not in ("cycle", "filtered")}
+    rows["full"] = {k_: v for k_, v in curve[full].items() if k_ not in ("cycle", "filtered")}
+    keeps = filter_keeps(qt, lt, b.relevant)
+    rows["base + query-time instruction filter"] = curve[0]["filtered"] | keeps
+    rows["full + query-time instruction filter"] = curve[full]["filtered"] | keeps
+    for name, sc in scored.items():
+        rows[f"ablation {name}"] = sc
     return {"rows": rows, "curve": curve, "full_cycle": full, "paper_ladder": PAPER_LADDER,
             "queries": len(b.queries), "library_items": len(b.library),
             "queries_with_relevant": int((b.relevant >= 0).sum()),
@@ -118,9 +134,17 @@ def write_report(result: dict, out_prefix: str | Path, provenance: dict | None =
         paper = result["paper_ladder"].get(name)
         lines.append(f"| {name} | {r['recall@1']:.1f} | {r['recall@5']:.1f} | {r['recall@10']:.1f} | "
                      f"{r['top1_same_subtask']:.1f} | {'' if paper is None else f'{paper[0]} / {paper[1]}'} |")
+    qf = result["rows"].get("base + query-time instruction filter", {})
+    if "relevant_kept" in qf:
+        lines += ["", f"The query-time instruction filter (top 64 by instruction cosine) keeps the relevant item for "
+                      f"{qf['relevant_kept']:.1f} % of the queries; the relevant item has the query's own instructions "
+                      f"for {qf['relevant_same_instructions']:.1f} %."]
+    if "+ semantic filter" not in result["rows"]:
+        lines += ["", "`+ semantic filter` (an encoder trained on the semantic filter's positives, no DTW) needs the "
+                      "`no_dtw` ablation run (`--ablation no_dtw=RUN_DIR`)."]
     lines += ["", f"full = cycle {result['full_cycle']} (ε = 5 % rule or 5 cycles). Run stopped: "
-                  f"{result['run']['stopped']}", "", "| cycle | R@1 | R@5 | R@10 | R@1 with filter | changed next |",
-              "|---|---|---|---|---|---|"]
+                  f"{result['run']['stopped']}", "",
+              "| cycle | R@1 | R@5 | R@10 | R@1 with query-time filter | changed next |", "|---|---|---|---|---|---|"]
     changed = {c["cycle"]: c.get("changed_next") for c in result["run"]["cycles"]}
     for c in result["curve"]:
         ch = changed.get(c["cycle"])
@@ -135,7 +159,8 @@ def write_report(result: dict, out_prefix: str | Path, provenance: dict | None =
     fig, ax = plt.subplots(figsize=(5.5, 3.5), dpi=120)
     cyc = [c["cycle"] for c in result["curve"]]
     ax.plot(cyc, [c["recall@1"] for c in result["curve"]], "o-", label="Recall@1")
-    ax.plot(cyc, [c["filtered"]["recall@1"] for c in result["curve"]], "s--", label="Recall@1, semantic filter first")
+    ax.plot(cyc, [c["filtered"]["recall@1"] for c in result["curve"]], "s--",
+            label="Recall@1, query-time instruction filter first")
     ax.axhline(result["rows"]["frozen features"]["recall@1"], color="gray", ls=":", label="frozen features")
     ax.axhline(result["rows"]["text only"]["recall@1"], color="tab:red", ls=":", label="text only")
     ax.axvline(result["full_cycle"], color="k", lw=0.8, alpha=0.4)
