@@ -67,7 +67,6 @@ def test_pretraining_needs_goals_and_zero_steps_is_a_no_op():
         VisionPretrainConfig(steps=-1)
 
 
-
 def test_start_weight_draws_episode_starts_more_and_the_report_splits_them_out():
     """start_weight > 1 puts more episode-start windows (first subtask, phase < start_phase) into each batch, and the
     report gives their goal error apart from the rest."""

@@ -80,12 +80,18 @@ def filtered_rank(q_emb, lib_emb, q_text, lib_text, k: int, top: int = 64) -> np
     random would drop relevant ones), then rank those by the encoder's cosine."""
     out = []
     for s in range(0, len(q_emb), CHUNK):
-        tx = q_text[s:s + CHUNK] @ lib_text.T  # (c, L)
-        t = min(top, tx.shape[1])
-        thr = -np.partition(-tx, t - 1, axis=1)[:, t - 1:t]  # the top-th highest cosine of each query
+        keep = _filter_mask(q_text[s:s + CHUNK] @ lib_text.T, top)
         sc = q_emb[s:s + CHUNK] @ lib_emb.T
-        out.append(_topk(np.where(tx >= thr - 1e-6, sc, -np.inf), k))
+        out.append(_topk(np.where(keep, sc, -np.inf), k))
     return np.concatenate(out)
+
+
+def _filter_mask(tx: np.ndarray, top: int) -> np.ndarray:
+    """(c, L) instruction cosines → (c, L) bool: the items the semantic filter keeps (cosine at least the query's
+    ``top``-th highest, ties kept)."""
+    t = min(top, tx.shape[1])
+    thr = -np.partition(-tx, t - 1, axis=1)[:, t - 1:t]  # the top-th highest cosine of each query
+    return tx >= thr - 1e-6
 
 
 def filter_keeps(q_text, lib_text, relevant: np.ndarray, top: int = 64) -> dict:
@@ -98,11 +104,9 @@ def filter_keeps(q_text, lib_text, relevant: np.ndarray, top: int = 64) -> dict:
     for s in range(0, len(ok), CHUNK):
         q = ok[s:s + CHUNK]
         tx = q_text[q] @ lib_text.T
-        t = min(top, tx.shape[1])
-        thr = -np.partition(-tx, t - 1, axis=1)[:, t - 1]
-        r = tx[np.arange(len(q)), relevant[q]]
-        kept.append(r >= thr - 1e-6)
-        same.append(r >= 1 - 1e-5)
+        rows = np.arange(len(q))
+        kept.append(_filter_mask(tx, top)[rows, relevant[q]])
+        same.append(tx[rows, relevant[q]] >= 1 - 1e-5)
     kept, same = (np.concatenate(x) if x else np.zeros(0, bool) for x in (kept, same))
     return {"relevant_kept": float(100 * kept.mean()) if len(kept) else 0.0,
             "relevant_same_instructions": float(100 * same.mean()) if len(same) else 0.0}
