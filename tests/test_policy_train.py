@@ -244,3 +244,32 @@ def test_tower_lr_scale_zero_freezes_the_tower_and_trains_the_rest(caches, tmp_p
     assert scales == [0.5, 1.0] and sum(len(g["params"]) for g in opt.param_groups) == len(list(model.parameters()))
     with pytest.raises(ValueError, match="tower_lr_scale"):
         replace(tc, tower_lr_scale=-1.0)
+
+
+def test_init_from_starts_at_the_checkpoints_weights(memorised, caches, tmp_path):
+    """init_from (warm start): the run's first loss is the source checkpoint's level, far below a fresh start's; the
+    source's weights hash lands in the provenance; the run resumes; another config or a missing word is refused."""
+    from models.policy.train import warm_start
+
+    run0, q, pool, out = memorised
+    c0, c1, stats = caches
+    src = out / "checkpoint"
+    cfg = replace(PolicyConfig.baby(), proprio_noise=0.0)
+    tc = replace(TrainConfig.baby("no-context"), steps=4, eval_every=4, ckpt_every=2, lr=1e-5, warmup=0,
+                 init_from=str(src))
+    run = train(tc, cfg, q, None, c0, stats, tmp_path, progress=False, stop_after=2)
+    assert run.train_loss[0][1] < 0.3 * run0.train_loss[0][1], (run.train_loss[0], run0.train_loss[0])
+    prov = json.loads((tmp_path / "checkpoint" / "provenance.json").read_text())
+    assert prov["data"]["init_from"]["weights_sha256"] == ckpt.read_config(src)["weights_sha256"]
+    assert prov["data"]["init_from"]["checkpoint"] == str(src.resolve())
+    again = train(tc, cfg, q, None, c0, stats, tmp_path, progress=False)
+    assert again.resumed_from == 2 and again.steps == 4
+    icl = tmp_path / "icl"  # the source masked (full); naive ICL does not, and its checkpoint says so
+    train(replace(tc, variant="naive-icl"), cfg, q, c1, c0, stats, icl, progress=False, stop_after=2)
+    assert not TextActionPolicy.from_checkpoint(icl / "checkpoint").cfg.mask_targets
+    with pytest.raises(ValueError, match="n_layer"):
+        train(tc, replace(cfg, n_layer=1), q, None, c0, stats, tmp_path / "other", progress=False)
+    with pytest.raises(ValueError, match="zebra"):
+        warm_start(src, cfg, ["pick up the zebra"])
+    with pytest.raises(ValueError, match="vision_pretrain_steps"):
+        replace(tc, vision_pretrain_steps=5)

@@ -64,6 +64,10 @@ class TrainConfig:
     vision_start_weight: the pretraining's draw weight of episode-start windows (``VisionPretrainConfig.start_weight``).
     tower_lr_scale: the image tower's learning rate is ``lr`` × this during policy training (0: the tower is frozen,
         e.g. to keep what vision pretraining taught it; its backward pass is then skipped too).
+    init_from: a policy checkpoint dir to start from instead of a fresh initialisation (``warm_start``): its weights,
+        vocabulary and statistics, a fresh optimizer and schedule. What a pretrained VLM is to the paper's
+        fine-tuning: e.g. the full variant fine-tuned from a no-context run, against the no-context run trained on
+        for the same steps. Its path and weights' SHA-256 enter the run's fingerprint and provenance.
     """
 
     variant: str = "full"
@@ -84,6 +88,7 @@ class TrainConfig:
     vision_pretrain_steps: int = 0
     vision_start_weight: float = 1.0
     tower_lr_scale: float = 1.0
+    init_from: str | None = None
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -101,6 +106,10 @@ class TrainConfig:
             raise ValueError("ckpt_every, eval_every, threads must be >= 1 and eval_batches >= 0")
         if self.vision_start_weight <= 0 or self.tower_lr_scale < 0:
             raise ValueError("vision_start_weight must be > 0 and tower_lr_scale >= 0")
+        if self.init_from is not None:
+            self.init_from = str(self.init_from)
+            if self.vision_pretrain_steps:
+                raise ValueError("init_from starts from a trained tower: vision_pretrain_steps must be 0")
 
     @property
     def context_name(self) -> str | None:
@@ -163,6 +172,25 @@ class Run:
     vision_pretrain: dict | None = None
 
 
+def warm_start(path, cfg: PolicyConfig, instructions) -> TextActionPolicy:
+    """The policy of checkpoint ``path``, to be trained on (``TrainConfig.init_from``). Its PolicyConfig must equal
+    ``cfg`` except for masking (which the variant sets), and its vocabulary must hold every word of
+    ``instructions`` — a word it lacks would be read as [UNK] for the whole run. Mismatches raise ValueError."""
+    from models.policy.prompt import words
+
+    policy = TextActionPolicy.from_checkpoint(path)
+    mine, theirs = replace(cfg, mask_targets=True).to_dict(), replace(policy.cfg, mask_targets=True).to_dict()
+    diff = sorted(k for k in mine if mine[k] != theirs[k])
+    if diff:
+        raise ValueError(f"init_from {path}: its policy config differs from this run's in {diff} "
+                         f"(checkpoint: {[theirs[k] for k in diff]}, run: {[mine[k] for k in diff]})")
+    unknown = sorted({w for text in instructions for w in words(text)} - set(policy.vocab.word_list))
+    if unknown:
+        raise ValueError(f"init_from {path}: its vocabulary lacks the words {unknown[:10]} of this run's instructions")
+    policy.cfg = cfg
+    return policy
+
+
 def _fingerprint(tc: TrainConfig, cfg: PolicyConfig, data: dict) -> dict:
     return {"train_config": asdict(tc) | {"threads": None}, "policy_config": cfg.to_dict(), "data": data}
 
@@ -216,6 +244,9 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
     data_meta = dict(data_meta or {}) | {"n_train_windows": len(train_cache),
                                          "n_pool_windows": len(pool) if pool is not None else 0,
                                          "n_val_windows": len(val_cache) if val_cache is not None else 0}
+    if tc.init_from:
+        data_meta["init_from"] = {"checkpoint": str(Path(tc.init_from).resolve()),
+                                  "weights_sha256": ckpt.read_config(tc.init_from).get("weights_sha256")}
     fp = _fingerprint(tc, cfg, data_meta)
     ck_dir = out_dir / "checkpoint"
     start = 0
@@ -230,6 +261,8 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
         start = int(state["step"])
         run.train_loss, run.val = state.get("train_loss", []), state.get("val", [])
         run.vision_pretrain = state.get("vision_pretrain")
+    elif tc.init_from:
+        policy, state = warm_start(tc.init_from, cfg, instructions), None
     else:
         k = cfg.text.chunk_len
         stats = fit_frame_stats(stats, np.asarray(train_cache.actions[:, :k]), np.asarray(train_cache.proprio),
@@ -375,7 +408,8 @@ def run_cli(args) -> int:
         return 2
     tc = TrainConfig.named(args.config, args.variant)
     over = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "seed", "threads", "ckpt_every", "context",
-                                                "vision_pretrain_steps", "vision_start_weight", "tower_lr_scale")
+                                                "vision_pretrain_steps", "vision_start_weight", "tower_lr_scale",
+                                                "init_from")
             if getattr(args, k, None) is not None}
     try:
         tc = replace(tc, **over)
@@ -414,4 +448,5 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["Run", "TrainConfig", "VARIANTS", "add_arguments", "evaluate", "lr_at", "make_optimizer", "train"]
+__all__ = ["Run", "TrainConfig", "VARIANTS", "add_arguments", "evaluate", "lr_at", "make_optimizer", "train",
+           "warm_start"]

@@ -52,6 +52,9 @@ def add_arguments(p) -> None:
                    help="draw episode-start windows this many times as often in vision pretraining (default 1)")
     p.add_argument("--tower-lr-scale", type=float,
                    help="the image tower's learning rate x this in policy training (0 = frozen; default 1)")
+    p.add_argument("--init-from", metavar="CKPT",
+                   help="start from this policy checkpoint's weights (same --set config; fresh optimizer and "
+                        "schedule), e.g. fine-tune the full variant from a no-context run")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a PolicyConfig field of the preset (repeatable; VALUE is JSON or a string), e.g. "
                         "--set proprio_noise=0.0 --set relative_to=true")
