@@ -25,7 +25,8 @@ recall@3 ≥ 0.95.
 Mining cycle: with the real library of ``--data-dir`` (if given): embedding, semantic top-64, DTW and negatives of one
 cycle on the real anchors; scaled: 140k anchors (real waypoints and labels tiled to 140k, synthetic embeddings),
 the semantic top-64 by faiss IVF, DTW of 140k × 64 pairs, negatives; the encoder's embedding time at 140k is
-extrapolated from its measured rate (items/s), not run.
+extrapolated from its measured rate (items/s), not run — for a cycle that runs the cameras' CNNs, and for one after
+``MiningConfig.freeze_cnn_after`` (the heads over CNN outputs cached once; ``cnn_cache_s`` is that one-off cost).
 """
 
 from __future__ import annotations
@@ -286,14 +287,25 @@ def mining_real(data_dir: str) -> dict:
     t = time.perf_counter()
     e = emb.embed_table(table)
     embed_s = time.perf_counter() - t
+    emb.model.freeze_cnns()  # a cycle after MiningConfig.freeze_cnn_after: CNN outputs cached once, heads per cycle
+    t = time.perf_counter()
+    cached = emb.with_image_features(table)
+    cache_s = time.perf_counter() - t
+    t = time.perf_counter()
+    e_frozen = emb.embed_table(cached)
+    frozen_s = time.perf_counter() - t
+    assert np.allclose(e_frozen, e, atol=1e-5), "cached CNN outputs must give the same vectors"
     ds = DemoSet(demos)
     mined = mine(e, ds, MiningConfig(), np.random.default_rng(0))
-    return {"anchors": len(ds), "embed_s": embed_s, "embed_items_per_s": len(ds) / embed_s, **mined.timings,
+    return {"anchors": len(ds), "embed_s": embed_s, "embed_items_per_s": len(ds) / embed_s,
+            "cnn_cache_s": cache_s, "embed_frozen_s": frozen_s, "embed_frozen_items_per_s": len(ds) / frozen_s,
+            **mined.timings,
             "note": "the library's items stand in for anchors (same size and kind as retriever_train); training "
                     "time per cycle is in the train log (results/retriever_recall.json, run.cycles[].wall_s)"}
 
 
-def mining_scaled(data_dir: str | None, n: int, rng, centres, embed_rate: float | None) -> dict:
+def mining_scaled(data_dir: str | None, n: int, rng, centres, embed_rate: float | None,
+                  frozen_rate: float | None = None) -> dict:
     import faiss
 
     from models.retriever.configuration_retriever import MiningConfig
@@ -348,6 +360,9 @@ def mining_scaled(data_dir: str | None, n: int, rng, centres, embed_rate: float 
     if embed_rate:
         out["embed_s_extrapolated"] = n / embed_rate
         out["cycle_without_training_s"] = out["mine_s"] + out["embed_s_extrapolated"]
+    if frozen_rate:  # a cycle after freeze_cnn_after: the heads over cached CNN outputs
+        out["embed_frozen_s_extrapolated"] = n / frozen_rate
+        out["frozen_cycle_without_training_s"] = out["mine_s"] + out["embed_frozen_s_extrapolated"]
     return out
 
 
@@ -393,7 +408,8 @@ def main():
     scaled = None
     if not args.no_mining:
         scaled = mining_scaled(args.data_dir, args.scaled_anchors, rng, centres,
-                               real["embed_items_per_s"] if real else None)
+                               real["embed_items_per_s"] if real else None,
+                               real["embed_frozen_items_per_s"] if real else None)
         print("mining (scaled):", {k: round(v, 3) if isinstance(v, float) else v for k, v in scaled.items()})
     by_n = {r["n"]: r for r in rows if r["vectors"] == "clustered"}
     targets = {}
@@ -409,6 +425,8 @@ def main():
         targets["exact_1M_le_20ms"] = r["ours_exact_ms"] <= 20.0 and r["ours_same_scores_as_faiss"] == 1.0
     if scaled:
         targets["mining_140k_le_60s"] = scaled.get("cycle_without_training_s", scaled["mine_s"]) <= 60.0
+        if "frozen_cycle_without_training_s" in scaled:
+            targets["mining_140k_frozen_cnn_cycle_le_60s"] = scaled["frozen_cycle_without_training_s"] <= 60.0
     write_result(args.out, {"dim": DIM, "k": K, "threads": 1, "rows": rows, "real_library": real_rows,
                             "mining_real": real, "mining_scaled": scaled, "targets_met": targets,
                             "versions": {"faiss": faiss.__version__}, "load_avg_1m_start": load0,

@@ -101,3 +101,32 @@ def test_recall_report_ladder_takes_its_semantic_rung_from_the_no_dtw_run(toy, t
     assert [p.suffix for p in paths] == [".json", ".md", ".png"] and all(p.stat().st_size for p in paths)
     assert "keeps the relevant item" in paths[1].read_text()
     assert "needs the `no_dtw` ablation run" in write_report(without, tmp_path / "out" / "w")[1].read_text()
+
+
+def test_frozen_cnns_are_cached_and_later_cycles_train_only_the_heads(toy, tmp_path):
+    """freeze_cnn_after=1: cycle 2 leaves the cameras' CNNs as cycle 1 left them and moves the heads; embedding
+    over the cached CNN outputs gives the vectors the images give; the cache is refused for CNNs still training."""
+    from dataclasses import replace
+
+    from models.retriever.checkpoint import load_checkpoint
+
+    _, ds, table, val = toy
+    emb = Embedder.create(RetrieverConfig.baby(), np.zeros(14), np.ones(14))
+    with pytest.raises(RuntimeError, match="frozen"):
+        emb.with_image_features(table)
+    state = train_retriever(tmp_path, emb, ds, table, replace(CFG, freeze_cnn_after=1), val=val, log=lambda s: None)
+    c1, c2 = state["cycles"]
+    assert not c1["cnns_frozen"] and c2["cnns_frozen"]
+    assert c2["loss_last_epoch"] < c2["loss_first_epoch"]  # the heads still learn
+    w1, w2 = (load_checkpoint(tmp_path / f"cycle_{m}").model.state_dict() for m in (1, 2))
+    cams = [k for k in w1 if k.startswith("cams.")]
+    heads = [k for k in w1 if not k.startswith("cams.") and w1[k].is_floating_point()]
+    assert cams and all(torch.equal(w1[k], w2[k]) for k in cams)
+    assert any(not torch.equal(w1[k], w2[k]) for k in heads)
+    frozen = load_checkpoint(tmp_path / "cycle_2")
+    frozen.model.freeze_cnns()
+    cached = frozen.with_image_features(table)
+    assert cached.image_features.shape[0] == len(table) and table.image_features is None
+    np.testing.assert_allclose(frozen.embed_table(cached), frozen.embed_table(table), atol=1e-5)
+    with pytest.raises(ValueError, match="freeze_cnn_after"):
+        replace(CFG, freeze_cnn_after=0)

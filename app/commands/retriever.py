@@ -26,6 +26,9 @@ def register(groups) -> None:
     t.add_argument("--hard-negatives", action="store_true",
                    help="negatives the encoder confuses: semantic top-k items of the subtask with ≥ 2× the positive's "
                         "DTW, most similar first (then the phase-misaligned sample)")
+    t.add_argument("--freeze-cnn-after", type=int, metavar="M",
+                   help="after cycle M keep the cameras' CNNs fixed and cache their outputs: later cycles embed and "
+                        "train only the heads (a fraction of a cycle's cost; default: train them every cycle)")
     t.add_argument("--no-val", action="store_true", help="skip Recall@K on validation after each cycle")
     t.add_argument("--overwrite", action="store_true", help="start the run dir afresh")
     t.add_argument("--json", action="store_true")
@@ -82,7 +85,7 @@ def cmd_train(args) -> int:
         cfg = MiningConfig(max_cycles=args.max_cycles, epsilon=args.epsilon, epochs_per_cycle=args.epochs,
                            batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads,
                            no_dtw=args.no_dtw, no_semantic_filter=args.no_semantic_filter,
-                           hard_negatives=args.hard_negatives)
+                           hard_negatives=args.hard_negatives, freeze_cnn_after=args.freeze_cnn_after)
         lib = _library(args.data_dir)
         run_dir = Path(args.run_dir) if args.run_dir else lib.data_dir / "retriever" / cfg.variant
         stats = NormStats.load(lib.root / NORM_STATS_FILE)

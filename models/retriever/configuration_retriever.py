@@ -136,6 +136,11 @@ class MiningConfig:
             similar first; the phase-misaligned sample fills the slots left. Off (the paper's recipe) by default.
         hard_cost_ratio: how much worse than the positive's DTW a hard negative's must be (> 1, so that no
             near-equal motion is pushed away as a false negative).
+        freeze_cnn_after: from the cycle after this one on, the cameras' CNNs keep what cycles 1..this taught them;
+            their outputs are computed once per table and cached, and later cycles embed and train only the heads
+            (text, image projection, proprio, fusion) over the cache. The CNNs are ~all of an embedding's cost
+            (results/retrieval_bench.json: one embedding pass of 140k anchors 272 s on one thread), so a frozen
+            cycle costs a fraction of a full one. None: the CNNs train in every cycle (the paper's recipe).
         dtw_batch: candidates per numba DTW call.
         recall_ks: K of the Recall@K logged on validation after each cycle.
         seed: seeds the sampling of negatives and the batch order (cycle m uses seed + m).
@@ -158,6 +163,7 @@ class MiningConfig:
     no_semantic_filter: bool = False
     hard_negatives: bool = False
     hard_cost_ratio: float = 2.0
+    freeze_cnn_after: int | None = None
     dtw_batch: int = 4096
     recall_ks: tuple[int, ...] = (1, 5, 10)
     seed: int = 0
@@ -181,6 +187,9 @@ class MiningConfig:
             raise ValueError("hard_negatives needs both the semantic filter and DTW (it reads the top-k's DTW costs)")
         if self.hard_cost_ratio <= 1.0:
             raise ValueError(f"hard_cost_ratio must be > 1, got {self.hard_cost_ratio}")
+        if self.freeze_cnn_after is not None and self.freeze_cnn_after < 1:
+            raise ValueError(f"freeze_cnn_after must be >= 1 (cycle 0 is the untrained base encoder), "
+                             f"got {self.freeze_cnn_after}")
         if self.lr <= 0 or self.threads < 1 or self.dtw_batch < 1:
             raise ValueError("lr must be > 0, threads and dtw_batch ≥ 1")
 
@@ -194,6 +203,8 @@ class MiningConfig:
         d["recall_ks"] = list(self.recall_ks)
         if not self.hard_negatives:  # the paper's recipe: written as before, so older runs still resume
             d.pop("hard_negatives"), d.pop("hard_cost_ratio")
+        if self.freeze_cnn_after is None:  # likewise
+            d.pop("freeze_cnn_after")
         return d
 
     @classmethod

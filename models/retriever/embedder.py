@@ -13,7 +13,7 @@ by the same towers from the same four fields of each micro-demo (``FeatureTable.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -76,6 +76,19 @@ class Embedder:
                 progress(len(idx))
         self.model.train(was)
         return out
+
+    @torch.no_grad()
+    def with_image_features(self, table: FeatureTable, batch_size: int = 512) -> FeatureTable:
+        """``table`` with its rows' CNN outputs cached (``FeatureTable.image_features``): embedding and training on
+        it then skip the CNNs. Only for frozen CNNs (a cache of CNNs still training would go stale)."""
+        if not self.model.cnns_frozen:
+            raise RuntimeError("with_image_features needs frozen CNNs (RDEncoder.freeze_cnns)")
+        was = self.model.training
+        self.model.eval()
+        feats = [self.model.image_features({c: torch.from_numpy(a[s:s + batch_size]) for c, a in table.images.items()})
+                 .numpy() for s in range(0, len(table), batch_size)]
+        self.model.train(was)
+        return replace(table, image_features=np.concatenate(feats) if feats else np.zeros((0, 0), np.float32))
 
     def embed_demos(self, demos, batch_size: int = 512) -> np.ndarray:
         return self.embed_table(self.table(demos), batch_size)

@@ -31,12 +31,15 @@ class RetrieverInputs:
         words: (B, 2, MAX_WORDS) hashed word ids of the same two strings (padded with ``word_buckets``).
         images: camera → (B, 3, H, W) uint8.
         proprio: (B, 14) raw proprio (the model normalises it with the training split's statistics).
+        image_features: (B, F) the cameras' CNN outputs, already computed by frozen CNNs (``images`` is then empty);
+            None: the model runs its CNNs on ``images``.
     """
 
     text: torch.Tensor
     words: torch.Tensor
     images: dict[str, torch.Tensor]
     proprio: torch.Tensor
+    image_features: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return self.proprio.shape[0]
@@ -70,6 +73,8 @@ class FeatureTable:
     Args:
         text: (U, 384) MiniLM vectors of the U unique instruction strings; text_index (N, 2) rows into it.
         words: (N, 2, MAX_WORDS); images: camera → (N, 3, H, W) uint8; proprio: (N, 14) float32.
+        image_features: (N, F) cached outputs of frozen CNNs (``Embedder.with_image_features``), which ``inputs``
+            then hands out instead of the images; None: none cached.
     """
 
     text: np.ndarray
@@ -77,6 +82,7 @@ class FeatureTable:
     words: np.ndarray
     images: dict[str, np.ndarray]
     proprio: np.ndarray
+    image_features: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.proprio)
@@ -126,18 +132,21 @@ class FeatureTable:
 
     def inputs(self, idx) -> RetrieverInputs:
         idx = np.asarray(idx, np.int64)
+        feats = self.image_features
         return RetrieverInputs(
             text=torch.from_numpy(self.text[self.text_index[idx]]),
             words=torch.from_numpy(self.words[idx]),
-            images={c: torch.from_numpy(a[idx]) for c, a in self.images.items()},
+            images={} if feats is not None else {c: torch.from_numpy(a[idx]) for c, a in self.images.items()},
             proprio=torch.from_numpy(self.proprio[idx]),
+            image_features=torch.from_numpy(feats[idx]) if feats is not None else None,
         )
 
     def tile(self, n: int) -> "FeatureTable":
         """``n`` rows repeating this table's rows (for timing at sizes the real data does not reach)."""
         idx = np.arange(n) % len(self)
         return FeatureTable(self.text, self.text_index[idx], self.words[idx],
-                            {c: a[idx] for c, a in self.images.items()}, self.proprio[idx])
+                            {c: a[idx] for c, a in self.images.items()}, self.proprio[idx],
+                            self.image_features[idx] if self.image_features is not None else None)
 
 
 __all__ = ["MAX_WORDS", "FeatureTable", "RetrieverInputs", "decode_image"]

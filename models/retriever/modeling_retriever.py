@@ -91,9 +91,22 @@ class RDEncoder(nn.Module):
             self.fuse = nn.Sequential(nn.Linear(c.text_dim + c.image_dim + c.proprio_dim, c.hidden), nn.GELU(),
                                       nn.Linear(c.hidden, c.dim))
 
+    def image_features(self, images: dict[str, torch.Tensor]) -> torch.Tensor:
+        """(B, F) the cameras' CNN outputs, concatenated in ``config.cameras`` order."""
+        return torch.cat([self.cams[cam](images[cam]) for cam in self.config.cameras], dim=1)
+
+    def freeze_cnns(self) -> None:
+        """Stop training the cameras' CNNs (``MiningConfig.freeze_cnn_after``): their outputs may then be cached."""
+        for p in self.cams.parameters():
+            p.requires_grad_(False)
+
+    @property
+    def cnns_frozen(self) -> bool:
+        return not any(p.requires_grad for p in self.cams.parameters())
+
     def embed(self, x: RetrieverInputs) -> torch.Tensor:
         """(B, dim) unit vectors."""
-        img = torch.cat([self.cams[cam](x.images[cam]) for cam in self.config.cameras], dim=1)
+        img = x.image_features if x.image_features is not None else self.image_features(x.images)
         h = torch.cat([self.text(x.text, x.words), self.image_proj(img), self.proprio(x.proprio)], dim=1)
         return F.normalize(self.fuse(h), dim=-1)
 

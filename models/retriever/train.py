@@ -72,7 +72,8 @@ def train_cycle(embedder: Embedder, table: FeatureTable, ds: DemoSet, mined: Min
                 rng: np.random.Generator, progress=None) -> list[float]:
     """``epochs_per_cycle`` passes of InfoNCE over the usable anchors. Returns the mean loss of each epoch."""
     model = embedder.model
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr,
+                            weight_decay=cfg.weight_decay)
     anchors = np.nonzero(mined.usable)[0]
     if not len(anchors):
         raise MiningError("no anchor has both a positive and a negative: too little data for mining")
@@ -146,6 +147,10 @@ def train_retriever(run_dir: str | Path, embedder: Embedder, ds: DemoSet, table:
     while True:
         m = state["completed"]
         t0 = time.perf_counter()
+        if cfg.freeze_cnn_after is not None and m >= cfg.freeze_cnn_after and table.image_features is None:
+            embedder.model.freeze_cnns()  # cycles m+1.. train the heads over the CNN outputs of cycle m's encoder
+            table = embedder.with_image_features(table)
+            log(f"CNNs frozen after cycle {m}: their outputs cached ({time.perf_counter() - t0:.1f} s)")
         emb = embedder.embed_table(table)
         embed_s = time.perf_counter() - t0
         mined = mine(emb, ds, cfg, np.random.default_rng(cfg.seed + m))
@@ -169,6 +174,7 @@ def train_retriever(run_dir: str | Path, embedder: Embedder, ds: DemoSet, table:
                  "mean_positive_dtw": float(np.nanmean(np.where(mined.positive >= 0, mined.positive_cost, np.nan)))
                  if not cfg.no_dtw else None,
                  "wall_s": round(time.perf_counter() - t0, 2), "embed_s": round(embed_s, 2),
+                 "cnns_frozen": embedder.model.cnns_frozen,
                  "mine_timings_s": {k: round(v, 3) for k, v in mined.timings.items()}, **(
                      {"mine_info": mined.info} if mined.info else {})}
         save_checkpoint(embedder, run / f"cycle_{m + 1}", {**(provenance or {}), "cycle": m + 1, "metrics": entry})
