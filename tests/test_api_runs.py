@@ -200,3 +200,45 @@ def test_a_run_with_the_visual_planner_is_not_marked_oracle(stack, tmp_path):
     end = visual.wait(run.id, timeout=300)
     assert end.status in ("succeeded", "failed") and end.oracle_subtask is False
     assert session.snapshot().oracle_subtask is False
+
+
+def test_the_default_learned_policy_gives_way_on_a_task_it_never_saw(stack):
+    """A learned default policy whose vocabulary lacks words of the plan (the baby knows only the SingleArmGrasp
+    library's instructions) hands a drawer task to nearest-neighbour replay; its own task it runs itself; a run that
+    names the policy gets it whatever the task."""
+    _, manager, session = stack
+    baby, replay = (next(c for c in manager._choices if c.name == n) for n in ("baby", "nn-replay"))
+    drawer = "open the drawer, put the red cube inside and close it"
+    d, lift = manager.plan(drawer), manager.plan(LIFT)
+    assert "drawer" in baby.unknown_words(d.subtasks, d.slots.values())
+    assert baby.unknown_words(lift.subtasks) == ["red"] and baby.unknown_words(lift.subtasks, lift.slots.values()) == []
+    assert replay.unknown_words(d.subtasks) == []
+    learned_first = RunManager(session, [baby, replay], library=manager._library)
+    for text, policy, expect in ((drawer, None, "nn-replay"), (LIFT, None, "baby"), (drawer, "baby", "baby")):
+        run = learned_first.start(text, seed=0, max_steps=5, policy=policy)
+        assert run.policy == expect, (text, policy, run.policy)
+        assert learned_first.wait(run.id, timeout=300).status in ("succeeded", "failed")
+
+
+def test_a_no_context_checkpoint_is_served_without_retrieved_demos(stack, tmp_path):
+    """A checkpoint trained as no-context (its provenance says so) is served with no context source, so the runs
+    never put demos into a prompt it was not trained on; one trained with context keeps a context source."""
+    from dataclasses import replace
+
+    from backend.runtime.rollout.pool import library_pool
+    from backend.runtime.runs.policies import learned_choice
+    from models.normalization import NormStats
+    from models.policy.configuration_policy import PolicyConfig
+    from models.policy.train import TrainConfig, train
+
+    _, manager, _ = stack
+    data = manager._library.data_dir
+    cfg = PolicyConfig.baby()
+    pool = library_pool(data, cfg)
+    stats = NormStats.from_json(pool.meta["norm_stats"])
+    for variant in ("no-context", "full"):
+        tc = replace(TrainConfig.baby(variant), steps=2, ckpt_every=2, eval_every=2)
+        train(tc, cfg, pool, pool if variant == "full" else None, None, stats, tmp_path / variant, progress=False)
+    nc, full = (learned_choice(data, tmp_path / v / "checkpoint") for v in ("no-context", "full"))
+    assert nc.context is None and "trained without context" in nc.description
+    assert full.context is not None

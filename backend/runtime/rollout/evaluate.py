@@ -142,6 +142,17 @@ def trained_retriever(policy_checkpoint) -> str | None:
     return path if path and Path(path).is_dir() else None
 
 
+def trained_variant(policy_checkpoint) -> str | None:
+    """The variant a policy was trained as ("full", "no-context", ...; its provenance), None when unrecorded."""
+    from models.policy.checkpoint import CheckpointError, read_provenance
+
+    try:
+        tc = ((read_provenance(policy_checkpoint).get("metrics") or {}).get("train_config") or {})
+    except CheckpointError:
+        return None
+    return tc.get("variant") if isinstance(tc, dict) else None
+
+
 # ---------------------------------------------------------------------------------------------- worker processes
 _W: dict = {}
 

@@ -188,7 +188,9 @@ class RunManager:
     def start(self, instruction: str, task: str | None = None, seed: int | None = None, n_context: int = 3,
               policy: str | None = None, max_steps: int | None = None, load_timeout: float = 0.0) -> RunState:
         """Plan ``instruction`` and start its run (stopping the run in progress). Raises the planner's
-        ``UnknownInstructionError`` (nothing runs), ValueError for a bad argument, RunsUnavailable with no policy."""
+        ``UnknownInstructionError`` (nothing runs), ValueError for a bad argument, RunsUnavailable with no policy.
+        Without ``policy`` the default runs it, unless the plan's subtasks hold words its vocabulary lacks (a task it
+        was never trained on): then the first loaded policy that knows them does (nearest-neighbour replay)."""
         from sim.tasks import REGISTRY
 
         if not 0 <= int(n_context) <= MAX_N_CONTEXT:
@@ -207,6 +209,13 @@ class RunManager:
         if scene not in REGISTRY:
             raise ValueError(f"the plan (from {plan.source} {plan.matched!r}) names no scene this workbench can build"
                              f" ({scene!r}); choose a task scene")
+        slots = tuple((getattr(plan, "slots", None) or {}).values())
+        if policy is None and choice.unknown_words(plan.subtasks, slots):  # the default policy never saw this task
+            fallback = next((c for c in self.choices() if not c.unknown_words(plan.subtasks, slots)), None)
+            if fallback is not None:
+                log.info("policy %s lacks the words %s of the plan; %s runs it", choice.name,
+                         choice.unknown_words(plan.subtasks, slots), fallback.name)
+                choice = fallback
         with self._lock:
             run = _Run(f"run-{next(self._ids)}", instruction, RunPlan.of(plan), scene, choice, int(n_context),
                        time.time())

@@ -40,6 +40,18 @@ class PolicyChoice:
     def describe(self) -> str:
         return self.description
 
+    def unknown_words(self, instructions, ignore=()) -> list[str]:
+        """Words of ``instructions`` (e.g. a plan's subtasks) a learned policy's vocabulary lacks — it read them as
+        [UNK] all its training, so it was not trained on that task — leaving out the words of ``ignore`` (a plan's
+        slot values: colours and arms, which the scene decides). Empty for policies without a vocabulary."""
+        vocab = getattr(self.policy, "vocab", None)
+        if vocab is None:
+            return []
+        from models.policy.prompt import words
+
+        skip = {w for text in ignore for w in words(str(text))}
+        return sorted({w for text in instructions for w in words(str(text))} - set(vocab.word_list) - skip)
+
     def demo_info(self, demo_id: str) -> dict:
         """{episode_id, task, subtask_index, subtask_instruction} of a reference (empty values when unknown)."""
         if self._demo_info is None:
@@ -75,9 +87,10 @@ def nn_replay_choice(data_dir: str | Path) -> PolicyChoice:
 def learned_choice(data_dir: str | Path, policy_dir: str | Path, retriever_dir: str | Path | None = None
                    ) -> PolicyChoice:
     """The text-action policy at ``policy_dir`` with RD-Encoder contexts from ``retriever_dir`` (None: the retriever
-    it was trained with, if still on disk, else the phase-nn stand-in)."""
+    it was trained with, if still on disk, else the phase-nn stand-in). A policy trained as ``no-context`` gets no
+    context unless ``retriever_dir`` asks for one."""
     from backend.runtime.rollout.context import PhaseNNContext
-    from backend.runtime.rollout.evaluate import trained_retriever
+    from backend.runtime.rollout.evaluate import trained_retriever, trained_variant
     from backend.runtime.rollout.pool import library_pool
     from backend.runtime.rollout.retriever_context import RetrieverContext
     from models.policy.policy import TextActionPolicy
@@ -85,7 +98,9 @@ def learned_choice(data_dir: str | Path, policy_dir: str | Path, retriever_dir: 
     policy = TextActionPolicy.from_checkpoint(policy_dir)
     pool = library_pool(data_dir, policy.cfg)
     retriever = retriever_dir or trained_retriever(policy_dir)
-    if retriever:
+    if trained_variant(policy_dir) == "no-context" and retriever_dir is None:
+        ctx, how = None, "none (trained without context, VLA-0 style)"  # demos in its prompt would be out of its data
+    elif retriever:
         ctx = RetrieverContext.from_checkpoint(pool, retriever, cache_dir=Path(data_dir) / "cache" / "policy")
         how = f"RD-Encoder ({retriever})"
     else:
