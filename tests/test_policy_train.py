@@ -249,7 +249,7 @@ def test_tower_lr_scale_zero_freezes_the_tower_and_trains_the_rest(caches, tmp_p
 def test_init_from_starts_at_the_checkpoints_weights(memorised, caches, tmp_path):
     """init_from (warm start): the run's first loss is the source checkpoint's level, far below a fresh start's; the
     source's weights hash lands in the provenance; the run resumes; another config or a missing word is refused."""
-    from models.policy.train import warm_start
+    from models.policy.warm_start import warm_start
 
     run0, q, pool, out = memorised
     c0, c1, stats = caches

@@ -43,6 +43,7 @@ from models.policy.masking import mask_targets
 from models.policy.policy import TextActionPolicy, fit_goal_bounds
 from models.policy.variants import VARIANTS, add_arguments, config_with_overrides
 from models.policy.vision_pretrain import VisionPretrainConfig, pretrain_tower
+from models.policy.warm_start import warm_start
 from models.normalization import NormStats
 
 @dataclass
@@ -170,25 +171,6 @@ class Run:
     val: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
     vision_pretrain: dict | None = None
-
-
-def warm_start(path, cfg: PolicyConfig, instructions) -> TextActionPolicy:
-    """The policy of checkpoint ``path``, to be trained on (``TrainConfig.init_from``). Its PolicyConfig must equal
-    ``cfg`` except for masking (which the variant sets), and its vocabulary must hold every word of
-    ``instructions`` — a word it lacks would be read as [UNK] for the whole run. Mismatches raise ValueError."""
-    from models.policy.prompt import words
-
-    policy = TextActionPolicy.from_checkpoint(path)
-    mine, theirs = replace(cfg, mask_targets=True).to_dict(), replace(policy.cfg, mask_targets=True).to_dict()
-    diff = sorted(k for k in mine if mine[k] != theirs[k])
-    if diff:
-        raise ValueError(f"init_from {path}: its policy config differs from this run's in {diff} "
-                         f"(checkpoint: {[theirs[k] for k in diff]}, run: {[mine[k] for k in diff]})")
-    unknown = sorted({w for text in instructions for w in words(text)} - set(policy.vocab.word_list))
-    if unknown:
-        raise ValueError(f"init_from {path}: its vocabulary lacks the words {unknown[:10]} of this run's instructions")
-    policy.cfg = cfg
-    return policy
 
 
 def _fingerprint(tc: TrainConfig, cfg: PolicyConfig, data: dict) -> dict:
