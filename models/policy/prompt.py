@@ -57,6 +57,10 @@ class PromptVocab(ActionVocab):
     def from_instructions(cls, config: TextActionConfig, instructions, last_marker: bool = True) -> "PromptVocab":
         return cls(config, sorted({w for s in instructions for w in words(s)}), last_marker)
 
+    def unknown_words(self, texts) -> list[str]:
+        """The words of ``texts`` this vocabulary lacks (``word_ids`` reads them as [UNK]), sorted."""
+        return sorted({w for text in texts for w in words(str(text))} - set(self.word_list))
+
     def word_ids(self, text: str) -> list[int]:
         return [self.ids.get(w, self.unk_id) for w in words(text)]
 

@@ -430,5 +430,4 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["Run", "TrainConfig", "VARIANTS", "add_arguments", "evaluate", "lr_at", "make_optimizer", "train",
-           "warm_start"]
+__all__ = ["Run", "TrainConfig", "VARIANTS", "add_arguments", "evaluate", "lr_at", "make_optimizer", "train"]

@@ -13,7 +13,6 @@ from dataclasses import replace
 
 from models.policy.configuration_policy import PolicyConfig
 from models.policy.policy import TextActionPolicy
-from models.policy.prompt import words
 
 
 def warm_start(path, cfg: PolicyConfig, instructions) -> TextActionPolicy:
@@ -26,7 +25,7 @@ def warm_start(path, cfg: PolicyConfig, instructions) -> TextActionPolicy:
     if diff:
         raise ValueError(f"init_from {path}: its policy config differs from this run's in {diff} "
                          f"(checkpoint: {[theirs[k] for k in diff]}, run: {[mine[k] for k in diff]})")
-    unknown = sorted({w for text in instructions for w in words(text)} - set(policy.vocab.word_list))
+    unknown = policy.vocab.unknown_words(instructions)
     if unknown:
         raise ValueError(f"init_from {path}: its vocabulary lacks the words {unknown[:10]} of this run's instructions")
     policy.cfg = cfg

@@ -130,26 +130,25 @@ def load_policy(spec: EvalSpec):
     return policy, PhaseNNContext(pool)
 
 
-def trained_retriever(policy_checkpoint) -> str | None:
-    """The retriever checkpoint a policy was trained with (its provenance), if it is still on disk."""
+def _provenance(policy_checkpoint) -> dict:
+    """A policy checkpoint's provenance, {} when it has none readable."""
     from models.policy.checkpoint import CheckpointError, read_provenance
 
     try:
-        info = (read_provenance(policy_checkpoint).get("data") or {}).get("retriever") or {}
+        return read_provenance(policy_checkpoint) or {}
     except CheckpointError:
-        return None
-    path = info.get("checkpoint")
+        return {}
+
+
+def trained_retriever(policy_checkpoint) -> str | None:
+    """The retriever checkpoint a policy was trained with (its provenance), if it is still on disk."""
+    path = ((_provenance(policy_checkpoint).get("data") or {}).get("retriever") or {}).get("checkpoint")
     return path if path and Path(path).is_dir() else None
 
 
 def trained_variant(policy_checkpoint) -> str | None:
     """The variant a policy was trained as ("full", "no-context", ...; its provenance), None when unrecorded."""
-    from models.policy.checkpoint import CheckpointError, read_provenance
-
-    try:
-        tc = ((read_provenance(policy_checkpoint).get("metrics") or {}).get("train_config") or {})
-    except CheckpointError:
-        return None
+    tc = (_provenance(policy_checkpoint).get("metrics") or {}).get("train_config") or {}
     return tc.get("variant") if isinstance(tc, dict) else None
 
 

@@ -210,11 +210,11 @@ class RunManager:
             raise ValueError(f"the plan (from {plan.source} {plan.matched!r}) names no scene this workbench can build"
                              f" ({scene!r}); choose a task scene")
         slots = tuple((getattr(plan, "slots", None) or {}).values())
-        if policy is None and choice.unknown_words(plan.subtasks, slots):  # the default policy never saw this task
+        unknown = choice.unknown_words(plan.subtasks, slots) if policy is None else []
+        if unknown:  # the default policy never saw this task
             fallback = next((c for c in self.choices() if not c.unknown_words(plan.subtasks, slots)), None)
             if fallback is not None:
-                log.info("policy %s lacks the words %s of the plan; %s runs it", choice.name,
-                         choice.unknown_words(plan.subtasks, slots), fallback.name)
+                log.info("policy %s lacks the words %s of the plan; %s runs it", choice.name, unknown, fallback.name)
                 choice = fallback
         with self._lock:
             run = _Run(f"run-{next(self._ids)}", instruction, RunPlan.of(plan), scene, choice, int(n_context),

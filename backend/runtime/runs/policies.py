@@ -50,7 +50,7 @@ class PolicyChoice:
         from models.policy.prompt import words
 
         skip = {w for text in ignore for w in words(str(text))}
-        return sorted({w for text in instructions for w in words(str(text))} - set(vocab.word_list) - skip)
+        return [w for w in vocab.unknown_words(instructions) if w not in skip]
 
     def demo_info(self, demo_id: str) -> dict:
         """{episode_id, task, subtask_index, subtask_instruction} of a reference (empty values when unknown)."""
