@@ -1,5 +1,6 @@
-"""Scripted experts: succeed over seeds, correct injected noise, recover from a dropped object, emit ordered subtask
-boundaries; deliberately broken experts (a stage skipped, stages out of order) fail."""
+"""Scripted experts: succeed over seeds, correct injected noise, recover from a dropped object and from a grasp that
+closed off centre, emit ordered subtask boundaries; deliberately broken experts (a stage skipped, stages out of order)
+fail."""
 
 from __future__ import annotations
 
@@ -66,6 +67,52 @@ def test_expert_recovers_a_dropped_cube(envs):
             break
     assert dropped
     assert info["success"], "the closed-loop expert should re-grasp and lift the cube"
+
+
+def _phases(env, seed, noise):
+    """run_expert with the expert's (subtask, phase) sequence recorded (consecutive repeats folded)."""
+    from sim.experts import make_expert
+
+    env.reset(seed)
+    expert = make_expert(env)
+    seen = []
+
+    def on_step(t, obs, info):
+        if not seen or seen[-1] != expert.phase_name:
+            seen.append(expert.phase_name)
+
+    return run_expert(env, seed, noise, expert=expert, on_step=on_step), seen
+
+
+def test_grasp_fault_makes_the_expert_regrasp(envs):
+    """A grasp fault sends the executed gripper sideways and closes it there: the episode records the expert
+    noticing the off-centre close, reopening, re-approaching and grasping again, with its labels never shifted."""
+    env = envs("SingleArmGrasp")
+    clean, clean_phases = _phases(env, 6, NoiseConfig())
+    rec, phases = _phases(env, 6, NoiseConfig(grasp_shift=0.045, grasp_shift_steps=30))
+    assert clean.success and rec.success, rec.failure
+    assert clean.grasp_faults == 0 and rec.grasp_faults == 30
+    assert clean_phases.count("close") == 1 <= clean_phases.count("approach")
+    first_close = phases.index("close")
+    assert "approach" in phases[first_close:] and phases[first_close:].count("close") >= 2, phases
+    assert rec.steps > clean.steps + 30, "the regrasp costs time"
+    # During the fault the executed gripper is held open, then closed, whatever the label says; outside it the
+    # executed actions are the labels (no joint noise here).
+    diff = np.abs(rec.executed - rec.actions)
+    faulted = np.flatnonzero(diff.max(axis=1) > 1e-9)
+    assert len(faulted) == 30 and np.all(np.diff(faulted) == 1)
+    assert diff[faulted][:, :6].max() + diff[faulted][:, 7:13].max() > 0.02, "the arm was sent elsewhere"
+    arm = env.episode.params["arm"]
+    g = 6 if arm == "left" else 13
+    assert np.all(rec.executed[faulted[:12], g] == 1.0) and np.all(rec.executed[faulted[12:], g] == 0.0)
+    assert rec.actions[faulted[-1], g] == 1.0, "by the fault's end the expert's label reopens the gripper"
+
+
+def test_grasp_fault_validation():
+    with pytest.raises(ValueError):
+        NoiseConfig(grasp_shift=-0.01)
+    with pytest.raises(ValueError):
+        NoiseConfig(grasp_shift=0.02, grasp_shift_steps=0)
 
 
 def test_stages_out_of_order_fail(envs):

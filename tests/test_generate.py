@@ -369,3 +369,47 @@ def test_cli_refuses_another_config_into_an_unfinished_dir(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "unfinished run of another config" in err and "differs in" in err and "restart" in err
     assert WorkDir(out).matches(_fake_config(1).to_dict())  # untouched
+
+
+def test_grasp_faults_go_to_half_the_training_seeds_of_regrasping_tasks_only():
+    from backend.library.generate import POLICY_TRAIN
+
+    cfg = GenerateConfig(grasp_shift=0.04)
+    first = SEED_RANGES[POLICY_TRAIN].start
+    assert [cfg.faulty("SingleArmGrasp", POLICY_TRAIN, first + i) for i in range(4)] == [True, False, True, False]
+    assert not cfg.faulty("DualArmLift", POLICY_TRAIN, first), "its expert does not regrasp"
+    assert not cfg.faulty("SingleArmGrasp", "evaluation", SEED_RANGES["evaluation"].start)
+    assert not cfg.faulty("SingleArmGrasp", "library", SEED_RANGES["library"].start)
+    assert not GenerateConfig().faulty("SingleArmGrasp", POLICY_TRAIN, first), "off by default"
+    with pytest.raises(ValueError, match="grasp_shift"):
+        GenerateConfig(grasp_shift=-0.01)
+
+
+def test_a_faulty_job_records_the_regrasp(tmp_path):
+    from backend.library.generate import record_episode
+    from backend.library.lerobot import VideoConfig
+
+    job = RecordJob("SingleArmGrasp", SEED_RANGES["policy_train"].start, "policy_train", 0.0, str(tmp_path / "s"),
+                    SMALL_CAMS, VideoConfig(), grasp_shift=0.045)
+    r = record_episode(job)
+    assert r["success"] and r["grasp_faults"] == 30 and r["encoded"] is not None
+    clean = record_episode(RecordJob("SingleArmGrasp", job.seed, "policy_train", 0.0, str(tmp_path / "c"),
+                                     SMALL_CAMS, VideoConfig()))
+    assert clean["success"] and clean["grasp_faults"] == 0 and r["steps"] > clean["steps"] + 30
+
+
+def test_cli_episode_counts_and_grasp_shift(tmp_path, capsys):
+    from app.commands.data import _overrides
+    from argparse import Namespace
+
+    cfg = GenerateConfig.named("full")
+    args = Namespace(tasks=["SingleArmGrasp"], episodes=["policy_train=3", "evaluation=0"], grasp_shift=0.03,
+                     name="rec")
+    o = _overrides(args, cfg)
+    assert o["tasks"] == ("SingleArmGrasp",) and o["grasp_shift"] == 0.03 and o["name"] == "rec"
+    assert o["episodes"]["policy_train"] == 3 and "evaluation" not in o["episodes"]
+    assert o["episodes"]["library"] == cfg.episodes["library"]
+    for bad in (["policy_train"], ["policy_train=x"], ["nowhere=3"]):
+        assert main(["data", "generate", "--config", "tiny", "--out", str(tmp_path / "g"), "--episodes", *bad]) == 2
+        assert "error:" in capsys.readouterr().err
+    assert not (tmp_path / "g").exists()

@@ -19,6 +19,13 @@ def register(groups) -> None:
     g.add_argument("--out", help="output directory (default: $ICIVLA_DATA_DIR or ./data, then episodes/<config>)")
     g.add_argument("--workers", type=int, default=2)
     g.add_argument("--tasks", nargs="*", help="only these tasks (default: the config's)")
+    g.add_argument("--episodes", nargs="*", default=[], metavar="PARTITION=N",
+                   help="episodes per task of these partitions instead of the config's (the others keep theirs), "
+                        "e.g. policy_train=1200 validation=20 evaluation=0")
+    g.add_argument("--grasp-shift", type=float, metavar="M",
+                   help="inject grasp faults of up to M metres into half the training seeds of the tasks whose "
+                        "experts regrasp, so the episodes record recoveries (default: none)")
+    g.add_argument("--name", help="name of the run (default: the config's; names the default --out)")
     g.add_argument("--overwrite", action="store_true", help="replace an existing output directory when done")
     g.add_argument("--restart", action="store_true",
                    help="discard an unfinished run of another config into the same --out (a rerun of the same "
@@ -56,6 +63,26 @@ def register(groups) -> None:
     e.set_defaults(func=cmd_export)
 
 
+def _overrides(args, config) -> dict:
+    """The GenerateConfig fields the command line changes."""
+    out = {}
+    if args.tasks:
+        out["tasks"] = tuple(args.tasks)
+    if args.episodes:
+        episodes = dict(config.episodes)
+        for item in args.episodes:
+            part, sep, n = item.partition("=")
+            if not sep or not n.strip().isdigit():
+                raise ValueError(f"--episodes takes PARTITION=N, got {item!r}")
+            episodes[part] = int(n)
+        out["episodes"] = {p: n for p, n in episodes.items() if n > 0}
+    if args.grasp_shift is not None:
+        out["grasp_shift"] = args.grasp_shift
+    if args.name:
+        out["name"] = args.name
+    return out
+
+
 def cmd_generate(args) -> int:
     from dataclasses import replace
     from pathlib import Path
@@ -68,8 +95,11 @@ def cmd_generate(args) -> int:
     from backend.library.generate_work import RunLockedError, WorkDir
 
     config = GenerateConfig.named(args.config)
-    if args.tasks:
-        config = replace(config, tasks=tuple(args.tasks))
+    try:
+        config = replace(config, **_overrides(args, config))
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     out = Path(args.out) if args.out else default_data_dir() / EPISODES_DIR / config.name
     work = WorkDir(out)
     if work.exists() and not args.json and (work.matches(config.to_dict()) or args.restart):

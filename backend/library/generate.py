@@ -59,6 +59,10 @@ class GenerateConfig:
         joint_std: DART noise on executed arm joint targets [rad] for the noisy seeds.
         noise_fraction: share of seeds of a noisy partition that run with noise (the rest run clean).
         noisy_partitions: partitions whose episodes get noise. Evaluation never does.
+        grasp_shift: largest sideways offset [m] of a *grasp fault* (``sim.experts.runner.GraspFault``: the executed
+            gripper closes beside or on the edge of the object, and the expert records its recovery), injected into
+            a ``grasp_fault_fraction`` of the seeds of the noisy partitions, for the tasks whose experts regrasp
+            (``sim.experts.REGRASPING``). 0: none.
         max_tries_per_episode: seeds tried per wanted episode before a (task, partition) gives up.
         camera_sizes: camera → (width, height) [px]; None keeps EnvConfig's defaults.
         camera_every: render the cameras every this many 50 Hz control steps and hold the image in between
@@ -73,6 +77,8 @@ class GenerateConfig:
     joint_std: float = 0.02
     noise_fraction: float = 0.5
     noisy_partitions: tuple[str, ...] = (POLICY_TRAIN, RETRIEVER_TRAIN)
+    grasp_shift: float = 0.0
+    grasp_fault_fraction: float = 0.5
     max_tries_per_episode: float = 3.0
     camera_sizes: dict[str, tuple[int, int]] | None = None
     camera_every: int = 5
@@ -90,6 +96,8 @@ class GenerateConfig:
             raise ValueError(f"unknown noisy partitions {self.noisy_partitions}")
         if self.joint_std < 0 or not 0 <= self.noise_fraction <= 1:
             raise ValueError("joint_std must be >= 0 and noise_fraction in [0, 1]")
+        if self.grasp_shift < 0 or not 0 <= self.grasp_fault_fraction <= 1:
+            raise ValueError("grasp_shift must be >= 0 and grasp_fault_fraction in [0, 1]")
         if self.max_tries_per_episode < 1:
             raise ValueError("max_tries_per_episode must be >= 1")
         if self.camera_every < 1:
@@ -133,6 +141,13 @@ class GenerateConfig:
     def noisy(self, partition: str, seed: int) -> bool:
         return partition in self.noisy_partitions and self.joint_std > 0 and is_noisy(seed, self.noise_fraction)
 
+    def faulty(self, task: str, partition: str, seed: int) -> bool:
+        """Whether the episode of ``seed`` gets a grasp fault (see ``grasp_shift``)."""
+        from sim.experts import REGRASPING
+
+        return (partition in self.noisy_partitions and self.grasp_shift > 0 and task in REGRASPING
+                and is_noisy(seed, self.grasp_fault_fraction))
+
     def to_dict(self) -> dict:
         d = asdict(self)
         d["tasks"] = list(self.tasks)
@@ -157,6 +172,7 @@ class RecordJob:
     camera_sizes: dict[str, tuple[int, int]] | None
     video: VideoConfig
     camera_every: int = 5
+    grasp_shift: float = 0.0  # the grasp fault's largest offset [m]; 0: none
 
 
 _ENVS: dict = {}  # (task, camera sizes) → env, per worker process; the most recent few only
@@ -190,13 +206,14 @@ def record_episode(job: RecordJob) -> dict:
     c1 = time.process_time()
     out = {"job": job, "success": False, "failure": None, "steps": 0, "encoded": None}
     try:
-        rec = run_expert(env, job.seed, NoiseConfig(joint_std=job.joint_std), record_images=True,
+        rec = run_expert(env, job.seed, NoiseConfig(joint_std=job.joint_std, grasp_shift=job.grasp_shift),
+                         record_images=True,
                          camera_every=job.camera_every)
     except Exception as e:  # a physics blow-up or an expert error loses this seed, not the run
         out.update(failure=f"{type(e).__name__}: {e}", seconds=time.perf_counter() - t0)
         return out
     c2 = time.process_time()
-    out.update(success=rec.success, failure=rec.failure, steps=rec.steps)
+    out.update(success=rec.success, failure=rec.failure, steps=rec.steps, grasp_faults=rec.grasp_faults)
     if rec.success:
         ep = EpisodeData.from_record(rec, episode_id(job.task, job.seed), job.partition)
         out["encoded"] = encode_episode(ep, job.shard_dir, job.video)
@@ -363,12 +380,14 @@ def _run_jobs(config, slots, work: WorkDir, workers, progress, record, resumed: 
         return o, RecordJob(slot.task, seed, slot.partition,
                             config.joint_std if config.noisy(slot.partition, seed) else 0.0,
                             str(work.tmp_dir(slot.task, seed)), config.camera_sizes, config.video,
-                            config.camera_every)
+                            config.camera_every,
+                            config.grasp_shift if config.faulty(slot.task, slot.partition, seed) else 0.0)
 
     def finish(slot: _Slot, offset: int, r: dict) -> None:
         job = r["job"]
         record_info = {"steps": r["steps"], "seconds": round(r.get("seconds", 0.0), 3),
-                       "joint_std": job.joint_std, "stages": r.get("stages")}
+                       "joint_std": job.joint_std, "grasp_shift": job.grasp_shift, "grasp_faults": r.get("grasp_faults", 0),
+                       "stages": r.get("stages")}
         if r["success"]:
             work.commit_success(r["encoded"], Path(job.shard_dir), record_info)
             stats["episodes"] += 1
@@ -454,6 +473,7 @@ def _write_partitions(config: GenerateConfig, tasks: list[str], slots: list[_Slo
             "wanted_per_task": config.episodes.get(p, 0),
             "seeds": {s.task: s.kept() for s in by_part[p]},
             "noisy_seeds": {s.task: [x for x in s.kept() if config.noisy(p, x)] for s in by_part[p]},
+            "faulty_seeds": {s.task: [x for x in s.kept() if config.faulty(s.task, p, x)] for s in by_part[p]},
             "failed_seeds": {s.task: {str(s.seed(o)): s.failures[o] for o in s.tried() if not s.done[o]}
                              for s in by_part[p] if any(not s.done[o] for o in s.tried())},
             "shortfall": {s.task: s.wanted - len(s.kept()) for s in by_part[p] if len(s.kept()) < s.wanted},

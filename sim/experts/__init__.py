@@ -19,6 +19,10 @@ SKILLS = {
     "SortThenDrawer": variants.sort_then_drawer,
 }
 
+# experts whose grasps start over when they close off centre (``pick_phases(regrasp=True)``): the tasks a grasp fault
+# (``sim.experts.runner.GraspFault``) can be injected into during data generation
+REGRASPING = frozenset({"SingleArmGrasp"})
+
 
 def make_expert(env, config: ExpertConfig | None = None) -> ScriptedExpert:
     """An expert for the episode ``env`` was last reset to."""
@@ -28,4 +32,4 @@ def make_expert(env, config: ExpertConfig | None = None) -> ScriptedExpert:
     return ScriptedExpert(env, SKILLS[name](env.episode), config)
 
 
-__all__ = ["ArmGoal", "ExpertConfig", "Phase", "SKILLS", "ScriptedExpert", "Skill", "make_expert"]
+__all__ = ["ArmGoal", "ExpertConfig", "Phase", "REGRASPING", "SKILLS", "ScriptedExpert", "Skill", "make_expert"]

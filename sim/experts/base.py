@@ -15,7 +15,7 @@ from typing import Callable
 import mink
 import numpy as np
 
-from sim.constants import ARMS, CONTROL_HZ
+from sim.constants import ARM_JOINTS, ARM_OFFSET, ARMS, CONTROL_HZ
 from sim.ik import BimanualIK, IKConfig, top_down_rotation
 from sim.state import SceneState
 
@@ -126,6 +126,7 @@ class ScriptedExpert:
         self.held_grip = {a: 1.0 for a in ARMS}
         self._last_q = {a: NEUTRAL_ARM.copy() for a in ARMS}  # last joint label per arm (held when idle)
         self.boundaries: list[tuple[int, int]] = []  # (control step, subtask index) when each subtask began
+        self.last_targets: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}  # what the last act() aimed at
 
     @property
     def subtask_index(self) -> int:
@@ -133,12 +134,15 @@ class ScriptedExpert:
 
     @property
     def phase_name(self) -> str:
-        i = self.subtask_index
+        """The phase of the skill the last ``act()`` ran ("done" past the last, "" before the first)."""
+        i = self._active
+        if i < 0:
+            return ""
         return self.skills[i].phase.name if i < len(self.skills) else "done"
 
     def act(self) -> np.ndarray:
         """The 14-dim joint-target action for the current state (one control step)."""
-        targets = self.targets()
+        targets = self.last_targets = self.targets()
         res = self.ik.solve(self.env.state.data.qpos, {a: (p, r) for a, (p, r, _) in targets.items()}) \
             if targets else None
         action = []
@@ -147,6 +151,18 @@ class ScriptedExpert:
                 self._last_q[arm] = res.joints[arm]
             action += [self._last_q[arm], [self.held_grip[arm]]]
         return np.concatenate(action)
+
+    def retarget(self, action: np.ndarray, poses: dict[str, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """``action`` with each arm in ``poses`` (arm → (site position [m], 3×3 rotation)) sent there instead, by IK
+        from the current configuration: an execution fault for the expert to recover from (the recorded label
+        stays ``action``)."""
+        if not poses:
+            return action
+        res = self.ik.solve(self.env.state.data.qpos, poses)
+        out = action.copy()
+        for arm in poses:
+            out[ARM_OFFSET[arm] : ARM_OFFSET[arm] + len(ARM_JOINTS)] = res.joints[arm]
+        return out
 
     def targets(self) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
         """One control step of the expert as gripper targets: arm → (site position [m], 3×3 rotation, gripper

@@ -1,4 +1,11 @@
-"""Run a scripted expert for one episode, with optional DART-style noise on the executed actions."""
+"""Run a scripted expert for one episode, with optional DART-style noise on the executed actions.
+
+Besides Gaussian joint noise, a *grasp fault* can be injected: when the expert first starts to close its gripper,
+the executed gripper is sent up to ``grasp_shift`` metres sideways (across its closing axis, either way) and closed
+there, on the object's edge or beside it, as a learned policy's fingers do. The recorded labels stay the expert's,
+whose phase machine reacts to what happened (the grasp holds, or it reopens, rises and grasps again), so the episode
+records a recovery the clean expert never needs.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from sim.constants import ARM_JOINTS, ARM_OFFSET, GRIPPER_DIMS
+from sim.constants import ARM_JOINTS, ARM_OFFSET, GRIPPER_DIM, GRIPPER_DIMS
 
 
 @dataclass
@@ -15,10 +22,19 @@ class NoiseConfig:
     """Args:
     joint_std: std of Gaussian noise added to executed joint targets [rad] (labels stay clean).
     gripper_flip_prob: chance per step that the executed gripper command is perturbed by ±0.3.
+    grasp_shift: [m] largest sideways offset of the executed gripper in the episode's first ``close`` phase (drawn
+        from half of it to all of it; 0: none).
+    grasp_shift_steps: control steps the fault lasts from there (see ``GraspFault``).
     """
 
     joint_std: float = 0.0
     gripper_flip_prob: float = 0.0
+    grasp_shift: float = 0.0
+    grasp_shift_steps: int = 30
+
+    def __post_init__(self):
+        if self.joint_std < 0 or self.grasp_shift < 0 or self.grasp_shift_steps < 1:
+            raise ValueError("joint_std and grasp_shift must be >= 0 and grasp_shift_steps >= 1")
 
 
 @dataclass
@@ -36,11 +52,12 @@ class EpisodeRecord:
     gripper_pos: np.ndarray  # (T, 2, 3) before each action, robot base frame
     images: dict[str, list[np.ndarray]] = field(default_factory=dict)
     camera_every: int = 1  # images[k][t] was rendered at step t - t % camera_every (held in between)
+    grasp_faults: int = 0  # control steps executed with the grasp fault's offset (NoiseConfig.grasp_shift)
 
     def summary(self) -> dict:
         return {
             "task": self.task, "seed": self.seed, "instruction": self.instruction, "success": self.success,
-            "failure": self.failure, "steps": self.steps, "subtasks": self.subtasks,
+            "failure": self.failure, "steps": self.steps, "subtasks": self.subtasks, "grasp_faults": self.grasp_faults,
         }
 
 
@@ -84,9 +101,10 @@ def run_expert(
     images: dict[str, list] = {}
     frame: dict[str, np.ndarray] = {}
     info = env.info()
+    fault = GraspFault(noise, rng)
     for t in range(env.max_steps):
         a = expert.act()
-        e = perturb(a, noise, rng)
+        e = fault.apply(expert, perturb(a, noise, rng))
         acts.append(a)
         execd.append(e)
         prop.append(obs.proprio)
@@ -111,8 +129,40 @@ def run_expert(
         task=env.task.name, seed=seed, instruction=env.instruction, subtasks=subtasks,
         success=bool(info["success"]), failure=info["failure"], steps=env.step_count,
         actions=np.asarray(acts), executed=np.asarray(execd), proprio=np.asarray(prop),
-        gripper_pos=np.asarray(grip), images=images, camera_every=camera_every,
+        gripper_pos=np.asarray(grip), images=images, camera_every=camera_every, grasp_faults=fault.steps,
     )
 
 
-__all__ = ["EpisodeRecord", "NoiseConfig", "perturb", "run_expert"]
+class GraspFault:
+    """A failed grasp to recover from (see the module doc). When the expert first enters ``close``, the gripper
+    it commands is held at that target moved sideways across its closing axis: fingers open for ``OPEN`` steps while
+    it gets there, then closed for the rest of ``grasp_shift_steps``, whatever the expert does meanwhile (its labels
+    already react: a gripper that closed beside the object reopens and rises)."""
+
+    RAMP = 8  # steps over which the offset grows to its full size
+    OPEN = 12  # steps the fingers are held open before they are closed
+
+    def __init__(self, noise: NoiseConfig, rng: np.random.Generator):
+        self.length = noise.grasp_shift_steps
+        # drawn only when faults are on, so a run without them keeps its noise stream
+        self.size = rng.uniform(0.5, 1.0) * noise.grasp_shift if noise.grasp_shift > 0 else 0.0
+        self.sign = rng.choice([-1.0, 1.0]) if noise.grasp_shift > 0 else 1.0
+        self.poses: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # arm → (target, rotation, offset)
+        self.steps = 0  # control steps executed with the fault so far
+
+    def apply(self, expert, executed: np.ndarray) -> np.ndarray:
+        if self.size == 0 or self.steps >= self.length:
+            return executed
+        if not self.poses:
+            if expert.phase_name != "close":
+                return executed
+            for arm, (pos, rot, _) in expert.last_targets.items():
+                axis = rot[:, 2]  # the fingers' closing axis (see skills.current_yaw)
+                across = np.array([axis[0], axis[1], 0.0]) / max(np.linalg.norm(axis[:2]), 1e-9)
+                self.poses[arm] = (np.array(pos), np.array(rot), self.sign * self.size * across)
+        self.steps += 1
+        ramp = min(1.0, self.steps / self.RAMP)
+        out = expert.retarget(executed, {a: (p + ramp * d, r) for a, (p, r, d) in self.poses.items()})
+        for arm in self.poses:
+            out[GRIPPER_DIM[arm]] = 1.0 if self.steps <= self.OPEN else 0.0
+        return out

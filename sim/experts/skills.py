@@ -13,6 +13,7 @@ from sim.state import SceneState
 
 BASES = {"left": np.array([-0.469, -0.019]), "right": np.array([0.469, -0.019])}
 HOVER = 0.10  # approach height above a grasp point [m]
+REGRASP_OFF_CENTRE = 0.015  # a closing (or closed) gripper this far from its grasp point starts over [m]
 
 
 def wrap(a: float) -> float:
@@ -41,9 +42,13 @@ def pick_phases(
     grasp_dz: float = 0.0,
     hover: float = HOVER,
     flip: bool = False,
+    regrasp: bool = False,
 ) -> list[Phase]:
     """approach above → descend → close until grasped. ``grasp_point`` defaults to the body origin; ``flip`` turns
-    the wrist so the gripper housing (camera side) faces the arm's own base."""
+    the wrist so the gripper housing (camera side) faces the arm's own base. ``regrasp``: a close that finds the
+    gripper off centre (it closed beside the object or on its edge, or was pushed there) goes back to the approach
+    (reopen, rise, centre, descend again) instead of closing on, and only a centred grasp counts as done for the
+    approach and the descent; phase 0 of the skill must then be the approach."""
     point = grasp_point or (lambda s: s.body_pos(body))
 
     def yaw(s):
@@ -68,10 +73,18 @@ def pick_phases(
         return np.linalg.norm(s.gripper_pos(arm)[:2] - point(s)[:2]) < 0.02
 
     grasped = lambda s: s.grasped(arm, body)  # noqa: E731
+
+    def centred(s):
+        return np.linalg.norm(s.gripper_pos(arm)[:2] - point(s)[:2]) < REGRASP_OFF_CENTRE
+
+    held = (lambda s: grasped(s) and centred(s)) if regrasp else grasped
+    close = Phase("close", lambda s: at(s, 0.0), min_steps=12, until=grasped, max_steps=40)
+    if regrasp:
+        close = replace(close, requires=centred, fallback=0)
     return [
-        Phase("approach", above, done_if=grasped),
-        Phase("descend", lambda s: at(s, 1.0), requires=aligned, fallback=0, done_if=grasped),
-        Phase("close", lambda s: at(s, 0.0), min_steps=12, until=grasped, max_steps=40),
+        Phase("approach", above, done_if=held),
+        Phase("descend", lambda s: at(s, 1.0), requires=aligned, fallback=0, done_if=held),
+        close,
     ]
 
 
