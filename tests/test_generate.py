@@ -371,18 +371,33 @@ def test_cli_refuses_another_config_into_an_unfinished_dir(tmp_path, capsys):
     assert WorkDir(out).matches(_fake_config(1).to_dict())  # untouched
 
 
-def test_grasp_faults_go_to_half_the_training_seeds_of_regrasping_tasks_only():
+def test_grasp_and_hover_faults_split_the_training_seeds_of_regrasping_tasks_only():
     from backend.library.generate import POLICY_TRAIN
 
-    cfg = GenerateConfig(grasp_shift=0.04)
+    cfg = GenerateConfig(grasp_shift=0.04, hover_shift=0.03)
     first = SEED_RANGES[POLICY_TRAIN].start
-    assert [cfg.faulty("SingleArmGrasp", POLICY_TRAIN, first + i) for i in range(4)] == [True, False, True, False]
-    assert not cfg.faulty("DualArmLift", POLICY_TRAIN, first), "its expert does not regrasp"
-    assert not cfg.faulty("SingleArmGrasp", "evaluation", SEED_RANGES["evaluation"].start)
-    assert not cfg.faulty("SingleArmGrasp", "library", SEED_RANGES["library"].start)
-    assert not GenerateConfig().faulty("SingleArmGrasp", POLICY_TRAIN, first), "off by default"
+    assert [cfg.fault("SingleArmGrasp", POLICY_TRAIN, first + i) for i in range(4)] == ["grasp", "hover"] * 2
+    assert cfg.fault_shifts("SingleArmGrasp", POLICY_TRAIN, first + 1) == {"grasp_shift": 0.0, "hover_shift": 0.03}
+    assert GenerateConfig(grasp_shift=0.04).fault("SingleArmGrasp", POLICY_TRAIN, first + 1) is None
+    assert cfg.fault("DualArmLift", POLICY_TRAIN, first) is None, "its expert does not regrasp"
+    assert cfg.fault("SingleArmGrasp", "evaluation", SEED_RANGES["evaluation"].start) is None
+    assert cfg.fault("SingleArmGrasp", "library", SEED_RANGES["library"].start) is None
+    assert GenerateConfig().fault("SingleArmGrasp", POLICY_TRAIN, first) is None, "off by default"
     with pytest.raises(ValueError, match="grasp_shift"):
         GenerateConfig(grasp_shift=-0.01)
+    with pytest.raises(ValueError, match="seed_offset"):
+        GenerateConfig(seed_offset=-1)
+
+
+def test_seed_offset_takes_later_seeds_of_each_range(tmp_path):
+    """fake_record fails offsets 0, 3, 6, ... of a range; from offset 10 the first two seeds tried succeed."""
+    cfg = GenerateConfig(name="fake", tasks=("SingleArmGrasp",), episodes={"policy_train": 2, "library": 1},
+                         seed_offset=10)
+    m = generate(cfg, tmp_path / "o", workers=1, record=fake_record)
+    pt, lib = SEED_RANGES["policy_train"].start, SEED_RANGES["library"].start
+    assert m["partitions"]["policy_train"]["seeds"]["SingleArmGrasp"] == [pt + 10, pt + 11]
+    assert m["partitions"]["library"]["seeds"]["SingleArmGrasp"] == [lib + 10]
+    assert "failed_seeds" not in m["partitions"]["library"] or not m["partitions"]["library"]["failed_seeds"]
 
 
 def test_a_faulty_job_records_the_regrasp(tmp_path):
@@ -404,9 +419,10 @@ def test_cli_episode_counts_and_grasp_shift(tmp_path, capsys):
 
     cfg = GenerateConfig.named("full")
     args = Namespace(tasks=["SingleArmGrasp"], episodes=["policy_train=3", "evaluation=0"], grasp_shift=0.03,
-                     name="rec")
+                     hover_shift=None, seed_offset=2400, name="rec")
     o = _overrides(args, cfg)
     assert o["tasks"] == ("SingleArmGrasp",) and o["grasp_shift"] == 0.03 and o["name"] == "rec"
+    assert o["seed_offset"] == 2400 and "hover_shift" not in o
     assert o["episodes"]["policy_train"] == 3 and "evaluation" not in o["episodes"]
     assert o["episodes"]["library"] == cfg.episodes["library"]
     for bad in (["policy_train"], ["policy_train=x"], ["nowhere=3"]):

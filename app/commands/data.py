@@ -25,6 +25,11 @@ def register(groups) -> None:
     g.add_argument("--grasp-shift", type=float, metavar="M",
                    help="inject grasp faults of up to M metres into half the training seeds of the tasks whose "
                         "experts regrasp, so the episodes record recoveries (default: none)")
+    g.add_argument("--hover-shift", type=float, metavar="M",
+                   help="hold the gripper up to M metres off centre as the expert starts its descent, in the "
+                        "training seeds without a grasp fault, so it records steering back (default: none)")
+    g.add_argument("--seed-offset", type=int, metavar="N",
+                   help="skip the first N seeds of every partition's range: scenes no run without it has")
     g.add_argument("--name", help="name of the run (default: the config's; names the default --out)")
     g.add_argument("--overwrite", action="store_true", help="replace an existing output directory when done")
     g.add_argument("--restart", action="store_true",
@@ -76,8 +81,9 @@ def _overrides(args, config) -> dict:
                 raise ValueError(f"--episodes takes PARTITION=N, got {item!r}")
             episodes[part] = int(n)
         out["episodes"] = {p: n for p, n in episodes.items() if n > 0}
-    if args.grasp_shift is not None:
-        out["grasp_shift"] = args.grasp_shift
+    for key in ("grasp_shift", "hover_shift", "seed_offset"):
+        if getattr(args, key, None) is not None:
+            out[key] = getattr(args, key)
     if args.name:
         out["name"] = args.name
     return out

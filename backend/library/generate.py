@@ -59,10 +59,15 @@ class GenerateConfig:
         joint_std: DART noise on executed arm joint targets [rad] for the noisy seeds.
         noise_fraction: share of seeds of a noisy partition that run with noise (the rest run clean).
         noisy_partitions: partitions whose episodes get noise. Evaluation never does.
-        grasp_shift: largest sideways offset [m] of a *grasp fault* (``sim.experts.runner.GraspFault``: the executed
-            gripper closes beside or on the edge of the object, and the expert records its recovery), injected into
-            a ``grasp_fault_fraction`` of the seeds of the noisy partitions, for the tasks whose experts regrasp
-            (``sim.experts.REGRASPING``). 0: none.
+        grasp_shift: largest sideways offset [m] of a *grasp fault* (``sim.experts.runner.grasp_fault``: the
+            executed gripper closes beside or on the edge of the object, and the expert records its recovery),
+            injected into a ``grasp_fault_fraction`` of the seeds of the noisy partitions, for the tasks whose
+            experts regrasp (``sim.experts.REGRASPING``). 0: none.
+        hover_shift: largest offset [m] of a *hover fault* (``sim.experts.runner.hover_fault``: the gripper held
+            off centre as the expert starts to descend, which it corrects) for the other seeds of those partitions
+            and tasks (the ones without a grasp fault). 0: none.
+        seed_offset: skip the first this many seeds of every partition's range: new scenes, disjoint from those of
+            a run without it (the partitions stay the ranges').
         max_tries_per_episode: seeds tried per wanted episode before a (task, partition) gives up.
         camera_sizes: camera → (width, height) [px]; None keeps EnvConfig's defaults.
         camera_every: render the cameras every this many 50 Hz control steps and hold the image in between
@@ -79,6 +84,8 @@ class GenerateConfig:
     noisy_partitions: tuple[str, ...] = (POLICY_TRAIN, RETRIEVER_TRAIN)
     grasp_shift: float = 0.0
     grasp_fault_fraction: float = 0.5
+    hover_shift: float = 0.0
+    seed_offset: int = 0
     max_tries_per_episode: float = 3.0
     camera_sizes: dict[str, tuple[int, int]] | None = None
     camera_every: int = 5
@@ -96,14 +103,16 @@ class GenerateConfig:
             raise ValueError(f"unknown noisy partitions {self.noisy_partitions}")
         if self.joint_std < 0 or not 0 <= self.noise_fraction <= 1:
             raise ValueError("joint_std must be >= 0 and noise_fraction in [0, 1]")
-        if self.grasp_shift < 0 or not 0 <= self.grasp_fault_fraction <= 1:
-            raise ValueError("grasp_shift must be >= 0 and grasp_fault_fraction in [0, 1]")
+        if min(self.grasp_shift, self.hover_shift) < 0 or not 0 <= self.grasp_fault_fraction <= 1:
+            raise ValueError("grasp_shift and hover_shift must be >= 0 and grasp_fault_fraction in [0, 1]")
+        if self.seed_offset < 0:
+            raise ValueError(f"seed_offset must be >= 0, got {self.seed_offset}")
         if self.max_tries_per_episode < 1:
             raise ValueError("max_tries_per_episode must be >= 1")
         if self.camera_every < 1:
             raise ValueError(f"camera_every must be >= 1, got {self.camera_every}")
         for p, n in self.episodes.items():
-            if n * self.max_tries_per_episode + 2 > len(SEED_RANGES[p]):
+            if n * self.max_tries_per_episode + 2 + self.seed_offset > len(SEED_RANGES[p]):
                 raise ValueError(f"{p}: {n} episodes could need more seeds than its range holds")
 
     @classmethod
@@ -141,12 +150,21 @@ class GenerateConfig:
     def noisy(self, partition: str, seed: int) -> bool:
         return partition in self.noisy_partitions and self.joint_std > 0 and is_noisy(seed, self.noise_fraction)
 
-    def faulty(self, task: str, partition: str, seed: int) -> bool:
-        """Whether the episode of ``seed`` gets a grasp fault (see ``grasp_shift``)."""
+    def fault(self, task: str, partition: str, seed: int) -> str | None:
+        """The fault the episode of ``seed`` gets: "grasp", "hover" or None (see ``grasp_shift``, ``hover_shift``)."""
         from sim.experts import REGRASPING
 
-        return (partition in self.noisy_partitions and self.grasp_shift > 0 and task in REGRASPING
-                and is_noisy(seed, self.grasp_fault_fraction))
+        if partition not in self.noisy_partitions or task not in REGRASPING:
+            return None
+        if is_noisy(seed, self.grasp_fault_fraction):
+            return "grasp" if self.grasp_shift > 0 else None
+        return "hover" if self.hover_shift > 0 else None
+
+    def fault_shifts(self, task: str, partition: str, seed: int) -> dict[str, float]:
+        """RecordJob's grasp_shift / hover_shift for the episode of ``seed``."""
+        f = self.fault(task, partition, seed)
+        return {"grasp_shift": self.grasp_shift if f == "grasp" else 0.0,
+                "hover_shift": self.hover_shift if f == "hover" else 0.0}
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -173,6 +191,7 @@ class RecordJob:
     video: VideoConfig
     camera_every: int = 5
     grasp_shift: float = 0.0  # the grasp fault's largest offset [m]; 0: none
+    hover_shift: float = 0.0  # the hover fault's largest offset [m]; 0: none
 
 
 _ENVS: dict = {}  # (task, camera sizes) → env, per worker process; the most recent few only
@@ -206,14 +225,16 @@ def record_episode(job: RecordJob) -> dict:
     c1 = time.process_time()
     out = {"job": job, "success": False, "failure": None, "steps": 0, "encoded": None}
     try:
-        rec = run_expert(env, job.seed, NoiseConfig(joint_std=job.joint_std, grasp_shift=job.grasp_shift),
+        noise = NoiseConfig(joint_std=job.joint_std, grasp_shift=job.grasp_shift, hover_shift=job.hover_shift)
+        rec = run_expert(env, job.seed, noise,
                          record_images=True,
                          camera_every=job.camera_every)
     except Exception as e:  # a physics blow-up or an expert error loses this seed, not the run
         out.update(failure=f"{type(e).__name__}: {e}", seconds=time.perf_counter() - t0)
         return out
     c2 = time.process_time()
-    out.update(success=rec.success, failure=rec.failure, steps=rec.steps, grasp_faults=rec.grasp_faults)
+    out.update(success=rec.success, failure=rec.failure, steps=rec.steps, grasp_faults=rec.grasp_faults,
+               hover_faults=rec.hover_faults)
     if rec.success:
         ep = EpisodeData.from_record(rec, episode_id(job.task, job.seed), job.partition)
         out["encoded"] = encode_episode(ep, job.shard_dir, job.video)
@@ -240,8 +261,10 @@ class _Slot:
     pending: set[int] = field(default_factory=set)
     resumed: set[int] = field(default_factory=set)  # offsets an earlier call recorded
 
+    first: int = 0  # offset of the first seed of the range this run uses (GenerateConfig.seed_offset)
+
     def seed(self, offset: int) -> int:
-        return SEED_RANGES[self.partition].start + offset
+        return SEED_RANGES[self.partition].start + self.first + offset
 
     def next_offset(self) -> int | None:
         """The lowest offset not known or running that could still be needed: fewer than ``wanted`` seeds before it
@@ -293,14 +316,14 @@ def generate(config: GenerateConfig, out_dir: str | Path, workers: int = 2, over
     cpu0 = _cpu_s()
     load0 = os.getloadavg()[0]
     with work.session(config.to_dict(), restart=restart):
-        slots = [_Slot(t, p, n, math.ceil(n * config.max_tries_per_episode) + 2)
+        slots = [_Slot(t, p, n, math.ceil(n * config.max_tries_per_episode) + 2, first=config.seed_offset)
                  for t in tasks for p in PARTITIONS if (n := config.episodes.get(p, 0)) > 0]
         by_key = {(s.task, s.partition): s for s in slots}
         resumed = 0
         for (task, seed), failure in work.finished().items():
             slot = by_key.get((task, partition_of(seed)))
-            offset = seed - SEED_RANGES[partition_of(seed)].start
-            if slot is not None and offset < slot.max_tries:
+            offset = seed - SEED_RANGES[partition_of(seed)].start - config.seed_offset
+            if slot is not None and 0 <= offset < slot.max_tries:
                 slot.done[offset] = failure is None
                 slot.resumed.add(offset)
                 if failure is not None:
@@ -380,13 +403,13 @@ def _run_jobs(config, slots, work: WorkDir, workers, progress, record, resumed: 
         return o, RecordJob(slot.task, seed, slot.partition,
                             config.joint_std if config.noisy(slot.partition, seed) else 0.0,
                             str(work.tmp_dir(slot.task, seed)), config.camera_sizes, config.video,
-                            config.camera_every,
-                            config.grasp_shift if config.faulty(slot.task, slot.partition, seed) else 0.0)
+                            config.camera_every, **config.fault_shifts(slot.task, slot.partition, seed))
 
     def finish(slot: _Slot, offset: int, r: dict) -> None:
         job = r["job"]
         record_info = {"steps": r["steps"], "seconds": round(r.get("seconds", 0.0), 3),
-                       "joint_std": job.joint_std, "grasp_shift": job.grasp_shift, "grasp_faults": r.get("grasp_faults", 0),
+                       "joint_std": job.joint_std, "grasp_shift": job.grasp_shift, "hover_shift": job.hover_shift,
+                       "grasp_faults": r.get("grasp_faults", 0), "hover_faults": r.get("hover_faults", 0),
                        "stages": r.get("stages")}
         if r["success"]:
             work.commit_success(r["encoded"], Path(job.shard_dir), record_info)
@@ -473,7 +496,8 @@ def _write_partitions(config: GenerateConfig, tasks: list[str], slots: list[_Slo
             "wanted_per_task": config.episodes.get(p, 0),
             "seeds": {s.task: s.kept() for s in by_part[p]},
             "noisy_seeds": {s.task: [x for x in s.kept() if config.noisy(p, x)] for s in by_part[p]},
-            "faulty_seeds": {s.task: [x for x in s.kept() if config.faulty(s.task, p, x)] for s in by_part[p]},
+            **{f"{kind}_fault_seeds": {s.task: [x for x in s.kept() if config.fault(s.task, p, x) == kind]
+                                       for s in by_part[p]} for kind in ("grasp", "hover")},
             "failed_seeds": {s.task: {str(s.seed(o)): s.failures[o] for o in s.tried() if not s.done[o]}
                              for s in by_part[p] if any(not s.done[o] for o in s.tried())},
             "shortfall": {s.task: s.wanted - len(s.kept()) for s in by_part[p] if len(s.kept()) < s.wanted},

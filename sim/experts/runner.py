@@ -4,7 +4,8 @@ Besides Gaussian joint noise, a *grasp fault* can be injected: when the expert f
 the executed gripper is sent up to ``grasp_shift`` metres sideways (across its closing axis, either way) and closed
 there, on the object's edge or beside it, as a learned policy's fingers do. The recorded labels stay the expert's,
 whose phase machine reacts to what happened (the grasp holds, or it reopens, rises and grasps again), so the episode
-records a recovery the clean expert never needs.
+records a recovery the clean expert never needs. A *hover fault* (``hover_shift``) holds the gripper off centre
+when the expert first starts to descend onto the object, so it records steering back over it.
 """
 
 from __future__ import annotations
@@ -24,17 +25,23 @@ class NoiseConfig:
     gripper_flip_prob: chance per step that the executed gripper command is perturbed by ±0.3.
     grasp_shift: [m] largest sideways offset of the executed gripper in the episode's first ``close`` phase (drawn
         from half of it to all of it; 0: none).
-    grasp_shift_steps: control steps the fault lasts from there (see ``GraspFault``).
+    grasp_shift_steps: control steps the fault lasts from there (see ``grasp_fault``).
+    hover_shift: [m] largest offset of the executed gripper when the expert first starts to descend onto the
+        object, in a random horizontal direction (``hover_fault``; 0: none).
+    hover_shift_steps: control steps that fault lasts.
     """
 
     joint_std: float = 0.0
     gripper_flip_prob: float = 0.0
     grasp_shift: float = 0.0
     grasp_shift_steps: int = 30
+    hover_shift: float = 0.0
+    hover_shift_steps: int = 25
 
     def __post_init__(self):
-        if self.joint_std < 0 or self.grasp_shift < 0 or self.grasp_shift_steps < 1:
-            raise ValueError("joint_std and grasp_shift must be >= 0 and grasp_shift_steps >= 1")
+        if min(self.joint_std, self.grasp_shift, self.hover_shift) < 0 or min(self.grasp_shift_steps,
+                                                                               self.hover_shift_steps) < 1:
+            raise ValueError("joint_std, grasp_shift and hover_shift must be >= 0 and their steps >= 1")
 
 
 @dataclass
@@ -53,11 +60,13 @@ class EpisodeRecord:
     images: dict[str, list[np.ndarray]] = field(default_factory=dict)
     camera_every: int = 1  # images[k][t] was rendered at step t - t % camera_every (held in between)
     grasp_faults: int = 0  # control steps executed with the grasp fault's offset (NoiseConfig.grasp_shift)
+    hover_faults: int = 0  # control steps executed with the hover fault's offset (NoiseConfig.hover_shift)
 
     def summary(self) -> dict:
         return {
             "task": self.task, "seed": self.seed, "instruction": self.instruction, "success": self.success,
             "failure": self.failure, "steps": self.steps, "subtasks": self.subtasks, "grasp_faults": self.grasp_faults,
+            "hover_faults": self.hover_faults,
         }
 
 
@@ -101,10 +110,10 @@ def run_expert(
     images: dict[str, list] = {}
     frame: dict[str, np.ndarray] = {}
     info = env.info()
-    fault = GraspFault(noise, rng)
+    hover, grasp = hover_fault(noise, rng), grasp_fault(noise, rng)
     for t in range(env.max_steps):
         a = expert.act()
-        e = fault.apply(expert, perturb(a, noise, rng))
+        e = grasp.apply(expert, hover.apply(expert, perturb(a, noise, rng)))
         acts.append(a)
         execd.append(e)
         prop.append(obs.proprio)
@@ -129,24 +138,24 @@ def run_expert(
         task=env.task.name, seed=seed, instruction=env.instruction, subtasks=subtasks,
         success=bool(info["success"]), failure=info["failure"], steps=env.step_count,
         actions=np.asarray(acts), executed=np.asarray(execd), proprio=np.asarray(prop),
-        gripper_pos=np.asarray(grip), images=images, camera_every=camera_every, grasp_faults=fault.steps,
+        gripper_pos=np.asarray(grip), images=images, camera_every=camera_every, grasp_faults=grasp.steps,
+        hover_faults=hover.steps,
     )
 
 
-class GraspFault:
-    """A failed grasp to recover from (see the module doc). When the expert first enters ``close``, the gripper
-    it commands is held at that target moved sideways across its closing axis: fingers open for ``OPEN`` steps while
-    it gets there, then closed for the rest of ``grasp_shift_steps``, whatever the expert does meanwhile (its labels
-    already react: a gripper that closed beside the object reopens and rises)."""
+class PhaseFault:
+    """A sideways offset of the executed gripper that starts when the expert first enters phase ``phase``: the
+    gripper it commands is held at that step's target moved ``size`` metres along ``direction(rotation)`` (ramped
+    in over ``RAMP`` steps) for ``length`` steps, whatever the expert does meanwhile; the labels stay the expert's,
+    which already react to where the gripper really is. ``finger_open_steps``: None leaves the fingers to the
+    labels; N holds them open for N steps, then closed to the end."""
 
     RAMP = 8  # steps over which the offset grows to its full size
-    OPEN = 12  # steps the fingers are held open before they are closed
 
-    def __init__(self, noise: NoiseConfig, rng: np.random.Generator):
-        self.length = noise.grasp_shift_steps
-        # drawn only when faults are on, so a run without them keeps its noise stream
-        self.size = rng.uniform(0.5, 1.0) * noise.grasp_shift if noise.grasp_shift > 0 else 0.0
-        self.sign = rng.choice([-1.0, 1.0]) if noise.grasp_shift > 0 else 1.0
+    def __init__(self, phase: str, size: float = 0.0, length: int = 0,
+                 direction: Callable[[np.ndarray], np.ndarray] | None = None, finger_open_steps: int | None = None):
+        self.phase, self.size, self.length = phase, size, length
+        self.direction, self.finger_open_steps = direction, finger_open_steps
         self.poses: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # arm → (target, rotation, offset)
         self.steps = 0  # control steps executed with the fault so far
 
@@ -154,15 +163,47 @@ class GraspFault:
         if self.size == 0 or self.steps >= self.length:
             return executed
         if not self.poses:
-            if expert.phase_name != "close":
+            if expert.phase_name != self.phase:
                 return executed
             for arm, (pos, rot, _) in expert.last_targets.items():
-                axis = rot[:, 2]  # the fingers' closing axis (see skills.current_yaw)
-                across = np.array([axis[0], axis[1], 0.0]) / max(np.linalg.norm(axis[:2]), 1e-9)
-                self.poses[arm] = (np.array(pos), np.array(rot), self.sign * self.size * across)
+                self.poses[arm] = (np.array(pos), np.array(rot), self.size * self.direction(np.asarray(rot)))
         self.steps += 1
         ramp = min(1.0, self.steps / self.RAMP)
         out = expert.retarget(executed, {a: (p + ramp * d, r) for a, (p, r, d) in self.poses.items()})
-        for arm in self.poses:
-            out[GRIPPER_DIM[arm]] = 1.0 if self.steps <= self.OPEN else 0.0
+        if self.finger_open_steps is not None:
+            for arm in self.poses:
+                out[GRIPPER_DIM[arm]] = 1.0 if self.steps <= self.finger_open_steps else 0.0
         return out
+
+
+def grasp_fault(noise: NoiseConfig, rng: np.random.Generator) -> PhaseFault:
+    """A failed grasp to recover from (see the module doc): at the first ``close`` the gripper moves
+    ``grasp_shift`` × U(0.5, 1) metres sideways, perpendicular to the fingers' closing axis (``rotation[:, 1]``),
+    either way, with the fingers held open for 12 steps while it gets there, then closes there (on the object's
+    edge or beside it); the expert's labels reopen, rise and grasp again."""
+    if noise.grasp_shift == 0:
+        return PhaseFault("close")
+    size = rng.uniform(0.5, 1.0) * noise.grasp_shift  # drawn only when faults are on: the noise stream stays
+    sign = rng.choice([-1.0, 1.0])
+
+    def across(rot):
+        v = np.array([rot[0, 2], rot[1, 2], 0.0])  # horizontal, perpendicular to a top-down grip's closing axis
+        return sign * v / max(np.linalg.norm(v), 1e-9)
+
+    return PhaseFault("close", size, noise.grasp_shift_steps, across, finger_open_steps=12)
+
+
+def hover_fault(noise: NoiseConfig, rng: np.random.Generator) -> PhaseFault:
+    """An off-centre descent to correct: at the first ``descend`` the gripper is held ``hover_shift`` × U(0.5, 1)
+    metres off in a random horizontal direction for ``hover_shift_steps``, fingers as labelled. The expert, which
+    descends only once centred, holds its height and steers back over the object, so a grasp subtask's windows
+    start away from where it ends: its goal is the object, not wherever the gripper happens to hover."""
+    if noise.hover_shift == 0:
+        return PhaseFault("descend")
+    size = rng.uniform(0.5, 1.0) * noise.hover_shift
+    angle = rng.uniform(0.0, 2 * np.pi)
+    d = np.array([np.cos(angle), np.sin(angle), 0.0])
+    return PhaseFault("descend", size, noise.hover_shift_steps, lambda rot: d)
+
+
+__all__ = ["EpisodeRecord", "NoiseConfig", "PhaseFault", "grasp_fault", "hover_fault", "perturb", "run_expert"]
