@@ -70,9 +70,9 @@ def test_phase_neighbours_come_from_other_episodes_of_the_same_subtask(library):
         make_provider("retriever-no-dtw", cache, cache)
 
 
-def test_episode_caches_split_over_processes_equal_the_serial_one(tmp_path):
+def test_episode_caches_split_over_processes_equal_the_serial_one(tmp_path, capsys):
     """`policy train --cache-workers 2` decodes contiguous runs of episodes in two processes and joins them in
-    episode order: the cache is the serial one, window for window."""
+    episode order: the cache is the serial one, window for window; its progress bar counts every episode."""
     from backend.library.build import fit_training_stats, install_stats
     from backend.library.generate import GenerateConfig, generate
     from models.policy.data import demos_from_episodes, episodes_cache
@@ -83,7 +83,10 @@ def test_episode_caches_split_over_processes_equal_the_serial_one(tmp_path):
                             episodes={"policy_train": 3}), out, workers=2)
     install_stats(tmp_path, *fit_training_stats(out))
     serial = episodes_cache(out, "policy_train", tmp_path, CFG, {"source": "x"})
-    split = episodes_cache(out, "policy_train", tmp_path, CFG, {"source": "x"}, workers=2)
+    capsys.readouterr()
+    split = episodes_cache(out, "policy_train", tmp_path, CFG, {"source": "x"}, workers=2, progress=True)
+    err = capsys.readouterr().err.replace("\r", "\n").splitlines()
+    assert any(line.startswith("cache policy_train: 100%") and "3/3" in line for line in err), err[-3:]
     assert len(serial) == len(split) == sum(1 for _ in demos_from_episodes(out, "policy_train", tmp_path))
     assert len(set(serial.episode_id)) == 3 and serial.text == split.text and split.meta["source"] == "x"
     for name in ("subtask_index", "phase", "proprio", "actions", "last_action", "goal"):

@@ -216,10 +216,11 @@ class WindowCache:
 
 
 def demos_from_episodes(episodes_dir, partition: str, data_dir, stride: int | None = None,
-                        episodes: slice | None = None):
+                        episodes: slice | None = None, on_episode: Callable[[], None] | None = None):
     """Micro-demos of every episode of a generated partition (``icivla data generate`` output), cut with the
     library's statistics (``<data_dir>/library/norm_stats.json`` and ``workspace.json``). A generator.
-    ``episodes``: only this slice of the partition's episodes (in episode order)."""
+    ``episodes``: only this slice of the partition's episodes (in episode order); ``on_episode``: called after each
+    episode's demos."""
     from backend.library.lerobot.reader import list_episodes, read_episode
     from backend.library.microdemo import MicroDemoBuilder, MicroDemoConfig
     from backend.library import NORM_STATS_FILE, WORKSPACE_FILE
@@ -239,37 +240,65 @@ def demos_from_episodes(episodes_dir, partition: str, data_dir, stride: int | No
     for meta in metas[episodes] if episodes is not None else metas:
         ep = read_episode(part, meta["episode_index"], images=True, meta=meta)
         yield from with_last_actions(ep, builder.from_episode(ep))
+        if on_episode is not None:
+            on_episode()
 
 
 def _cache_part(args) -> str:
-    episodes_dir, partition, data_dir, stride, cfg_dict, meta, lo, hi, out = args
+    episodes_dir, partition, data_dir, stride, cfg_dict, meta, lo, hi, out, done = args
     cfg = PolicyConfig.from_dict(cfg_dict)
-    cache = WindowCache.from_demos(demos_from_episodes(episodes_dir, partition, data_dir, stride, slice(lo, hi)),
-                                   cfg, meta)
+    cache = WindowCache.from_demos(demos_from_episodes(episodes_dir, partition, data_dir, stride, slice(lo, hi),
+                                                       on_episode=lambda: done.put(1)), cfg, meta)
     return str(cache.save(out))
 
 
 def episodes_cache(episodes_dir, partition: str, data_dir, cfg: PolicyConfig, meta: dict | None = None,
-                   stride: int | None = None, workers: int = 1) -> WindowCache:
+                   stride: int | None = None, workers: int = 1, progress: bool = False) -> WindowCache:
     """``WindowCache.from_demos(demos_from_episodes(...))``, with the episodes split into ``workers`` contiguous
     runs decoded by as many processes and joined in episode order: the same windows in the same order as one
-    process would make (video decoding and resizing are most of the time)."""
+    process would make (video decoding and resizing are most of the time). ``progress``: a bar over episodes."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
     import tempfile
 
+    from tqdm import tqdm
+
     from backend.library.lerobot.reader import list_episodes
 
-    if workers <= 1:
-        return WindowCache.from_demos(demos_from_episodes(episodes_dir, partition, data_dir, stride), cfg, meta)
     n = len(list_episodes(Path(episodes_dir) / partition))
+    bar = tqdm(total=n, desc=f"cache {partition}", unit="ep", disable=not progress)
+    if workers <= 1:
+        cache = WindowCache.from_demos(demos_from_episodes(episodes_dir, partition, data_dir, stride,
+                                                           on_episode=lambda: bar.update(1)), cfg, meta)
+        bar.close()
+        return cache
     bounds = np.linspace(0, n, min(workers, n) + 1).astype(int)
-    with tempfile.TemporaryDirectory(prefix="icivla-cache-") as tmp:
+    ctx = get_context("spawn")
+    with tempfile.TemporaryDirectory(prefix="icivla-cache-") as tmp, ctx.Manager() as manager:
+        done = manager.Queue()  # one item per episode a worker has cut: the progress bar's feed
         jobs = [(str(episodes_dir), partition, str(data_dir), stride, cfg.to_dict(), meta, int(lo), int(hi),
-                 str(Path(tmp) / f"part{i}")) for i, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])) if hi > lo]
-        with ProcessPoolExecutor(len(jobs), mp_context=get_context("spawn")) as pool:
-            parts = [WindowCache.load(p, mmap=False) for p in pool.map(_cache_part, jobs)]
+                 str(Path(tmp) / f"part{i}"), done)
+                for i, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])) if hi > lo]
+        with ProcessPoolExecutor(len(jobs), mp_context=ctx) as pool:
+            futures = [pool.submit(_cache_part, j) for j in jobs]
+            while not all(f.done() for f in futures):
+                _drain(done, bar, timeout=0.5)
+            _drain(done, bar, timeout=0.0)
+            bar.close()
+            parts = [WindowCache.load(f.result(), mmap=False) for f in futures]
         return WindowCache.concat(parts)
+
+
+def _drain(q, bar, timeout: float) -> None:
+    """Move the finished-episode ticks waiting in ``q`` onto ``bar`` (waiting up to ``timeout`` for the first)."""
+    import queue
+
+    try:
+        bar.update(q.get(timeout=timeout) if timeout else q.get_nowait())
+        while True:
+            bar.update(q.get_nowait())
+    except queue.Empty:
+        pass
 
 
 def with_last_actions(ep, demos):

@@ -318,8 +318,10 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
 
 
 # ---------------------------------------------------------------------------------------------------------- CLI
-def load_caches(args, cfg: PolicyConfig, data_dir: Path):
-    """(train, pool, val, stats, data_meta) from saved caches or from the library + a generated dir."""
+def load_caches(args, cfg: PolicyConfig, data_dir: Path, need_pool: bool = True):
+    """(train, pool, val, stats, data_meta) from saved caches or from the library + a generated dir. ``need_pool``
+    False (a variant without context): the library's windows are not cached, and pool is None, so a data dir whose
+    library holds no micro-demos will do."""
     from models.policy.data import cache_key, cached, episodes_cache
 
     if args.train_cache:
@@ -340,7 +342,8 @@ def load_caches(args, cfg: PolicyConfig, data_dir: Path):
     root = data_dir / "cache" / "policy"
     version = lib.snapshot().seq
     pool_c = cached(root / f"library-{cache_key(str(lib.root), version, sizes)}",
-                    lambda: WindowCache.from_demos(lib.demos(partition="library"), cfg, meta | {"source": "library"}))
+                    lambda: WindowCache.from_demos(lib.demos(partition="library"), cfg, meta | {"source": "library"})) \
+        if need_pool else None
     out = {}
     stride = getattr(args, "window_stride", None)
     for part in ("policy_train", "validation"):
@@ -349,7 +352,7 @@ def load_caches(args, cfg: PolicyConfig, data_dir: Path):
                         *([s] if s else []))
         out[part] = cached(root / f"{part}-{key}", lambda part=part, s=s: episodes_cache(
             args.episodes, part, data_dir, cfg, meta | {"source": f"{args.episodes}:{part}", "window_stride": s},
-            s, workers=getattr(args, "cache_workers", 1) or 1))
+            s, workers=getattr(args, "cache_workers", 1) or 1, progress=not getattr(args, "json", False)))
     return out["policy_train"], pool_c, out["validation"], stats, {
         "episodes": str(args.episodes), "library": str(lib.root), "library_version": version,
         **({"window_stride": stride} if stride else {})}
@@ -398,7 +401,7 @@ def run_cli(args) -> int:
         data_dir = Path(args.data_dir or os.environ.get("ICIVLA_DATA_DIR") or "data")
         out = Path(args.out) if args.out else data_dir / "runs" / f"policy-{args.variant}"
         tc, retriever_info = _retriever_context(tc, args)
-        train_c, pool_c, val_c, stats, meta = load_caches(args, cfg, data_dir)
+        train_c, pool_c, val_c, stats, meta = load_caches(args, cfg, data_dir, need_pool=bool(tc.context_name))
         if retriever_info:
             meta = meta | {"retriever": retriever_info}
         run = train(tc, cfg, train_c, pool_c if tc.context_name else None, val_c, stats, out, meta,
