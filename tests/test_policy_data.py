@@ -70,6 +70,20 @@ def test_phase_neighbours_come_from_other_episodes_of_the_same_subtask(library):
         make_provider("retriever-no-dtw", cache, cache)
 
 
+def _no_context_needs_no_library_windows(episodes, data_dir):
+    """`policy train` of a variant without context caches the query windows only: a data dir whose library holds
+    statistics but no micro-demos will do; a variant with context is told the library is empty."""
+    from argparse import Namespace
+
+    from models.policy.train import load_caches
+
+    args = Namespace(train_cache=None, episodes=str(episodes), window_stride=None, cache_workers=1, json=True)
+    train_c, pool_c, val_c, _, meta = load_caches(args, CFG, data_dir, need_pool=False)
+    assert pool_c is None and len(train_c) > 0 and len(val_c) > 0 and meta["library_version"] == 0
+    with pytest.raises(ValueError, match="no micro-demos"):
+        load_caches(args, CFG, data_dir, need_pool=True)
+
+
 def test_episode_caches_split_over_processes_equal_the_serial_one(tmp_path, capsys):
     """`policy train --cache-workers 2` decodes contiguous runs of episodes in two processes and joins them in
     episode order: the cache is the serial one, window for window; its progress bar counts every episode."""
@@ -80,8 +94,9 @@ def test_episode_caches_split_over_processes_equal_the_serial_one(tmp_path, caps
     cams = {"overhead": (64, 48), "wrist_left": (48, 36), "wrist_right": (48, 36)}
     out = tmp_path / "episodes"
     generate(GenerateConfig(name="t", tasks=("SingleArmGrasp",), camera_sizes=cams,
-                            episodes={"policy_train": 3}), out, workers=2)
+                            episodes={"policy_train": 3, "validation": 1}), out, workers=2)
     install_stats(tmp_path, *fit_training_stats(out))
+    _no_context_needs_no_library_windows(out, tmp_path)
     serial = episodes_cache(out, "policy_train", tmp_path, CFG, {"source": "x"})
     capsys.readouterr()
     split = episodes_cache(out, "policy_train", tmp_path, CFG, {"source": "x"}, workers=2, progress=True)
