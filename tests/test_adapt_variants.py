@@ -18,7 +18,7 @@ VARIANTS = ["SortCubesSwapped", "SortThenDrawer"]
 def test_variants_are_registered_but_in_no_default_config():
     from app.pipeline.config import PipelineConfig
     from backend.library.first_start import DefaultLibraryConfig
-    from backend.library.generate import GenerateConfig
+    from backend.library.generate_config import GenerateConfig
 
     assert list_variants() == VARIANTS and set(VARIANTS) <= set(REGISTRY)
     assert not set(VARIANTS) & set(list_tasks())

@@ -16,7 +16,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from app.cli import main
-from backend.library.generate import MANIFEST, GenerateConfig, RecordJob, generate, read_manifest
+from backend.library.generate import MANIFEST, RecordJob, generate, read_manifest
+from backend.library.generate_config import GenerateConfig
 from backend.library.generate_work import ConfigMismatchError, RunLockedError, WorkDir
 from backend.library.lerobot import (
     encode_episode, is_dataset, iter_episodes, list_episodes, read_episode, read_info,
@@ -250,7 +251,7 @@ def slow_fake_record(job: RecordJob) -> dict:
 _CHILD_FAKE = """
 import sys
 sys.path.insert(0, {tests!r})
-from backend.library.generate import GenerateConfig
+from backend.library.generate_config import GenerateConfig
 from backend.library.generate import generate
 from backend.library.schema import PARTITIONS
 from test_generate import slow_fake_record
@@ -295,7 +296,8 @@ _KILL_CFG = dict(name="kill", tasks=("SingleArmGrasp",), camera_sizes=SMALL_CAMS
                  episodes={"policy_train": 2, "evaluation": 1})
 _CHILD = """
 import sys
-from backend.library.generate import GenerateConfig, generate
+from backend.library.generate import generate
+from backend.library.generate_config import GenerateConfig
 cfg = GenerateConfig(**{cfg!r})
 generate(cfg, sys.argv[1], workers=1)
 """
@@ -372,7 +374,7 @@ def test_cli_refuses_another_config_into_an_unfinished_dir(tmp_path, capsys):
 
 
 def test_grasp_and_hover_faults_split_the_training_seeds_of_regrasping_tasks_only():
-    from backend.library.generate import POLICY_TRAIN
+    from backend.library.partitions import POLICY_TRAIN
 
     cfg = GenerateConfig(grasp_shift=0.04, hover_shift=0.03)
     first = SEED_RANGES[POLICY_TRAIN].start

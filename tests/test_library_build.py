@@ -9,7 +9,8 @@ import pytest
 
 from app.cli import main
 from backend.library.build import DEFAULTS_DIR, build_library, ensure_stats, fit_training_stats, install_stats
-from backend.library.generate import GenerateConfig, generate
+from backend.library.generate import generate
+from backend.library.generate_config import GenerateConfig
 from backend.library import NORM_STATS_FILE, WORKSPACE_FILE, Library, LibraryConfig
 
 SMALL_CAMS = {"overhead": (64, 48), "wrist_left": (48, 36), "wrist_right": (48, 36)}

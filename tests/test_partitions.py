@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from backend.library.generate import GenerateConfig
+from backend.library.generate_config import GenerateConfig
 from backend.library.partitions import (
     PARTITIONS,
     SEED_RANGES,

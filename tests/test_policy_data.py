@@ -88,7 +88,8 @@ def test_episode_caches_split_over_processes_equal_the_serial_one(tmp_path, caps
     """`policy train --cache-workers 2` decodes contiguous runs of episodes in two processes and joins them in
     episode order: the cache is the serial one, window for window; its progress bar counts every episode."""
     from backend.library.build import fit_training_stats, install_stats
-    from backend.library.generate import GenerateConfig, generate
+    from backend.library.generate import generate
+    from backend.library.generate_config import GenerateConfig
     from models.policy.data import demos_from_episodes, episodes_cache
 
     cams = {"overhead": (64, 48), "wrist_left": (48, 36), "wrist_right": (48, 36)}

@@ -97,7 +97,8 @@ def cmd_generate(args) -> int:
 
     from app.commands.output import emit
     from backend.library.config import EPISODES_DIR, default_data_dir
-    from backend.library.generate import GenerateConfig, generate
+    from backend.library.generate import generate
+    from backend.library.generate_config import GenerateConfig
     from backend.library.generate_work import RunLockedError, WorkDir
 
     config = GenerateConfig.named(args.config)

@@ -127,7 +127,7 @@ class PipelineConfig:
 
     # ------------------------------------------------------------------------------------------------ fingerprints
     def generate_config(self):
-        from backend.library.generate import GenerateConfig
+        from backend.library.generate_config import GenerateConfig
 
         return GenerateConfig(name=f"pipeline-{self.name}", tasks=self.tasks, episodes=dict(self.episodes))
 

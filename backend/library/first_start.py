@@ -40,7 +40,8 @@ from backend.library.build import DEFAULTS_DIR, build_library
 from backend.library.config import (
     EPISODES_DIR, NORM_STATS_FILE, WORKSPACE_FILE, LibraryConfig, default_data_dir, library_root,
 )
-from backend.library.generate import MANIFEST, GenerateConfig, generate, read_manifest
+from backend.library.generate import MANIFEST, generate, read_manifest
+from backend.library.generate_config import GenerateConfig
 from backend.library.partitions import LIBRARY
 
 STAGING_DIR = ".default-library.partial"  # a data dir of its own, beside the real library
