@@ -110,7 +110,7 @@ def test_fitted_bins_span_the_gripper_motions(episode):
 
 
 def test_a_policy_in_the_gripper_frame_hands_out_joint_targets(episode):
-    _, rec = episode
+    env, rec = episode
     cfg = replace(PolicyConfig.baby(), action_frame="ee")
     origins, chunks = map(np.stack, zip(*_chunks(rec, every=10)))
     stats = fit_frame_stats(NormStats.fit([rec.actions], [rec.proprio]), chunks, origins, "ee")
@@ -123,7 +123,10 @@ def test_a_policy_in_the_gripper_frame_hands_out_joint_targets(episode):
     assert out["action_frame"] == "ee" and out["actions"].shape == (k, 14)
     # whatever an untrained model writes, the answer is reachable joint targets near the arm, not gripper offsets
     assert np.all(np.isfinite(out["actions"]))
-    assert np.abs(out["actions"][:, RIGHT:RIGHT + 6] - origins[0][RIGHT:RIGHT + 6]).max() < 1.5
+    lo, hi = env.model.actuator_ctrlrange[RIGHT:RIGHT + 6].T
+    arm = out["actions"][:, RIGHT:RIGHT + 6]
+    assert np.all(arm >= lo - 1e-3) and np.all(arm <= hi + 1e-3)  # inside the joints' ranges
+    assert np.abs(arm - origins[0][RIGHT:RIGHT + 6]).max() < np.pi  # no flipped-wrist branch
     written = pol.codec.decode_actions(out["text"]).actions  # what the model wrote: gripper offsets
     np.testing.assert_allclose(out["actions"], to_robot(written, origins[0], "ee"), atol=1e-6)
     assert not np.allclose(out["actions"][:, :6], written[:, :6], atol=1e-3)
