@@ -31,8 +31,8 @@ import torch
 from app.commands.provenance import write_result
 from bench.policy_bench import _policy_and_prompt, ours_decode
 from models.policy.configuration_policy import PolicyConfig
-from models.policy.qwen_backend import (QwenTextActionPolicy, generate_numbers_hf,
-                                        generate_numbers_hf_generate)
+from models.policy.qwen_backend import QwenTextActionPolicy
+from models.policy.qwen_decoding import generate_numbers_hf, generate_numbers_hf_generate
 
 
 def main() -> int:

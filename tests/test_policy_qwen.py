@@ -20,8 +20,9 @@ from models.policy.configuration_policy import PolicyConfig  # noqa: E402
 from models.policy.configuration_qwen import QwenBackendConfig  # noqa: E402
 from models.policy.masking import IGNORE  # noqa: E402
 from models.policy.prompt import Window  # noqa: E402
-from models.policy.qwen_backend import (META, QwenTextActionPolicy, generate_numbers_hf_generate,  # noqa: E402
-                                        tiny_config)
+from models.policy.qwen_backend import META, QwenTextActionPolicy  # noqa: E402
+from models.policy.qwen_decoding import generate_numbers_hf_generate  # noqa: E402
+from models.policy.qwen_tokens import tiny_config  # noqa: E402
 from models.normalization import NormStats  # noqa: E402
 
 torch.set_num_threads(1)
@@ -200,7 +201,7 @@ def test_from_base_adds_the_policy_tokens(tmp_path):
     from tokenizers import ByteLevelBPETokenizer
     from transformers import PreTrainedTokenizerFast, Qwen3VLForConditionalGeneration
 
-    from models.policy.qwen_backend import QWEN_SPECIALS
+    from models.policy.qwen_tokens import QWEN_SPECIALS
 
     bpe = ByteLevelBPETokenizer()
     bpe.train_from_iterator(["grasp the cube and lift it", "open the drawer", "the red cube"] * 20, vocab_size=300,

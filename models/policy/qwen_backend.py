@@ -12,26 +12,8 @@ Masking (``masking.mask_targets``), same grammar-constrained greedy decoding and
     policy = QwenTextActionPolicy.from_checkpoint(QwenBackendConfig(path="runs/qwen/checkpoint", device="cuda"))
     out = policy.infer(observation, demos)
 
-Tokens. The prompt is built in our vocabulary (``PromptVocab``: specials, one token per number, markers, words) and
-mapped token by token onto the checkpoint's tokenizer (``token_map``): numbers, markers and specials must be single
-tokens there (``from_base`` adds the missing ones to a base tokenizer and resizes the embeddings); a word becomes
-the tokenizer's own pieces of " word". ``build_tokenizer`` makes the offline tokenizer of a model built from a config:
-a ``tokenizers`` WordLevel over exactly our vocabulary + Qwen's vision specials, wrapped as a
-``PreTrainedTokenizerFast`` and saved with the checkpoint.
-
-Images. Each ``<img>`` slot of the prompt (one per camera of a window, windows in prompt order) becomes
-``<|vision_start|> <|image_pad|>×n <|vision_end|>`` with n = the image's patches / merge_size², and the images go
-through Qwen3-VL's own image processor class, ``Qwen2VLImageProcessorPil`` (what transformers' auto mapping names
-for ``qwen3_vl`` without torchvision), built from parameters that match the vision tower (patch, temporal patch,
-merge size; mean/std 0.5 as Qwen3-VL ships), with its pixel bounds set so our already-resized frames
-(``PolicyConfig.image_sizes``) are only rounded to a multiple of patch × merge, never upscaled to Qwen's 256² minimum.
-``mm_token_type_ids`` (1 at image tokens) lets the model compute its 3-D M-RoPE positions. We do not use
-``Qwen3VLProcessor``: it tokenizes chat-template text (our prompt is token ids) and needs a video processor.
-
-Decoding. ``generate_numbers_hf``: one prefill (``logits_to_keep=1``), then one token at a time against the model's
-own KV cache (``DynamicCache``), each step the best *number* token, so a chunk is exactly k × 14 numbers and always
-parses with ``TextActionCodec``. ``generate_numbers_hf_generate`` does the same through ``model.generate`` with a
-``LogitsProcessor`` (a cross-check and a speed peer).
+Tokens, images: ``qwen_tokens`` (the tokenizer mapping, a tiny config, Qwen3-VL's image processor). Decoding:
+``qwen_decoding`` (numbers-only greedy decoding against the model's KV cache).
 
 ``transformers`` is an optional extra (``pip install -e .[qwen]``); it is imported only when this backend is used.
 """
@@ -53,128 +35,22 @@ from torch.nn import functional as F
 from models.policy import checkpoint as ckpt
 from models.policy.configuration_policy import PolicyConfig
 from models.policy.configuration_qwen import QwenBackendConfig
-from models.policy.decoding import DecodeOutput
 from models.policy.masking import IGNORE, mask_targets
 from models.policy.policy import chunk_result, query_window, window_from_demo
-from models.policy.prompt import MARKERS, Prompt, PromptBuilder, PromptVocab
+from models.policy.prompt import Prompt, PromptBuilder, PromptVocab
+from models.policy.qwen_decoding import generate_numbers_hf
+from models.policy.qwen_tokens import (IMAGE_PAD, VISION_END, VISION_START, build_tokenizer, make_image_processor,
+                                       require_transformers, tiny_config, token_map)
 from models.normalization import NormStats
-from models.text_actions import SPECIAL_TOKENS, TextActionCodec
+from models.text_actions import TextActionCodec
 
 FORMAT = "icivla-qwen3vl-text-action-policy"
 VERSION = 1
 META = "icivla_policy.json"
-VISION_START, VISION_END, IMAGE_PAD, VIDEO_PAD = "<|vision_start|>", "<|vision_end|>", "<|image_pad|>", "<|video_pad|>"
-QWEN_SPECIALS = (VISION_START, VISION_END, IMAGE_PAD, VIDEO_PAD)
-QWEN_IMAGE_MEAN = QWEN_IMAGE_STD = (0.5, 0.5, 0.5)  # Qwen3-VL's preprocessor_config.json
-
-
-def _hf():
-    """The ``transformers`` module, or a clear ImportError saying how to get it."""
-    try:
-        import transformers
-    except ImportError as e:
-        raise ImportError("the Qwen3-VL backend needs transformers: pip install -e '.[qwen]' "
-                          f"(transformers==5.27.1) ({e})") from None
-    return transformers
 
 
 def _dtype(name: str) -> torch.dtype:
     return {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}[name]
-
-
-# ---------------------------------------------------------------------------------------------- tokenizer, config
-def build_tokenizer(vocab: PromptVocab):
-    """Offline ``PreTrainedTokenizerFast``: WordLevel over ``vocab.tokens`` (same ids) + Qwen's vision specials."""
-    from tokenizers import Tokenizer, decoders, models, pre_tokenizers
-
-    hf = _hf()
-    ids = {t: i for i, t in enumerate((*vocab.tokens, *QWEN_SPECIALS))}
-    tok = Tokenizer(models.WordLevel(vocab=ids, unk_token="<unk>"))
-    tok.pre_tokenizer = pre_tokenizers.WhitespaceSplit()
-    tok.decoder = decoders.WordPiece(prefix="##", cleanup=False)  # joins tokens with spaces; no token has "##"
-    pad, unk, bos, eos, sep = SPECIAL_TOKENS
-    return hf.PreTrainedTokenizerFast(tokenizer_object=tok, pad_token=pad, unk_token=unk, bos_token=bos,
-                                      eos_token=eos, sep_token=sep, mask_token="<mask>",
-                                      extra_special_tokens={"image_token": IMAGE_PAD, "video_token": VIDEO_PAD,
-                                                            "vision_start_token": VISION_START,
-                                                            "vision_end_token": VISION_END})
-
-
-def tiny_config(tokenizer, hidden: int = 64, layers: int = 2, heads: int = 4, kv_heads: int = 2,
-                vision_hidden: int = 32, vision_depth: int = 2, patch: int = 8, max_positions: int = 4096,
-                intermediate: int | None = None):
-    """A tiny random Qwen3-VL architecture (tests, benchmarks) over ``tokenizer``'s vocabulary; no download.
-
-    M-RoPE splits each head's rotary half-dimensions into (temporal, height, width) sections, so ``mrope_section``
-    must sum to head_dim / 2 (here head_dim 16 → [4, 2, 2]; Qwen3-VL-4B: 128 → [24, 20, 20])."""
-    hf = _hf()
-    head_dim = hidden // heads
-    half = head_dim // 2
-    hw = half // 4
-    section = [half - 2 * hw, hw, hw]
-    tid = tokenizer.convert_tokens_to_ids
-    return hf.Qwen3VLConfig(
-        text_config=dict(vocab_size=len(tokenizer), hidden_size=hidden, intermediate_size=intermediate or 2 * hidden,
-                         num_hidden_layers=layers, num_attention_heads=heads, num_key_value_heads=kv_heads,
-                         head_dim=head_dim, max_position_embeddings=max_positions, pad_token_id=tokenizer.pad_token_id,
-                         rope_parameters={"rope_type": "default", "rope_theta": 10000.0, "mrope_section": section,
-                                          "mrope_interleaved": True}),
-        vision_config=dict(depth=vision_depth, hidden_size=vision_hidden, intermediate_size=2 * vision_hidden,
-                           num_heads=2, patch_size=patch, spatial_merge_size=2, temporal_patch_size=2,
-                           out_hidden_size=hidden, num_position_embeddings=64,
-                           deepstack_visual_indexes=[vision_depth - 1]),
-        image_token_id=tid(IMAGE_PAD), video_token_id=tid(VIDEO_PAD), vision_start_token_id=tid(VISION_START),
-        vision_end_token_id=tid(VISION_END), tie_word_embeddings=True)
-
-
-def make_image_processor(vision_config, image_sizes: Mapping[str, tuple[int, int]],
-                         mean_std: tuple | None = None):
-    """Qwen3-VL's image processor (PIL backend) matching ``vision_config``; bounds that keep our frame sizes;
-    ``mean_std``: the base checkpoint's pixel normalisation (default Qwen3-VL's 0.5 / 0.5)."""
-    from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
-
-    _hf()
-    mean, std = mean_std or (QWEN_IMAGE_MEAN, QWEN_IMAGE_STD)
-    factor = vision_config.patch_size * vision_config.spatial_merge_size
-    largest = max(w * h for w, h in image_sizes.values())
-    return Qwen2VLImageProcessorPil(patch_size=vision_config.patch_size,
-                                    temporal_patch_size=vision_config.temporal_patch_size,
-                                    merge_size=vision_config.spatial_merge_size,
-                                    size={"shortest_edge": factor * factor, "longest_edge": 4 * largest + factor ** 4},
-                                    image_mean=list(mean), image_std=list(std))
-
-
-def token_map(vocab: PromptVocab, tokenizer, add_missing: bool = False) -> list[list[int]]:
-    """Our id → the tokenizer's ids. Numbers, markers and specials must be one token each (``add_missing`` adds
-    the absent ones to ``tokenizer``); a word is the tokenizer's pieces of " word" (or its own added token when the
-    tokenizer has no pieces for it without ``<unk>``)."""
-    unk = tokenizer.unk_token_id
-    atomic = [t for t in vocab.tokens if t in SPECIAL_TOKENS or t in MARKERS or t.isdigit()]
-    word_tokens = [t for t in vocab.tokens if t not in set(atomic)]
-
-    def single(t):
-        i = tokenizer.convert_tokens_to_ids(t)
-        return None if i is None or (i == unk and t != tokenizer.unk_token) else i
-
-    def pieces(w):
-        ids = tokenizer(" " + w, add_special_tokens=False)["input_ids"]
-        return ids if ids and unk not in ids else None
-
-    if add_missing:
-        missing = [t for t in atomic if single(t) is None] + [w for w in word_tokens if pieces(w) is None
-                                                             and single(w) is None]
-        if missing:
-            tokenizer.add_tokens(missing, special_tokens=True)
-    out = []
-    for t in vocab.tokens:
-        if t in word_tokens:
-            ids = pieces(t) or ([single(t)] if single(t) is not None else None)
-        else:
-            ids = [single(t)] if single(t) is not None else None
-        if ids is None:
-            raise ValueError(f"token {t!r} of the policy vocabulary has no single token in the tokenizer")
-        out.append(ids)
-    return out
 
 
 # ---------------------------------------------------------------------------------------------- batches
@@ -195,57 +71,6 @@ class QwenBatch:
              "mm_token_type_ids": self.mm_token_type_ids, "pixel_values": self.pixel_values,
              "image_grid_thw": self.image_grid_thw}
         return {k: v.to(device) for k, v in d.items()}
-
-
-# ---------------------------------------------------------------------------------------------- decoding
-@torch.inference_mode()
-def generate_numbers_hf(model, inputs: dict, n: int, number_ids: torch.Tensor, near: int = 2) -> DecodeOutput:
-    """Greedy-decode ``n`` number tokens after one prompt (batch 1) with the model's own KV cache.
-
-    ``number_ids`` (bins,): the token id of each level. Confidence as in ``decoding``: p(chosen) under the full,
-    unconstrained softmax, its minimum, and the mass within ±``near`` levels."""
-    if inputs["input_ids"].shape[0] != 1:
-        raise ValueError("generate_numbers_hf decodes one prompt at a time (batch 1)")
-    was_training = model.training
-    model.eval()
-    number_ids = number_ids.to(inputs["input_ids"].device)
-    t0 = time.perf_counter()
-    out = model(**inputs, use_cache=True, logits_to_keep=1)
-    t1 = time.perf_counter()
-    cache = out.cache
-    levels, probs, nears = np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n, np.float32)
-    for j in range(n):
-        p = F.softmax(out.logits[0, -1].float(), dim=-1)
-        num = p[number_ids]
-        lvl = int(torch.argmax(num))
-        levels[j], probs[j] = lvl, float(num[lvl])
-        nears[j] = float(num[max(lvl - near, 0): lvl + near + 1].sum())
-        if j == n - 1:
-            break
-        out = model(input_ids=number_ids[lvl].view(1, 1), cache=cache, use_cache=True, logits_to_keep=1)
-        cache = out.cache
-    t2 = time.perf_counter()
-    model.train(was_training)
-    return DecodeOutput(levels, probs, nears, prefill_s=t1 - t0, decode_s=t2 - t1)
-
-
-@torch.inference_mode()
-def generate_numbers_hf_generate(model, inputs: dict, n: int, number_ids: torch.Tensor, pad_id: int) -> np.ndarray:
-    """The same greedy numbers-only chunk through ``model.generate`` and a ``LogitsProcessor`` → levels (n,)."""
-    hf = _hf()
-    allowed = torch.full((model.config.text_config.vocab_size,), float("-inf"))
-    allowed[number_ids] = 0.0
-
-    class NumbersOnly(hf.LogitsProcessor):
-        def __call__(self, input_ids, scores):
-            return scores + allowed.to(scores.device, scores.dtype)
-
-    seq = model.generate(**inputs, max_new_tokens=n, min_new_tokens=n, do_sample=False, num_beams=1,
-                         logits_processor=hf.LogitsProcessorList([NumbersOnly()]), pad_token_id=pad_id,
-                         eos_token_id=None)
-    gen = seq[0, inputs["input_ids"].shape[1]:].cpu()
-    lut = {int(t): i for i, t in enumerate(number_ids.tolist())}
-    return np.array([lut[int(t)] for t in gen], np.int64)
 
 
 # ---------------------------------------------------------------------------------------------- the policy
@@ -288,7 +113,7 @@ class QwenTextActionPolicy:
     def create(cls, cfg: PolicyConfig, stats: NormStats, instructions, seed: int = 0,
                backend: QwenBackendConfig | None = None, **arch) -> "QwenTextActionPolicy":
         """A randomly initialised tiny Qwen3-VL (``tiny_config(**arch)``) with our offline tokenizer."""
-        hf = _hf()
+        hf = require_transformers()
         backend = backend or QwenBackendConfig()
         vocab = PromptVocab.from_instructions(cfg.text, instructions)
         tokenizer = build_tokenizer(vocab)
@@ -306,7 +131,7 @@ class QwenTextActionPolicy:
         input and output embedding rows start at the mean of the tokenizer's old rows, also where they land in
         the padding rows a checkpoint keeps beyond its tokenizer (Qwen3-VL: 151,936 rows for ~151.7k tokens)."""
         path = _local_dir(backend)
-        hf = _hf()
+        hf = require_transformers()
         config = _read_hf_config(path)
         try:
             tokenizer = hf.AutoTokenizer.from_pretrained(path, local_files_only=True)
@@ -328,7 +153,7 @@ class QwenTextActionPolicy:
         if not isinstance(backend, QwenBackendConfig):
             backend = QwenBackendConfig(path=backend)
         path = _local_dir(backend)
-        hf = _hf()
+        hf = require_transformers()
         f = path / META
         if not f.is_file():
             raise ckpt.CheckpointError(f"{f}: missing (not a saved Qwen3-VL text-action policy; a base Qwen3-VL "
@@ -519,7 +344,7 @@ def _local_dir(backend: QwenBackendConfig) -> Path:
 
 
 def _read_hf_config(path: Path):
-    hf = _hf()
+    hf = require_transformers()
     f = path / "config.json"
     if not f.is_file():
         raise ckpt.CheckpointError(f"{f}: missing (not a Hugging Face model directory)")
@@ -564,7 +389,7 @@ def _verify_weights(path: Path, expected: dict) -> None:
 
 
 def _load_model(path: Path, backend: QwenBackendConfig, config):
-    hf = _hf()
+    hf = require_transformers()
     if not list(path.glob("*.safetensors")):
         raise ckpt.CheckpointError(f"{path}: no *.safetensors weights")
     try:
@@ -580,5 +405,4 @@ def _load_model(path: Path, backend: QwenBackendConfig, config):
     return model
 
 
-__all__ = ["FORMAT", "QWEN_SPECIALS", "QwenBatch", "QwenTextActionPolicy", "build_tokenizer", "generate_numbers_hf",
-           "generate_numbers_hf_generate", "make_image_processor", "tiny_config", "token_map"]
+__all__ = ["FORMAT", "META", "QwenBatch", "QwenTextActionPolicy"]
