@@ -8,5 +8,6 @@ Action Masking), ``decoding`` (constrained greedy decoding + confidence), ``chec
 and ``qwen_backend`` (``QwenTextActionPolicy``: the same contract over HF ``Qwen3VLForConditionalGeneration``, from a
 local checkpoint; needs the ``qwen`` extra).
 
-Imports are lazy: ``import models.policy`` does not import torch; only ``qwen_backend`` (and its ``qwen_tokens``, ``qwen_decoding``) imports transformers.
+Imports are lazy: ``import models.policy`` does not import torch; only ``qwen_backend`` (and its ``qwen_tokens``,
+``qwen_decoding``) imports transformers.
 """
