@@ -73,7 +73,8 @@ def test_summary_list_detail_and_thumbnails(panel, library, episodes, cut):
     assert panel.episode.value == panel.episode.options[0] and panel.selected()["episode_id"] == "panel-teleop"
     click(panel.episode, label_of(panel, "panel-expert"))
     text = panel.detail.content
-    assert text.startswith("**panel-expert** · SingleArmGrasp · expert · library · 149 frames")
+    assert text.startswith(f"**panel-expert** · SingleArmGrasp · expert · library · {a.length} frames · "
+                           f"{na} micro-demos")
     demos, _ = library.list_demos(episode_id="panel-expert")
     for i, s in enumerate(a.subtasks):
         n = sum(d["subtask_index"] == i for d in demos)

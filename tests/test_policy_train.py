@@ -38,12 +38,17 @@ def caches(pytestconfig, tmp_path_factory):
 def memorised(caches, tmp_path_factory):
     """Baby policy trained on 4 windows of episode 0 with contexts from episode 1."""
     c0, c1, stats = caches
-    q = c0.subset([0, 5, 10, 15])
+    q = c0.subset(_spread(c0, 4))
     cfg = replace(PolicyConfig.baby(), proprio_noise=0.0)
     out = tmp_path_factory.mktemp("mem")
     run = train(replace(TrainConfig.baby("full"), steps=240, eval_every=240), cfg, q, c1, c0, stats, out,
                 progress=False)
     return run, q, c1, out
+
+
+def _spread(cache, n):
+    """``n`` window indices spread over the whole episode (its length follows the expert)."""
+    return np.linspace(0, len(cache) - 1, n).round().astype(int)
 
 
 def _obs(cache, i):
@@ -188,7 +193,7 @@ def test_goal_tokens_are_written_before_the_chunk_and_learned(tmp_path_factory, 
     c0, c1, stats = caches
     cfg = replace(PolicyConfig.baby(), goal_tokens=True, proprio_noise=0.0)
     assert c0.goal is not None and np.all(np.isfinite(c0.goal))
-    q = c0.subset([0, 5, 10, 15])
+    q = c0.subset(_spread(c0, 4))
     out = tmp_path_factory.mktemp("goal")
     run = train(replace(TrainConfig.baby("no-context"), steps=200, eval_every=200), cfg, q, None, c0, stats, out,
                 progress=False)
