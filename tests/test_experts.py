@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from sim.constants import GRIPPER_DIM
 from sim.experts import SKILLS, ScriptedExpert, Skill
 from sim.experts.base import ArmGoal, Phase
 from sim.experts.runner import NoiseConfig, run_expert
@@ -103,9 +104,26 @@ def test_grasp_fault_makes_the_expert_regrasp(envs):
     assert len(faulted) == 30 and np.all(np.diff(faulted) == 1)
     assert diff[faulted][:, :6].max() + diff[faulted][:, 7:13].max() > 0.02, "the arm was sent elsewhere"
     arm = env.episode.params["arm"]
-    g = 6 if arm == "left" else 13
+    g = GRIPPER_DIM[arm]
     assert np.all(rec.executed[faulted[:12], g] == 1.0) and np.all(rec.executed[faulted[12:], g] == 0.0)
     assert rec.actions[faulted[-1], g] == 1.0, "by the fault's end the expert's label reopens the gripper"
+
+
+def test_hover_fault_makes_the_expert_steer_back_before_descending(envs):
+    """A hover fault holds the executed gripper off centre as the expert starts its descent: for exactly its
+    steps the executed arm differs from the labels, the fingers follow the labels, and the expert, which descends
+    only once centred, goes back over the cube and still grasps it, later than without the fault."""
+    env = envs("SingleArmGrasp")
+    clean, _ = _phases(env, 6, NoiseConfig())
+    rec, phases = _phases(env, 6, NoiseConfig(hover_shift=0.03, hover_shift_steps=25))
+    assert clean.success and rec.success, rec.failure
+    assert rec.hover_faults == 25 and rec.grasp_faults == 0 and rec.steps > clean.steps
+    diff = np.abs(rec.executed - rec.actions)
+    faulted = np.flatnonzero(diff.max(axis=1) > 1e-9)
+    assert len(faulted) == 25 and np.all(np.diff(faulted) == 1)
+    g = GRIPPER_DIM[env.episode.params["arm"]]
+    assert np.all(diff[faulted, g] == 0.0), "the fingers stay the expert's"
+    assert phases.index("descend") < phases.index("close")
 
 
 def test_grasp_fault_validation():

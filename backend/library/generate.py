@@ -99,9 +99,7 @@ def record_episode(job: RecordJob) -> dict:
     out = {"job": job, "success": False, "failure": None, "steps": 0, "encoded": None}
     try:
         noise = NoiseConfig(joint_std=job.joint_std, grasp_shift=job.grasp_shift, hover_shift=job.hover_shift)
-        rec = run_expert(env, job.seed, noise,
-                         record_images=True,
-                         camera_every=job.camera_every)
+        rec = run_expert(env, job.seed, noise, record_images=True, camera_every=job.camera_every)
     except Exception as e:  # a physics blow-up or an expert error loses this seed, not the run
         out.update(failure=f"{type(e).__name__}: {e}", seconds=time.perf_counter() - t0)
         return out
@@ -133,7 +131,6 @@ class _Slot:
     failures: dict[int, str] = field(default_factory=dict)  # offset → why it failed
     pending: set[int] = field(default_factory=set)
     resumed: set[int] = field(default_factory=set)  # offsets an earlier call recorded
-
     first: int = 0  # offset of the first seed of the range this run uses (GenerateConfig.seed_offset)
 
     def seed(self, offset: int) -> int:

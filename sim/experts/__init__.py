@@ -20,7 +20,7 @@ SKILLS = {
 }
 
 # experts whose grasps start over when they close off centre (``pick_phases(regrasp=True)``): the tasks a grasp fault
-# (``sim.experts.runner.GraspFault``) can be injected into during data generation
+# (``sim.experts.runner.grasp_fault``) can be injected into during data generation
 REGRASPING = frozenset({"SingleArmGrasp"})
 
 
