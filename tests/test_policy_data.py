@@ -75,7 +75,7 @@ def _no_context_needs_no_library_windows(episodes, data_dir):
     statistics but no micro-demos will do; a variant with context is told the library is empty."""
     from argparse import Namespace
 
-    from models.policy.train import load_caches
+    from models.policy.train_data import load_caches
 
     args = Namespace(train_cache=None, episodes=str(episodes), window_stride=None, cache_workers=1, json=True)
     train_c, pool_c, val_c, _, meta = load_caches(args, CFG, data_dir, need_pool=False)

@@ -38,6 +38,9 @@ def register(groups) -> None:
     e.add_argument("--confidence-threshold", type=float, default=0.65, help="refresh the context below this")
     e.add_argument("--execution", choices=["interpolate", "hold"], default="interpolate",
                    help="how 10 Hz chunk labels become 50 Hz actions")
+    e.add_argument("--execute-steps", type=int, metavar="N",
+                   help="control steps of each chunk executed before the next is generated (default: the whole "
+                        "chunk, k*r)")
     e.add_argument("--max-steps", type=int, help="episode limit in control steps (default: the task's)")
     e.add_argument("--tracker", choices=["oracle", "visual"], default="oracle",
                    help="what advances the subtask: the simulator's predicates, or the learned completion detector")
@@ -104,7 +107,8 @@ def cmd_eval(args) -> int:
             variant=args.variant, tasks=_tasks(args.task), episodes=args.episodes, workers=args.workers,
             checkpoint=args.checkpoint, data_dir=str(data_dir),
             rollout=RolloutConfig(n_context=args.n_context, confidence_threshold=args.confidence_threshold,
-                                  execution=args.execution, max_steps=args.max_steps, tracker=args.tracker,
+                                  execution=args.execution, execute_steps=args.execute_steps,
+                                  max_steps=args.max_steps, tracker=args.tracker,
                                   tracker_checkpoint=(args.tracker_checkpoint or "data/planner/detector.safetensors")
                                   if args.tracker == "visual" else None),
             recordings_dir=None if args.no_record else str(data_dir / RECORDINGS_DIR), seed_offset=args.seed_offset,
