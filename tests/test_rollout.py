@@ -149,6 +149,32 @@ def test_low_confidence_refreshes_a_stale_context_and_regenerates_the_chunk(baby
     assert [r["reason"] for r in res.retrieval_log] == ["start"] and res.refreshes == 0
 
 
+def test_execute_steps_replans_before_the_chunk_ends_and_sends_the_chunks_first_steps(baby, env):
+    """``execute_steps`` (``policy eval --execute-steps``): a new chunk every N control steps, from a fresh
+    observation, and the robot gets the first N of each chunk's 50 Hz steps; the policy sees as last action the one
+    really sent, not the chunk's last label."""
+    policy, pool = baby
+    whole = run_rollout(env, EVAL_SEED, Rollout(policy, PhaseNNContext(pool), first_subtask_tracker(),
+                                                RolloutConfig(max_steps=30, confidence_threshold=0)))
+    per_chunk = policy.cfg.text.chunk_len * policy.cfg.text.chunk_rate
+    assert [c["step"] for c in whole.chunk_log] == list(range(0, 30, per_chunk))
+    spy = Spy(policy)
+    cfg = RolloutConfig(max_steps=30, execute_steps=4, confidence_threshold=0)
+    ro = Rollout(spy, PhaseNNContext(pool), first_subtask_tracker(), cfg)
+    sent = []
+    act = ro.act
+    ro.act = lambda *a, **k: sent.append(np.array(act(*a, **k))) or sent[-1]
+    res = run_rollout(env, EVAL_SEED, ro)
+    assert [c["step"] for c in res.chunk_log] == list(range(0, 30, 4)) and len(spy.observations) == 8
+    for i, obs in enumerate(spy.observations):
+        expanded = expand_chunk(np.asarray(policy.infer(obs, spy.demos[i])["actions"]), policy.cfg.text.chunk_rate)
+        np.testing.assert_allclose(np.stack(sent[4 * i: 4 * i + 4]), expanded[: len(sent[4 * i: 4 * i + 4])])
+        if i:
+            np.testing.assert_array_equal(obs["last_action"], sent[4 * i - 1])
+    with pytest.raises(ValueError, match="execute_steps"):
+        RolloutConfig(execute_steps=0)
+
+
 def test_oracle_tracker_follows_the_simulators_subtasks():
     t = OracleTracker()
     t.reset("pick up the cube", ["reach", "grasp", "lift"])
