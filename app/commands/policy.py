@@ -129,7 +129,8 @@ def cmd_eval(args) -> int:
             lo, hi = s["wilson95"]
             print(f"{spec.variant} {t}: {s['successes']}/{s['n']} = {s['success_rate']:.0%} "
                   f"[{lo:.2f}, {hi:.2f}]  failures {s['failure_reasons'] or '-'}  mean steps {s['mean_steps']:.0f}")
-        print(f"(oracle subtask) → {path}, {md}")
+        subtask = "oracle subtask" if args.tracker == "oracle" else f"visual tracker {spec.rollout.tracker_checkpoint}"
+        print(f"({subtask}) → {path}, {md}")
     return 0
 
 
