@@ -46,15 +46,18 @@ class Workbench:
     allow_hosts / allow_origins: Host names and Origins accepted besides loopback and same-origin.
     max_body_bytes: the request body limit of the API (413 above it).
     policy: a trained text-action policy checkpoint dir for the Instruct panel and /api/runs (None: nearest-neighbour
-        replay of the library, which needs no training); its contexts come from ``retriever`` when given, else the
-        retriever it was trained with (if on disk), else the phase-nn stand-in. Loaded in the background at start.
+        replay of the library, which needs no training). Loaded in the background at start.
+    context_retriever: the retriever the policy's contexts come from, when the operator names one (None: the one
+        the policy was trained with, if on disk, else ``retriever``). A policy trained without context gets no
+        context unless this names a retriever: ``retriever`` alone (the Retrieval panel's) does not give it one.
     rollout_config: the runs' base ``RolloutConfig`` (None: the default: N_e 3, refresh below 0.65).
     """
 
     def __init__(self, host: str = "127.0.0.1", api_port: int = 0, viser_port: int = 0, task: str | None = None,
                  seed: int = 0, env_config=None, speed: float | None = 1.0, recordings_dir=None, data_dir=None,
                  token: str | None = None, allow_hosts=(), allow_origins=(),
-                 max_body_bytes: int = DEFAULT_MAX_BODY_BYTES, retriever=None, policy=None, rollout_config=None):
+                 max_body_bytes: int = DEFAULT_MAX_BODY_BYTES, retriever=None, policy=None, rollout_config=None,
+                 context_retriever=None):
         from sim import list_tasks, list_variants
 
         self.host, self._api_port, self._viser_port = host, api_port, viser_port
@@ -77,7 +80,7 @@ class Workbench:
                                                    recordings_dir=self.session.recordings_dir)
         self.owner = SessionOwner(expert=self.session, teleop=self.teleop,  # one of them drives the robot
                                   policy=self.policy_session)
-        self.policy_dir = policy
+        self.policy_dir, self.context_retriever = policy, context_retriever
         self.runs = RunManager(self.policy_session, self._load_policies, library=self.library, config=rollout_config)
         self.replay = ReplayViewer()  # the rerun web viewer for recordings, on 127.0.0.1 (always loopback)
         self.viewer = None
@@ -87,7 +90,7 @@ class Workbench:
         from backend.library import default_data_dir
 
         data_dir = self.data_dir if self.data_dir is not None else default_data_dir()
-        return load_policies(data_dir, self.policy_dir, self.retriever_dir if self.policy_dir else None)
+        return load_policies(data_dir, self.policy_dir, self.context_retriever, fallback_retriever=self.retriever_dir)
 
     @property
     def token(self) -> str | None:
@@ -153,6 +156,8 @@ def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080, r
     allow_origins / max_body_bytes;
     ``retriever`` / ``policy`` / ``tracker_checkpoint``: checkpoints (see ``Workbench``); a part not given uses the
     shipped ``checkpoints/`` file when there is one (``app/checkpoints.py``; ``shipped_checkpoints=False``: never).
+    ``retriever`` given together with ``policy`` is the policy's context retriever too; otherwise the policy keeps
+    its own (the one it was trained with, else the served one; none for a policy trained without context).
     ``default_library``: on a data dir without a library, build the default one first (``app/first_start.py``).
     Raises ``ShippedCheckpointError`` (a shipped checkpoint does not load) and ``DefaultLibraryError`` before
     anything starts."""
@@ -177,7 +182,7 @@ def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080, r
 
         first_start(default_data_dir(), picked)
     wb = Workbench(host=host, api_port=api_port, viser_port=viser_port, retriever=picked.retriever,
-                   policy=picked.policy, rollout_config=rollout_config, **trust)
+                   policy=picked.policy, rollout_config=rollout_config, context_retriever=retriever if policy else None, **trust)
     picked.embedder = None  # the workbench loads its own
     try:
         wb.start()

@@ -241,4 +241,22 @@ def test_a_no_context_checkpoint_is_served_without_retrieved_demos(stack, tmp_pa
         train(tc, cfg, pool, pool if variant == "full" else None, None, stats, tmp_path / variant, progress=False)
     nc, full = (learned_choice(data, tmp_path / v / "checkpoint") for v in ("no-context", "full"))
     assert nc.context is None and "trained without context" in nc.description
-    assert full.context is not None
+    assert full.context is not None and full.context.name == "phase-nn"  # trained without a retriever, none given
+    # A retriever that is merely served (the shipped one, for the Retrieval panel) gives the no-context policy no
+    # demos — it did, once a retriever was shipped, and the shipped policy then failed its easiest scene; it does
+    # become the context of a policy that takes one, and a retriever the operator names is used as asked.
+    import numpy as np
+
+    from backend.library import LibraryConfig
+    from models.retriever.checkpoint import save_checkpoint
+    from models.retriever.configuration_retriever import RetrieverConfig
+    from models.retriever.embedder import Embedder
+
+    emb = Embedder.create(RetrieverConfig.baby(dim=LibraryConfig().vector_dim), np.zeros(14), np.ones(14))
+    served = save_checkpoint(emb, tmp_path / "retriever", {"command": "tests/test_api_runs.py"})
+    nc = learned_choice(data, tmp_path / "no-context" / "checkpoint", fallback_retriever=served)
+    assert nc.context is None and "trained without context" in nc.description
+    full = learned_choice(data, tmp_path / "full" / "checkpoint", fallback_retriever=served)
+    assert full.context is not None and full.context.name != "phase-nn" and str(served) in full.description
+    asked = learned_choice(data, tmp_path / "no-context" / "checkpoint", retriever_dir=served)
+    assert asked.context is not None and str(served) in asked.description

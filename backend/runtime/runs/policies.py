@@ -84,11 +84,12 @@ def nn_replay_choice(data_dir: str | Path) -> PolicyChoice:
                         "(no learning, no retrieved context: it copies the nearest window's chunk)", False, pool)
 
 
-def learned_choice(data_dir: str | Path, policy_dir: str | Path, retriever_dir: str | Path | None = None
-                   ) -> PolicyChoice:
+def learned_choice(data_dir: str | Path, policy_dir: str | Path, retriever_dir: str | Path | None = None,
+                   fallback_retriever: str | Path | None = None) -> PolicyChoice:
     """The text-action policy at ``policy_dir`` with RD-Encoder contexts from ``retriever_dir`` (None: the retriever
-    it was trained with, if still on disk, else the phase-nn stand-in). A policy trained as ``no-context`` gets no
-    context unless ``retriever_dir`` asks for one."""
+    it was trained with, if still on disk, else ``fallback_retriever`` — e.g. the one the workbench serves, a copy
+    shipped beside the policy — else the phase-nn stand-in). A policy trained as ``no-context`` gets no context
+    unless ``retriever_dir`` asks for one: a retriever that is merely there (``fallback_retriever``) does not."""
     from backend.runtime.rollout.context import PhaseNNContext
     from backend.runtime.rollout.evaluate import trained_retriever, trained_variant
     from backend.runtime.rollout.pool import library_pool
@@ -97,7 +98,7 @@ def learned_choice(data_dir: str | Path, policy_dir: str | Path, retriever_dir: 
 
     policy = TextActionPolicy.from_checkpoint(policy_dir)
     pool = library_pool(data_dir, policy.cfg)
-    retriever = retriever_dir or trained_retriever(policy_dir)
+    retriever = retriever_dir or trained_retriever(policy_dir) or fallback_retriever
     if trained_variant(policy_dir) == "no-context" and retriever_dir is None:
         ctx, how = None, "none (trained without context, VLA-0 style)"  # demos in its prompt would be out of its data
     elif retriever:
@@ -110,12 +111,14 @@ def learned_choice(data_dir: str | Path, policy_dir: str | Path, retriever_dir: 
 
 
 def load_policies(data_dir: str | Path, policy_dir: str | Path | None = None,
-                  retriever_dir: str | Path | None = None) -> list[PolicyChoice]:
-    """The learned policy first when ``policy_dir`` is given (a load failure raises: the operator asked for it),
-    then nearest-neighbour replay when the library holds demos. FileNotFoundError when there is nothing to serve."""
+                  retriever_dir: str | Path | None = None,
+                  fallback_retriever: str | Path | None = None) -> list[PolicyChoice]:
+    """The learned policy first when ``policy_dir`` is given (a load failure raises: the operator asked for it;
+    ``retriever_dir`` / ``fallback_retriever`` as in ``learned_choice``), then nearest-neighbour replay when the
+    library holds demos. FileNotFoundError when there is nothing to serve."""
     choices = []
     if policy_dir is not None:
-        choices.append(learned_choice(data_dir, policy_dir, retriever_dir))
+        choices.append(learned_choice(data_dir, policy_dir, retriever_dir, fallback_retriever))
     try:
         choices.append(nn_replay_choice(data_dir))
     except FileNotFoundError as e:
