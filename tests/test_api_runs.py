@@ -93,7 +93,8 @@ def test_a_run_plays_to_its_end_with_plan_references_events_and_its_rerun_log(st
     s = wait_ended(client, run["id"])
     assert s["status"] == "succeeded", s["message"]
     assert s["message"].startswith("success: all 3 subtasks done")
-    assert s["seed"] == 0 and s["plan_matches_scene"] and s["subtask_index"] == 3 and s["step"] > 50
+    assert s["seed"] == 0 and s["plan_matches_scene"] and s["subtask_index"] == s["subtasks_done"] == 3
+    assert s["step"] > 50
     assert s["plan"]["subtasks"] == s["subtasks"]  # re-planned with what the scene fixes (the cube's colour)
     assert s["reference_kind"] == "replayed" and s["confidence"] is None and s["rrd_ready"]
     [ref] = s["references"]
@@ -195,11 +196,16 @@ def test_a_run_with_the_visual_planner_is_not_marked_oracle(stack, tmp_path):
                                                   np.ones(14, np.float32)), tmp_path / "det.safetensors")
     visual = RunManager(session, manager._choices, library=manager._library,
                         config=RolloutConfig(tracker="visual", tracker_checkpoint=str(det)))
-    run = visual.start(LIFT, seed=0, max_steps=30)
+    run = visual.start(LIFT, seed=0, max_steps=120)
     assert run.oracle_subtask is False
     end = visual.wait(run.id, timeout=300)
     assert end.status in ("succeeded", "failed") and end.oracle_subtask is False
-    assert session.snapshot().oracle_subtask is False
+    snap = session.snapshot()
+    assert snap.oracle_subtask is False
+    # The current subtask shown is the tracker's (what the policy was told), the outcome the simulator's: nn-replay
+    # of its own scene gets the reach done by step 120, the untrained detector never sees it.
+    assert (snap.tracker_index, snap.subtask_index) == (0, 1)
+    assert (end.subtask_index, end.subtasks_done) == (0, 1) and "1/3 subtasks done" in end.message
 
 
 def test_the_default_learned_policy_gives_way_on_a_task_it_never_saw(stack):

@@ -74,7 +74,10 @@ class RunOut(BaseModel):
     seed: int | None
     scene_instruction: str = Field(description="the global instruction the policy is given (the scene's own)")
     subtasks: list[str] = Field(description="the subtasks the run follows")
-    subtask_index: int = Field(description="the current subtask (== len(subtasks) once all are done)")
+    subtask_index: int = Field(description="the current subtask as the run's subtask tracker sees it: the learned "
+                                           "completion detector's estimate unless oracle_subtask (== len(subtasks) "
+                                           "once the run has succeeded)")
+    subtasks_done: int = Field(description="subtasks the simulator's predicates count as done: the outcome")
     subtask_instruction: str | None
     oracle_subtask: bool = Field(description="the subtask advances by the simulator's predicates (an oracle)")
     policy: str

@@ -57,6 +57,9 @@ class PolicySnapshot(Snapshot):
         run_id: the id the caller gave the run (``RolloutOrder.run_id``), published before its env is loaded.
         recording: the run's ``.rrd`` path (complete once the run has ended).
         policy: the policy's name; context: the context source's name (None: the policy runs without one).
+        tracker_index: the subtask the rollout's tracker is on — what the policy is told, the learned detector's
+            estimate unless ``oracle_subtask`` (None before the first step). ``subtask_index`` stays the
+            simulator's progress: the outcome, never shown as the planner's state.
     """
 
     chunk_index: int = -1
@@ -73,6 +76,7 @@ class PolicySnapshot(Snapshot):
     recording: str | None = None
     policy: str = ""
     context: str | None = None
+    tracker_index: int | None = None
 
 
 @dataclass
@@ -169,7 +173,7 @@ class PolicyRolloutSession(EpisodeSession):
         self._seen_retrievals = 0
         r = self.rollout
         self.publish(chunk_index=-1, confidence=None, context_ids=(), context_scores=(), references=(),
-                     reference_scores=(), reference_kind=NO_REFERENCES, switches=(), refreshes=0,
+                     reference_scores=(), reference_kind=NO_REFERENCES, switches=(), refreshes=0, tracker_index=None,
                      instruction=instruction, oracle_subtask=bool(r.tracker.oracle),
                      run_id=o.run_id if o is not None else None,
                      policy=getattr(r.policy, "name", type(r.policy).__name__),
@@ -191,6 +195,9 @@ class PolicyRolloutSession(EpisodeSession):
         action = self.rollout.act(obs, self.env.info())
         if len(self.rollout.chunks) != n:
             self._publish_chunk(n)
+        index = self.rollout.state.index
+        if index != self.snapshot().tracker_index:
+            self.publish(tracker_index=index)
         return action
 
     def _publish_chunk(self, n: int) -> None:

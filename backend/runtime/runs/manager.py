@@ -361,9 +361,12 @@ class RunManager:
                      for i, (d, sc) in enumerate(zip(s.references, self._pad(s)), 1))
         events = tuple(RunEvent(w.step, w.reason, w.subtask_index, w.ids, w.scores) for w in s.switches)
         status, message = self._outcome(run, s)
+        current = len(s.subtasks) if status == SUCCEEDED else \
+            s.subtask_index if s.tracker_index is None else s.tracker_index
         return replace(base, status=status, message=message, seed=s.seed, scene_instruction=s.instruction,
                        subtasks=tuple(s.subtasks), oracle_subtask=s.oracle_subtask, step=s.step,
-                       max_steps=s.max_steps, subtask_index=s.subtask_index, confidence=s.confidence,
+                       max_steps=s.max_steps, subtask_index=current, subtasks_done=s.subtask_index,
+                       confidence=s.confidence,
                        chunk_index=s.chunk_index, refreshes=s.refreshes, reference_kind=s.reference_kind,
                        references=refs, events=events, context=s.context,
                        recording=Path(s.recording).name if s.recording else None, frame=s.frame)
@@ -384,8 +387,9 @@ class RunManager:
         n = len(s.subtasks)
         note = "" if run.plan_matches is not False else \
             " (this seed's scene differs from the plan: the oracle follows the scene's own subtasks)"
-        if s.status == "running":
-            return RUNNING, f"running: subtask {min(s.subtask_index + 1, n)}/{n}{note}"
+        if s.status == "running":  # the subtask the tracker is on (what the policy is told)
+            current = s.subtask_index if s.tracker_index is None else s.tracker_index
+            return RUNNING, f"running: subtask {min(current + 1, n)}/{n}{note}"
         if s.status == "done" and s.success:
             return SUCCEEDED, f"success: all {n} subtasks done in {s.step} steps{note}"
         if s.status == "done":

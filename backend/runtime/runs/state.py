@@ -76,8 +76,10 @@ class RunState:
         of the planned task). subtasks: the subtasks the run follows (the oracle's).
     policy / policy_description / context: what acts, and where its references come from.
     n_context: N_e. oracle_subtask: the subtask comes from the simulator's predicates (not a learned tracker).
-    step / max_steps: control steps so far / the run's limit. subtask_index: the current subtask (== len(subtasks)
-        once all are done). confidence: the latest chunk's (None: the policy gives none). chunk_index: the latest
+    step / max_steps: control steps so far / the run's limit. subtask_index: the current subtask as the run's
+        subtask tracker sees it — the learned detector's estimate unless ``oracle_subtask``; == len(subtasks) once
+        the run has succeeded. subtasks_done: the subtasks the simulator's predicates count as done (the outcome,
+        what the messages report). confidence: the latest chunk's (None: the policy gives none). chunk_index: the latest
         chunk (-1: none yet). refreshes: chunks regenerated after a low-confidence refresh.
     reference_kind: "retrieved" (the context the policy was prompted with), "replayed" (nn-replay's copied window)
         or "none". references / events: see ``RunReference`` / ``RunEvent``.
@@ -103,6 +105,7 @@ class RunState:
     step: int = 0
     max_steps: int = 0
     subtask_index: int = 0
+    subtasks_done: int = 0
     confidence: float | None = None
     chunk_index: int = -1
     refreshes: int = 0
