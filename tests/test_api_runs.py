@@ -17,6 +17,7 @@ from backend.runtime.recording import read_summary, read_texts
 from backend.runtime.rollout import PolicyRolloutSession, record
 from backend.runtime.runs import RunManager, load_policies
 from library_fixtures import cache_dir
+from rollout_fixtures import Spy
 from runs_fixtures import SMALL_CAMERAS, baby_choice, tiny_run_library
 from sim import EnvConfig
 
@@ -208,6 +209,30 @@ def test_a_run_with_the_visual_planner_is_not_marked_oracle(stack, tmp_path):
     assert (end.subtask_index, end.subtasks_done) == (0, 1) and "1/3 subtasks done" in end.message
 
 
+def test_a_policy_without_context_shows_the_retrievers_picks_for_audit_never_in_its_prompt(stack):
+    """A choice with an audit source (what ``learned_choice`` gives a no-context policy when a retriever is served):
+    the run's references are "audited" — retrieved at the start and at each subtask change — and switch with the
+    phase, while the policy's prompt never holds a demo."""
+    from dataclasses import replace
+
+    from backend.runtime.rollout.context import PhaseNNContext
+
+    _, manager, session = stack
+    nn = next(c for c in manager._choices if c.name == "nn-replay")
+    spy = Spy(nn.policy, uses_context=False)
+    choice = replace(nn, name="audited", policy=spy, audit=PhaseNNContext(nn.pool))
+    audited = RunManager(session, lambda: [choice], library=manager._library).load()
+    end = audited.wait(audited.start(LIFT, seed=0).id, timeout=300)
+    assert end.status == "succeeded", end.message
+    assert end.reference_kind == "audited" and len(end.references) == 3 and end.context is None
+    assert all(r.score is not None and r.distance is None for r in end.references)
+    assert [e.reason for e in end.events] == ["start", "subtask-changed", "subtask-changed"]
+    assert [e.subtask_index for e in end.events] == [0, 1, 2]
+    assert end.references[0].demo_id == end.events[-1].demo_ids[0]
+    assert {r.subtask_index for r in end.references} == {2}  # the phase-nn picks of the last subtask
+    assert spy.demos and all(d == [] for d in spy.demos)  # never in the prompt
+
+
 def test_the_default_learned_policy_gives_way_on_a_task_it_never_saw(stack):
     """A learned default policy whose vocabulary lacks words of the plan (the baby knows only the SingleArmGrasp
     library's instructions) hands a drawer task to nearest-neighbour replay; its own task it runs itself; a run that
@@ -262,6 +287,7 @@ def test_a_no_context_checkpoint_is_served_without_retrieved_demos(stack, tmp_pa
     served = save_checkpoint(emb, tmp_path / "retriever", {"command": "tests/test_api_runs.py"})
     nc = learned_choice(data, tmp_path / "no-context" / "checkpoint", fallback_retriever=served)
     assert nc.context is None and "trained without context" in nc.description
+    assert nc.audit is not None and "for audit" in nc.description  # shown to the operator only
     full = learned_choice(data, tmp_path / "full" / "checkpoint", fallback_retriever=served)
     assert full.context is not None and full.context.name != "phase-nn" and str(served) in full.description
     asked = learned_choice(data, tmp_path / "no-context" / "checkpoint", retriever_dir=served)

@@ -61,8 +61,10 @@ def references_markdown(s) -> str:
     """Which demos the latest chunk used: a table of rank, demo id, subtask and score (or nn-replay's distance)."""
     if not s.references:
         return "<small>No references yet.</small>" if s.active else "<small>No references.</small>"
-    kind = ("retrieved context (N_e = %d, from %s)" % (len(s.references), _e(s.context))
-            if s.reference_kind == "retrieved" else "window replayed by nn-replay (it takes no retrieved context)")
+    kind = {"retrieved": "retrieved context (N_e = %d, from %s)" % (len(s.references), _e(s.context)),
+            "audited": "what the retriever picks for this subtask — shown for audit, not in this policy's prompt "
+                       "(it was trained without context)"}.get(
+        s.reference_kind, "window replayed by nn-replay (it takes no retrieved context)")
     rows = [f"**References** <small>— {kind}</small>", "", "| # | demo | subtask | score |", "|---|---|---|---|"]
     for r in s.references:
         score = f"cos {r.score:.3f}" if r.score is not None else (

@@ -89,7 +89,10 @@ class RunOut(BaseModel):
     confidence: float | None = Field(description="the latest chunk's confidence (None: the policy gives none)")
     chunk_index: int = Field(description="the latest chunk (-1: none yet)")
     refreshes: int = Field(description="chunks generated again after a low-confidence refresh")
-    reference_kind: Literal["retrieved", "replayed", "none"]
+    reference_kind: Literal["retrieved", "audited", "replayed", "none"] = Field(
+        description="retrieved: the demos in the policy's prompt; audited: what the retriever picks for the current "
+                    "subtask, shown while a policy trained without context runs (not in its prompt); replayed: "
+                    "nn-replay's copied window")
     references: list[ReferenceOut]
     events: list[EventOut] = Field(description="every reference switch, in order")
     recording: str | None = Field(description="the run's .rrd file name")

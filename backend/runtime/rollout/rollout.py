@@ -82,16 +82,20 @@ class Rollout:
     context: where demos come from (None: the policy runs without context).
     tracker: the current subtask (None: ``OracleTracker``).
     config: ``RolloutConfig``.
+    audit: for a policy that takes no context, a source whose N_e references are retrieved for the operator only
+        (at the start and at each subtask change; ``audit_retrieval`` / ``audits``) and never put into the prompt:
+        what the retriever would pick, phase by phase. Ignored when the policy takes context.
     """
 
     def __init__(self, policy, context: ContextSource | None = None, tracker: SubtaskTracker | None = None,
-                 config: RolloutConfig | None = None):
+                 config: RolloutConfig | None = None, audit: ContextSource | None = None):
         self.policy, self.context = policy, context
         self.tracker = tracker or OracleTracker()
         self.config = config or RolloutConfig()
         self.rate = chunk_rate_of(policy)
         self.uses_context = (getattr(policy, "uses_context", True) and context is not None
                              and self.config.n_context > 0)
+        self.audit = audit if not self.uses_context and self.config.n_context > 0 else None
         self.recorder = None
         self.begin("", [])
 
@@ -103,6 +107,10 @@ class Rollout:
         self.tracker.reset(instruction, subtasks)
         if self.context is not None:
             self.context.reset()
+        if self.audit is not None:
+            self.audit.reset()
+        self.audit_retrieval: Retrieval | None = None  # the latest references retrieved for the operator only
+        self.audits: list[RetrievalRecord] = []
         self.queue: list[np.ndarray] = []
         self.state: SubtaskState | None = None
         self.retrieval: Retrieval | None = None
@@ -164,6 +172,12 @@ class Rollout:
         if self.recorder is not None:
             self._safe(record.log_retrieval, self.recorder, reason, got.ids, got.scores)
 
+    def _audit(self, obs: dict, step: int) -> None:
+        got = self.audit.retrieve(self._query(obs, step), self.config.n_context)
+        self.audit_retrieval = got
+        self.audits.append(RetrievalRecord(step, START if len(self.audits) == 0 else SUBTASK_CHANGED, self.state.index,
+                                           list(got.ids), [float(s) for s in got.scores]))
+
     def _plan(self, obs: dict, step: int) -> None:
         t0 = time.perf_counter()
         if self.uses_context:
@@ -171,6 +185,8 @@ class Rollout:
                 self._retrieve(obs, step, START)
             elif self._retrieved_subtask != self.state.index:
                 self._retrieve(obs, step, SUBTASK_CHANGED)
+        if self.audit is not None and (not self.audits or self.audits[-1].subtask_index != self.state.index):
+            self._audit(obs, step)
         out = self._infer(obs)
         conf = self._confidence(out)
         refreshed = False

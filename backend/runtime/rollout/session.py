@@ -32,7 +32,7 @@ from backend.runtime.rollout.config import RolloutConfig
 from backend.runtime.rollout.rollout import START, SUBTASK_CHANGED, Rollout
 from backend.runtime.snapshot import Snapshot
 
-RETRIEVED, REPLAYED, NO_REFERENCES = "retrieved", "replayed", "none"
+RETRIEVED, REPLAYED, AUDITED, NO_REFERENCES = "retrieved", "replayed", "audited", "none"
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,8 @@ class ContextSwitch:
 class PolicySnapshot(Snapshot):
     """A ``Snapshot`` plus the rollout's latest chunk: its index, confidence, the demos it was generated with
     (``context_ids`` / ``context_scores``, prompt order: farthest first), its references (closest first;
-    ``reference_kind``: retrieved / replayed / none) and the timeline of reference switches (ids closest first).
+    ``reference_kind``: retrieved / replayed / audited — retrieved for the operator, not in the prompt of a policy
+    that takes no context — / none) and the timeline of reference switches (ids closest first).
 
     Args:
         run_id: the id the caller gave the run (``RolloutOrder.run_id``), published before its env is loaded.
@@ -211,6 +212,13 @@ class PolicyRolloutSession(EpisodeSession):
                 switches.append(ContextSwitch(rr.step, rr.reason, rr.subtask_index, tuple(reversed(rr.ids)),
                                               tuple(float(x) for x in reversed(rr.scores))))
             self._seen_retrievals = len(r.retrievals)
+        elif r.audit_retrieval is not None:  # shown for the operator, not in the policy's prompt
+            kind, refs = AUDITED, tuple(reversed(r.audit_retrieval.ids))
+            scores = tuple(float(x) for x in reversed(r.audit_retrieval.scores))
+            for rr in r.audits[self._seen_retrievals:]:
+                switches.append(ContextSwitch(rr.step, rr.reason, rr.subtask_index, tuple(reversed(rr.ids)),
+                                              tuple(float(x) for x in reversed(rr.scores))))
+            self._seen_retrievals = len(r.audits)
         else:
             out = r.last_output or {}
             refs = tuple(out.get("neighbours") or ([out["demo_id"]] if out.get("demo_id") else []))
@@ -224,5 +232,5 @@ class PolicyRolloutSession(EpisodeSession):
                      reference_kind=kind, switches=tuple(switches), refreshes=sum(x.refreshed for x in r.chunks))
 
 
-__all__ = ["ContextSwitch", "NO_REFERENCES", "PolicyRolloutSession", "PolicySnapshot", "REPLAYED", "RETRIEVED",
+__all__ = ["AUDITED", "ContextSwitch", "NO_REFERENCES", "PolicyRolloutSession", "PolicySnapshot", "REPLAYED", "RETRIEVED",
            "RolloutOrder"]

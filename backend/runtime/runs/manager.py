@@ -243,8 +243,8 @@ class RunManager:
                     "scene subtasks (tracked by the " + ("oracle" if cfg.tracker == "oracle" else "visual planner") + ")":
                         [s.instruction for s in episode.subtasks]}
 
-        order = RolloutOrder(lambda: Rollout(choice.policy, choice.context, make_tracker(cfg), cfg), scene, seed,
-                             self.seeds, fits, on_episode, None, run.id)
+        order = RolloutOrder(lambda: Rollout(choice.policy, choice.context, make_tracker(cfg), cfg, audit=choice.audit),
+                             scene, seed, self.seeds, fits, on_episode, None, run.id)
         run.future = self.session.start_rollout(order)
         run.future.add_done_callback(lambda f, run=run: self._finish(run, f))
         return self.get(run.id)

@@ -27,6 +27,8 @@ class PolicyChoice:
     description: one line for the UI and the API.
     learned: a trained checkpoint (False: no learning, e.g. nearest-neighbour replay).
     pool: the ``WindowCache`` the references come from (their subtask instructions are read from it).
+    audit: for a policy without context, a source of references shown to the operator only (``Rollout``'s
+        ``audit``), None: none.
     """
 
     name: str
@@ -35,6 +37,7 @@ class PolicyChoice:
     description: str
     learned: bool
     pool: object | None = None
+    audit: object | None = None
     _demo_info: dict | None = field(default=None, repr=False)
 
     def describe(self) -> str:
@@ -99,15 +102,20 @@ def learned_choice(data_dir: str | Path, policy_dir: str | Path, retriever_dir: 
     policy = TextActionPolicy.from_checkpoint(policy_dir)
     pool = library_pool(data_dir, policy.cfg)
     retriever = retriever_dir or trained_retriever(policy_dir) or fallback_retriever
+    audit = None
     if trained_variant(policy_dir) == "no-context" and retriever_dir is None:
         ctx, how = None, "none (trained without context, VLA-0 style)"  # demos in its prompt would be out of its data
+        if fallback_retriever:  # the served retriever's picks, for the operator's eyes only
+            audit = RetrieverContext.from_checkpoint(pool, fallback_retriever,
+                                                     cache_dir=Path(data_dir) / "cache" / "policy")
+            how += f"; references shown for audit from the RD-Encoder ({fallback_retriever}), not in its prompt"
     elif retriever:
         ctx = RetrieverContext.from_checkpoint(pool, retriever, cache_dir=Path(data_dir) / "cache" / "policy")
         how = f"RD-Encoder ({retriever})"
     else:
         ctx, how = PhaseNNContext(pool), "phase-nn stand-in (no retriever given)"
     return PolicyChoice(LEARNED, policy, ctx, f"learned text-action policy ({policy_dir}) · contexts: {how}", True,
-                        pool)
+                        pool, audit=audit)
 
 
 def load_policies(data_dir: str | Path, policy_dir: str | Path | None = None,

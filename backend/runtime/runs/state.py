@@ -81,7 +81,9 @@ class RunState:
         the run has succeeded. subtasks_done: the subtasks the simulator's predicates count as done (the outcome,
         what the messages report). confidence: the latest chunk's (None: the policy gives none). chunk_index: the latest
         chunk (-1: none yet). refreshes: chunks regenerated after a low-confidence refresh.
-    reference_kind: "retrieved" (the context the policy was prompted with), "replayed" (nn-replay's copied window)
+    reference_kind: "retrieved" (the context the policy was prompted with), "audited" (what the served retriever
+        picks for the current subtask, shown while a policy trained without context runs; not in its prompt),
+        "replayed" (nn-replay's copied window)
         or "none". references / events: see ``RunReference`` / ``RunEvent``.
     recording: the run's .rrd file name (complete once ``rrd_ready``).
     created / ended: [s since the epoch].
