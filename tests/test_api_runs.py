@@ -231,6 +231,9 @@ def test_a_policy_without_context_shows_the_retrievers_picks_for_audit_never_in_
     assert end.references[0].demo_id == end.events[-1].demo_ids[0]
     assert {r.subtask_index for r in end.references} == {2}  # the phase-nn picks of the last subtask
     assert spy.demos and all(d == [] for d in spy.demos)  # never in the prompt
+    logged = read_texts(audited.recording(end.id), record.RETRIEVAL_LOG)  # the run's .rrd keeps them, marked
+    assert len(logged) == 3 and all(t.startswith("audit, not in the prompt") for t in logged), logged
+    assert end.events[1].demo_ids[0] in logged[1]
 
 
 def test_the_default_learned_policy_gives_way_on_a_task_it_never_saw(stack):

@@ -175,8 +175,11 @@ class Rollout:
     def _audit(self, obs: dict, step: int) -> None:
         got = self.audit.retrieve(self._query(obs, step), self.config.n_context)
         self.audit_retrieval = got
-        self.audits.append(RetrievalRecord(step, START if len(self.audits) == 0 else SUBTASK_CHANGED, self.state.index,
-                                           list(got.ids), [float(s) for s in got.scores]))
+        reason = START if not self.audits else SUBTASK_CHANGED
+        scores = [float(s) for s in got.scores]
+        self.audits.append(RetrievalRecord(step, reason, self.state.index, list(got.ids), scores))
+        if self.recorder is not None:
+            self._safe(record.log_retrieval, self.recorder, f"audit, not in the prompt — {reason}", got.ids, scores)
 
     def _plan(self, obs: dict, step: int) -> None:
         t0 = time.perf_counter()
