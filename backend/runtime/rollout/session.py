@@ -205,20 +205,10 @@ class PolicyRolloutSession(EpisodeSession):
         r, c = self.rollout, self.rollout.chunks[-1]
         s = self.snapshot()
         switches = list(s.switches)
-        if r.uses_context and r.retrieval is not None:  # a Retrieval lists its demos farthest first
-            kind, refs = RETRIEVED, tuple(reversed(r.retrieval.ids))
-            scores = tuple(float(x) for x in reversed(r.retrieval.scores))
-            for rr in r.retrievals[self._seen_retrievals:]:
-                switches.append(ContextSwitch(rr.step, rr.reason, rr.subtask_index, tuple(reversed(rr.ids)),
-                                              tuple(float(x) for x in reversed(rr.scores))))
-            self._seen_retrievals = len(r.retrievals)
+        if r.uses_context and r.retrieval is not None:
+            kind, (refs, scores) = RETRIEVED, self._follow(r.retrieval, r.retrievals, switches)
         elif r.audit_retrieval is not None:  # shown for the operator, not in the policy's prompt
-            kind, refs = AUDITED, tuple(reversed(r.audit_retrieval.ids))
-            scores = tuple(float(x) for x in reversed(r.audit_retrieval.scores))
-            for rr in r.audits[self._seen_retrievals:]:
-                switches.append(ContextSwitch(rr.step, rr.reason, rr.subtask_index, tuple(reversed(rr.ids)),
-                                              tuple(float(x) for x in reversed(rr.scores))))
-            self._seen_retrievals = len(r.audits)
+            kind, (refs, scores) = AUDITED, self._follow(r.audit_retrieval, r.audits, switches)
         else:
             out = r.last_output or {}
             refs = tuple(out.get("neighbours") or ([out["demo_id"]] if out.get("demo_id") else []))
@@ -230,6 +220,15 @@ class PolicyRolloutSession(EpisodeSession):
         self.publish(chunk_index=n, confidence=c.confidence, context_ids=tuple(c.demo_ids),
                      context_scores=tuple(reversed(scores)) if kind == RETRIEVED else (), references=refs, reference_scores=scores,
                      reference_kind=kind, switches=tuple(switches), refreshes=sum(x.refreshed for x in r.chunks))
+
+    def _follow(self, retrieval, records, switches: list) -> tuple[tuple, tuple]:
+        """The latest references (closest first: a Retrieval lists its demos farthest first) and their scores;
+        the retrievals not seen yet are appended to ``switches``."""
+        for rr in records[self._seen_retrievals:]:
+            switches.append(ContextSwitch(rr.step, rr.reason, rr.subtask_index, tuple(reversed(rr.ids)),
+                                          tuple(float(x) for x in reversed(rr.scores))))
+        self._seen_retrievals = len(records)
+        return tuple(reversed(retrieval.ids)), tuple(float(x) for x in reversed(retrieval.scores))
 
 
 __all__ = ["AUDITED", "ContextSwitch", "NO_REFERENCES", "PolicyRolloutSession", "PolicySnapshot", "REPLAYED", "RETRIEVED",
