@@ -182,7 +182,8 @@ def run(host: str = "127.0.0.1", api_port: int = 8000, viser_port: int = 8080, r
 
         first_start(default_data_dir(), picked)
     wb = Workbench(host=host, api_port=api_port, viser_port=viser_port, retriever=picked.retriever,
-                   policy=picked.policy, rollout_config=rollout_config, context_retriever=retriever if policy else None, **trust)
+                   policy=picked.policy, rollout_config=rollout_config,
+                   context_retriever=retriever if policy else None, **trust)
     picked.embedder = None  # the workbench loads its own
     try:
         wb.start()

@@ -59,10 +59,10 @@ def main() -> int:
         r = run_rollout(env, seed, rollout).to_dict()
         goal, obj = (np.array(x) for x in zip(*chunks))
         arm = int(np.argmin(np.linalg.norm(obj[-1, :, :2], axis=-1)))
-        res[seed] = {"success": r["success"], "failure": r["failure"], "steps": r["steps"], "arm": ARMS[arm],
+        res[seed] = {"success": r["success"], "failure": r["failure"], "steps": r["steps"], "arm": arm,
                      "goal_off_cm_per_chunk": np.round(100 * np.linalg.norm((goal - obj)[:, arm, :2], axis=-1),
                                                        1).tolist(),
-                     "gripper_off_cm_per_chunk": np.round(100 * np.linalg.norm(obj[:, arm, :2], axis=-1), 1).tolist()}
+                     "grip_cube_xy_cm_per_chunk": np.round(100 * np.linalg.norm(obj[:, arm, :2], axis=-1), 1).tolist()}
         print(seed, r["success"], r["steps"], res[seed]["goal_off_cm_per_chunk"], flush=True)
     with open(args.out, "w") as f:
         json.dump(res, f, indent=1)

@@ -83,7 +83,7 @@ class Rollout:
     tracker: the current subtask (None: ``OracleTracker``).
     config: ``RolloutConfig``.
     audit: for a policy that takes no context, a source whose N_e references are retrieved for the operator only
-        (at the start and at each subtask change; ``audit_retrieval`` / ``audits``) and never put into the prompt:
+        (at the start and at each subtask change; ``audits``, the latest last) and never put into the prompt:
         what the retriever would pick, phase by phase. Ignored when the policy takes context.
     """
 
@@ -109,8 +109,7 @@ class Rollout:
             self.context.reset()
         if self.audit is not None:
             self.audit.reset()
-        self.audit_retrieval: Retrieval | None = None  # the latest references retrieved for the operator only
-        self.audits: list[RetrievalRecord] = []
+        self.audits: list[RetrievalRecord] = []  # references retrieved for the operator only, the latest last
         self.queue: list[np.ndarray] = []
         self.state: SubtaskState | None = None
         self.retrieval: Retrieval | None = None
@@ -174,7 +173,6 @@ class Rollout:
 
     def _audit(self, obs: dict, step: int) -> None:
         got = self.audit.retrieve(self._query(obs, step), self.config.n_context)
-        self.audit_retrieval = got
         reason = START if not self.audits else SUBTASK_CHANGED
         scores = [float(s) for s in got.scores]
         self.audits.append(RetrievalRecord(step, reason, self.state.index, list(got.ids), scores))
@@ -182,14 +180,14 @@ class Rollout:
             self._safe(record.log_retrieval, self.recorder, f"audit, not in the prompt — {reason}", got.ids, scores)
 
     def _plan(self, obs: dict, step: int) -> None:
+        if self.audit is not None and (not self.audits or self.audits[-1].subtask_index != self.state.index):
+            self._audit(obs, step)  # before the clock: the chunk's latency is the policy's
         t0 = time.perf_counter()
         if self.uses_context:
             if self.retrieval is None:
                 self._retrieve(obs, step, START)
             elif self._retrieved_subtask != self.state.index:
                 self._retrieve(obs, step, SUBTASK_CHANGED)
-        if self.audit is not None and (not self.audits or self.audits[-1].subtask_index != self.state.index):
-            self._audit(obs, step)
         out = self._infer(obs)
         conf = self._confidence(out)
         refreshed = False

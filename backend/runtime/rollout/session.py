@@ -196,10 +196,11 @@ class PolicyRolloutSession(EpisodeSession):
         action = self.rollout.act(obs, self.env.info())
         if len(self.rollout.chunks) != n:
             self._publish_chunk(n)
-        index = self.rollout.state.index
-        if index != self.snapshot().tracker_index:
-            self.publish(tracker_index=index)
         return action
+
+    def scene_state(self, info: dict) -> dict:
+        state = self.rollout.state if self.rollout is not None else None
+        return super().scene_state(info) | {"tracker_index": None if state is None else state.index}
 
     def _publish_chunk(self, n: int) -> None:
         r, c = self.rollout, self.rollout.chunks[-1]
@@ -207,8 +208,8 @@ class PolicyRolloutSession(EpisodeSession):
         switches = list(s.switches)
         if r.uses_context and r.retrieval is not None:
             kind, (refs, scores) = RETRIEVED, self._follow(r.retrieval, r.retrievals, switches)
-        elif r.audit_retrieval is not None:  # shown for the operator, not in the policy's prompt
-            kind, (refs, scores) = AUDITED, self._follow(r.audit_retrieval, r.audits, switches)
+        elif r.audits:  # shown for the operator, not in the policy's prompt
+            kind, (refs, scores) = AUDITED, self._follow(r.audits[-1], r.audits, switches)
         else:
             out = r.last_output or {}
             refs = tuple(out.get("neighbours") or ([out["demo_id"]] if out.get("demo_id") else []))
@@ -222,8 +223,8 @@ class PolicyRolloutSession(EpisodeSession):
                      reference_kind=kind, switches=tuple(switches), refreshes=sum(x.refreshed for x in r.chunks))
 
     def _follow(self, retrieval, records, switches: list) -> tuple[tuple, tuple]:
-        """The latest references (closest first: a Retrieval lists its demos farthest first) and their scores;
-        the retrievals not seen yet are appended to ``switches``."""
+        """The latest references of ``retrieval`` (a Retrieval or a RetrievalRecord, both farthest first) closest
+        first, and their scores; the ``records`` not seen yet are appended to ``switches``."""
         for rr in records[self._seen_retrievals:]:
             switches.append(ContextSwitch(rr.step, rr.reason, rr.subtask_index, tuple(reversed(rr.ids)),
                                           tuple(float(x) for x in reversed(rr.scores))))

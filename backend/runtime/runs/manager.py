@@ -34,9 +34,8 @@ from backend.runtime.rollout.session import PolicyRolloutSession, PolicySnapshot
 from backend.runtime.rollout.tracker import make_tracker
 from backend.runtime.runs.errors import RunNotFound, RunsUnavailable
 from backend.runtime.runs.policies import PolicyChoice
-from backend.runtime.runs.state import (
-    FAILED, QUEUED, RUNNING, STOPPED, SUCCEEDED, RunEvent, RunPlan, RunReference, RunState,
-)
+from backend.runtime.runs.run_view import run_state
+from backend.runtime.runs.state import FAILED, STOPPED, RunPlan, RunState
 
 log = logging.getLogger(__name__)
 
@@ -350,54 +349,7 @@ class RunManager:
             run.final = state
 
     def _state(self, run: _Run, s: PolicySnapshot | None) -> RunState:
-        c = run.choice
-        base = RunState(id=run.id, status=QUEUED, message="queued: loading the scene", instruction=run.instruction,
-                        plan=run.plan, task=run.task, plan_matches_scene=run.plan_matches, policy=c.name,
-                        policy_description=c.description, context=getattr(c.context, "name", None),
-                        n_context=run.n_context, oracle_subtask=self.config.tracker == "oracle", created=run.created)
-        if s is None or s.status in ("idle", "loading", "ready"):
-            return replace(base, seed=s.seed if s is not None else None) if s is not None else base
-        refs = tuple(self._reference(c, i, d, sc, s.reference_kind)
-                     for i, (d, sc) in enumerate(zip(s.references, self._pad(s)), 1))
-        events = tuple(RunEvent(w.step, w.reason, w.subtask_index, w.ids, w.scores) for w in s.switches)
-        status, message = self._outcome(run, s)
-        current = len(s.subtasks) if status == SUCCEEDED else \
-            s.subtask_index if s.tracker_index is None else s.tracker_index
-        return replace(base, status=status, message=message, seed=s.seed, scene_instruction=s.instruction,
-                       subtasks=tuple(s.subtasks), oracle_subtask=s.oracle_subtask, step=s.step,
-                       max_steps=s.max_steps, subtask_index=current, subtasks_done=s.subtask_index,
-                       confidence=s.confidence,
-                       chunk_index=s.chunk_index, refreshes=s.refreshes, reference_kind=s.reference_kind,
-                       references=refs, events=events, context=s.context,
-                       recording=Path(s.recording).name if s.recording else None, frame=s.frame)
-
-    @staticmethod
-    def _pad(s: PolicySnapshot) -> list:
-        scores = list(s.reference_scores)
-        return scores + [None] * (len(s.references) - len(scores))
-
-    @staticmethod
-    def _reference(c: PolicyChoice, rank: int, demo_id: str, score, kind: str) -> RunReference:
-        info = c.demo_info(demo_id)
-        replayed = kind == "replayed"
-        return RunReference(rank, demo_id, info["episode_id"], info["task"], info["subtask_index"],
-                            info["subtask_instruction"], None if replayed else score, score if replayed else None)
-
-    def _outcome(self, run: _Run, s: PolicySnapshot) -> tuple[str, str]:
-        n = len(s.subtasks)
-        note = "" if run.plan_matches is not False else \
-            " (this seed's scene differs from the plan: the oracle follows the scene's own subtasks)"
-        if s.status == "running":  # the subtask the tracker is on (what the policy is told)
-            current = s.subtask_index if s.tracker_index is None else s.tracker_index
-            return RUNNING, f"running: subtask {min(current + 1, n)}/{n}{note}"
-        if s.status == "done" and s.success:
-            return SUCCEEDED, f"success: all {n} subtasks done in {s.step} steps{note}"
-        if s.status == "done":
-            return FAILED, f"failed: {s.failure or 'time limit'} ({s.step} steps, {s.subtask_index}/{n} subtasks " \
-                           f"done){note}"
-        if s.status == "error":
-            return FAILED, f"failed: {s.error}"
-        return STOPPED, f"stopped after {s.step} steps ({s.subtask_index}/{n} subtasks done)"
+        return run_state(run, s, oracle=self.config.tracker == "oracle")
 
 
 __all__ = ["MAX_N_CONTEXT", "RunManager", "default_planner"]
