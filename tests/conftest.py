@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import atexit
+import faulthandler
 import os
 import shutil
+import sys
 import tempfile
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco (it picks its GL backend on import)
@@ -18,6 +20,17 @@ atexit.register(shutil.rmtree, os.environ["ICIVLA_CHECKPOINTS_DIR"], True)
 import pytest  # noqa: E402
 
 from sim import EnvConfig, make_env  # noqa: E402
+
+
+def pytest_configure(config):
+    """A native crash prints the crashing thread's stack only. pytest's own faulthandler plugin (off in
+    pyproject.toml) prints every thread, newest first, and CI shows only the head of that dump: once the thread that
+    crashed was cut off. The fd is a copy of stderr taken before capture swaps it, as that plugin does."""
+    try:
+        fd = sys.stderr.fileno()
+    except (AttributeError, ValueError, OSError):
+        fd = sys.__stderr__.fileno()
+    faulthandler.enable(file=os.dup(fd), all_threads=False)
 
 
 @pytest.fixture(scope="module")
