@@ -39,21 +39,29 @@ def status_markdown(s, threshold: float) -> str:
 
 
 def plan_markdown(s) -> str:
-    """The plan's subtasks numbered, done ones struck through, the current one bold with a marker."""
+    """The plan's subtasks numbered, done ones struck through, the current one bold with a marker. Under the learned
+    detector the rows follow its estimate, and a row where the simulator's predicates disagree says so (the detector
+    advanced before the subtask was done, or has not yet seen one that is), so an operator can audit the detector."""
     p = s.plan
     subtasks = list(s.subtasks) or list(p.subtasks)
     head = (f"**Plan** <small>({_e(p.source)}: {_e(p.matched)}, score {p.score:.2f})</small>  \n"
             f"*{_e(s.instruction)}*")
     if s.scene_instruction and s.scene_instruction != s.instruction:
         head += f"  \n<small>scene instruction given to the policy: {_e(s.scene_instruction)}</small>"
+    tracker = "oracle subtask" if s.oracle_subtask else "visual detector"
     rows = []
     for i, text in enumerate(subtasks):
         if i < s.subtask_index:
-            rows.append(f"{i + 1}. ~~{_e(text)}~~ ✓")
+            row = f"{i + 1}. ~~{_e(text)}~~ ✓"
+            if not s.oracle_subtask and i >= s.subtasks_done:
+                row += " <small>(detector: done; the simulator: not yet)</small>"
         elif i == s.subtask_index and s.active:
-            rows.append(f"{i + 1}. **▶ {_e(text)}**" + (" <small>(oracle subtask)</small>" if s.oracle_subtask else ""))
+            row = f"{i + 1}. **▶ {_e(text)}** <small>({tracker})</small>"
         else:
-            rows.append(f"{i + 1}. {_e(text)}")
+            row = f"{i + 1}. {_e(text)}"
+        if not s.oracle_subtask and s.subtask_index <= i < s.subtasks_done:
+            row += " <small>(the simulator: done; the detector: not yet)</small>"
+        rows.append(row)
     return head + "\n\n" + "\n".join(rows)
 
 
