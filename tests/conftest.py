@@ -25,7 +25,8 @@ from sim import EnvConfig, make_env  # noqa: E402
 def pytest_configure(config):
     """A native crash prints the crashing thread's stack only. pytest's own faulthandler plugin (off in
     pyproject.toml) prints every thread, newest first, and CI shows only the head of that dump: once the thread that
-    crashed was cut off. The fd is a copy of stderr taken before capture swaps it, as that plugin does."""
+    crashed was cut off. The fd is a copy of stderr taken here, while pytest's capture is suspended (a crash in a test
+    still reaches the terminal), as that plugin does."""
     try:
         fd = sys.stderr.fileno()
     except (AttributeError, ValueError, OSError):

@@ -51,16 +51,16 @@ def plan_markdown(s) -> str:
     tracker = "oracle subtask" if s.oracle_subtask else "visual detector"
     rows = []
     for i, text in enumerate(subtasks):
-        if i < s.subtask_index:
+        tracked_done = i < s.subtask_index
+        if tracked_done:
             row = f"{i + 1}. ~~{_e(text)}~~ ✓"
-            if not s.oracle_subtask and i >= s.subtasks_done:
-                row += " <small>(detector: done; the simulator: not yet)</small>"
         elif i == s.subtask_index and s.active:
             row = f"{i + 1}. **▶ {_e(text)}** <small>({tracker})</small>"
         else:
             row = f"{i + 1}. {_e(text)}"
-        if not s.oracle_subtask and s.subtask_index <= i < s.subtasks_done:
-            row += " <small>(the simulator: done; the detector: not yet)</small>"
+        if not s.oracle_subtask and tracked_done != (i < s.subtasks_done):
+            row += (" <small>(detector: done; the simulator: not yet)</small>" if tracked_done else
+                    " <small>(the simulator: done; the detector: not yet)</small>")
         rows.append(row)
     return head + "\n\n" + "\n".join(rows)
 
