@@ -354,50 +354,11 @@ class Library(CommitLog):
     def export_lerobot(self, out_dir: str | Path, *, episode_ids: list[str] | None = None,
                        partition: str | None = None, task: str | None = None,
                        overwrite: bool = False) -> tuple[Path, list[str]]:
-        """Write the chosen episodes (default: all) as one LeRobot v3 dataset with ``lerobot.write_dataset``; video
-        already stored as LeRobot v3 H.264 is copied packet for packet, not decoded and re-encoded."""
-        from backend.library import lerobot
+        """Write the chosen episodes (default: all) as one LeRobot v3 dataset (``library_export.export_lerobot``)."""
+        from backend.library.library_export import export_lerobot
 
-        if episode_ids is None:
-            rows, _ = self.list_episodes(partition=partition, task=task, limit=1 << 31)
-            episode_ids = [r["episode_id"] for r in rows]
-        if not episode_ids:
-            raise NotFound("no episodes to export")
-        for e in episode_ids:
-            row = self.get_episode(e)  # fail before writing anything
-            if not row["dataset_path"]:
-                raise NotFound(f"episode {e!r}: its frames were not kept")
-        out_dir = Path(out_dir)
-        # a generator: one episode in memory at a time; the writer renames the dataset into place at the end
-        lerobot.write_dataset(self._export_episodes(episode_ids), out_dir, overwrite=overwrite)
-        return out_dir, episode_ids
-
-    def _export_episodes(self, episode_ids: list[str]):
-        """What ``export_lerobot`` writes: an episode kept in a LeRobot v3 dataset as its own encoded packets (no
-        re-encode, when its stream allows: ``lerobot.remux``), one kept as raw frames (npz) to be encoded."""
-        import shutil
-        import tempfile
-
-        from backend.library import lerobot
-
-        with tempfile.TemporaryDirectory(prefix="icivla-export-") as tmp:
-            for i, e in enumerate(episode_ids):
-                row = self.get_episode(e)
-                enc = None
-                if row["dataset_format"] == episode_files.LEROBOT:
-                    path = Path(row["dataset_path"])
-                    work = Path(tmp) / f"ep-{i:06d}"
-                    enc = lerobot.copy_encoded(path if path.is_absolute() else self.data_dir / path,
-                                               row["episode_index"] or 0, work)
-                if enc is None:
-                    yield self.load_episode(e)
-                    continue
-                # the library's labels win (they may have been relabelled since the frames were written)
-                ep = enc.episode
-                ep.episode_id, ep.instruction, ep.subtasks = row["episode_id"], row["instruction"], rows_to_spans(
-                    row["subtasks"])
-                yield enc
-                shutil.rmtree(work, ignore_errors=True)
+        return export_lerobot(self, out_dir, episode_ids=episode_ids, partition=partition, task=task,
+                              overwrite=overwrite)
 
 
 __all__ = ["AddResult", "Library"]
