@@ -73,11 +73,16 @@ class ApiServer:
         return self
 
     def stop(self) -> None:
+        """Stop serving, then release what the app made for itself (``backend.api.close_app``: e.g. a rerun viewer
+        a request started)."""
+        from backend.api.app import close_app
+
         if self._server is not None:
             self._server.should_exit = True
             self._thread.join(10.0)
             self._server = None
         self.sock.close()
+        close_app(self.app)
 
     def __enter__(self) -> "ApiServer":
         return self.start()

@@ -125,3 +125,23 @@ def test_api_starts_and_stops_the_replay(replay, rrd):
         pid = replay.pid
         assert client.post("/api/recordings/replay/stop").json()["running"] is False
         assert gone(pid)
+
+
+def test_a_viewer_the_app_made_itself_ends_when_its_server_stops(rrd):
+    """create_app without a replay owns one; a request that started it must not leave a rerun process behind."""
+    from app.api_server import ApiServer
+    from backend.api.trust import TrustPolicy
+
+    server = ApiServer(lambda port: create_app(recordings_dir=rrd.parent, trust=TrustPolicy(port=port))).start()
+    try:
+        req = urllib.request.Request(f"{server.url}api/recordings/{rrd.name}/replay", method="POST")
+        with NO_PROXY.open(req, timeout=60) as r:
+            assert r.status == 200 and b'"running":true' in r.read()
+        (viewer,) = [c.__self__ for c in server.app.state.on_close]
+        pid = viewer.pid
+        assert viewer.running
+    finally:
+        server.stop()
+    assert gone(pid)
+    server.stop()  # twice is harmless
+

@@ -64,7 +64,8 @@ def create_app(viser_url: str | None = None, recordings_dir: str | Path | None =
     """Args:
     viser_url: where the viser UI is served (linked from the landing page and reported by /healthz).
     recordings_dir: where the ``.rrd`` recordings are (None: ``backend.runtime.recording.recordings_dir()``).
-    replay: the ``ReplayViewer`` the recordings endpoints drive (None: a new one, stopped at exit).
+    replay: the ``ReplayViewer`` the recordings endpoints drive (None: a new one the app owns; it is closed with
+        ``close_app``, which ``app.api_server.ApiServer.stop`` calls, or at the latest at interpreter exit).
     library: the ``backend.library.Library`` served under /api/library, or a callable returning one (e.g. the
         ``LibraryProvider`` the workbench shares); None: opened on first use in ``data_dir`` (default
         ``$ICIVLA_DATA_DIR`` or ./data).
@@ -89,7 +90,10 @@ def create_app(viser_url: str | None = None, recordings_dir: str | Path | None =
     install_error_handlers(app, {lib_dir: "<data dir>", recordings_dir: "<recordings dir>", Path.home(): "~"})
     app.include_router(health_router(version, viser_url))
     app.include_router(tasks_router())
-    app.include_router(recordings_router(recordings_dir, replay or ReplayViewer()))
+    if replay is None:  # owned: a rerun viewer it starts must not outlive the app (it holds two ports and ~1 GiB)
+        replay = ReplayViewer()
+        app.state.on_close = [replay.close]
+    app.include_router(recordings_router(recordings_dir, replay))
     app.include_router(library_router(provider, to_microdemos))
     app.include_router(exports_router(provider, export_quota))
     app.include_router(retrieval_router(retrieval or RetrievalService(provider)))
@@ -109,4 +113,11 @@ def create_app(viser_url: str | None = None, recordings_dir: str | Path | None =
     return app
 
 
-__all__ = ["assets_dir", "create_app", "package_version"]
+def close_app(app) -> None:
+    """Release what ``create_app`` made for ``app`` itself (the rerun viewer when none was passed in); idempotent.
+    What the caller passed in (library, sessions, a replay viewer) stays the caller's to stop."""
+    for close in getattr(getattr(app, "state", None), "on_close", []):
+        close()
+
+
+__all__ = ["assets_dir", "close_app", "create_app", "package_version"]
