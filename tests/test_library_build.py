@@ -55,6 +55,28 @@ def test_cli_build_and_stats(episodes, tmp_path, capsys):
     assert st["n_demos"] == built["counts"]["micro_demos"] > 0
 
 
+def test_cli_build_on_a_training_only_generation_fits_the_statistics_and_says_no_episodes(episodes, tmp_path,
+                                                                                          capsys):
+    import shutil
+
+    out, _ = episodes
+    train_only = tmp_path / "train-only"
+    shutil.copytree(out / "policy_train", train_only / "policy_train")
+    data = tmp_path / "data"
+    assert main(["library", "build", "--episodes", str(train_only), "--data-dir", str(data), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["library_partition"] is False and res["stats_fitted"] and res["episodes_added"] == 0
+    stats = json.loads((data / "library" / NORM_STATS_FILE).read_text())
+    assert stats["meta"]["fitted_on"] == str(train_only / "policy_train")
+    assert (data / "library" / WORKSPACE_FILE).is_file()
+    assert res["counts"] == {"micro_demos": 0, "episodes": 0}
+    # neither partition: a clear error, no traceback
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["library", "build", "--episodes", str(empty), "--data-dir", str(tmp_path / "d2")]) == 2
+    assert "no policy_train dataset" in capsys.readouterr().err
+
+
 def test_fresh_data_dir_gets_the_shipped_defaults_and_keeps_its_own(tmp_path):
     assert ensure_stats(tmp_path)
     lib_dir = tmp_path / "library"

@@ -9,7 +9,9 @@ def register(groups) -> None:
     p = groups.add_parser("library", help="the micro-demonstration library (LanceDB)")
     verbs = p.add_subparsers(dest="verb", required=True)
 
-    b = verbs.add_parser("build", help="fit training-split statistics and add the library partition's episodes")
+    b = verbs.add_parser("build", help="fit training-split statistics and add the library partition's episodes "
+                                       "(a generated dir without a library partition: the statistics only, for "
+                                       "training)")
     b.add_argument("--episodes", required=True, help="a generated dir (`icivla data generate` output)")
     b.add_argument("--data-dir", help="library data dir (default: $ICIVLA_DATA_DIR or ./data)")
     b.add_argument("--refit", action="store_true", help="replace existing statistics (only for an empty library)")
@@ -62,6 +64,17 @@ def cmd_build(args) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    from pathlib import Path
+
+    from backend.library.partitions import LIBRARY
+
+    if not (Path(args.episodes) / LIBRARY / "meta" / "info.json").is_file():  # e.g. a training-only generation
+        res = {"episodes_added": 0, "micro_demos_added": 0, "episodes_in_partition": 0, "library_partition": False,
+               "stats_fitted": fitted, "library": str(lib.root),
+               "counts": dict(zip(("micro_demos", "episodes"), lib.counts()))}
+        emit(res, args.json, f"{args.episodes} has no {LIBRARY} partition: no episodes added; statistics "
+                             + ("fitted from its policy_train" if fitted else "kept (the library has its own)"))
+        return 0
     bar = tqdm(desc="library build", unit="ep", disable=args.json)
 
     def progress(i, n):
@@ -70,7 +83,7 @@ def cmd_build(args) -> int:
 
     res = build_library(lib, args.episodes, progress=progress)
     bar.close()
-    res = {**res, "stats_fitted": fitted, "library": str(lib.root), "counts": dict(zip(("micro_demos", "episodes"),
+    res = {**res, "library_partition": True, "stats_fitted": fitted, "library": str(lib.root), "counts": dict(zip(("micro_demos", "episodes"),
                                                                                         lib.counts()))}
     emit(res, args.json, f"added {res['episodes_added']} episodes ({res['micro_demos_added']} micro-demos) to "
                          f"{res['library']}; now {res['counts']['micro_demos']} micro-demos"
