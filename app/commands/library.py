@@ -45,10 +45,13 @@ def _open(data_dir):
 
 
 def cmd_build(args) -> int:
+    from pathlib import Path
+
     from tqdm import tqdm
 
     from app.commands.output import emit
     from backend.library.build import build_library, fit_training_stats, install_stats
+    from backend.library.partitions import LIBRARY
 
     lib = _open(args.data_dir)
     n_demos, _ = lib.counts()
@@ -64,10 +67,6 @@ def cmd_build(args) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    from pathlib import Path
-
-    from backend.library.partitions import LIBRARY
-
     if not (Path(args.episodes) / LIBRARY / "meta" / "info.json").is_file():  # e.g. a training-only generation
         res = {"episodes_added": 0, "micro_demos_added": 0, "episodes_in_partition": 0, "library_partition": False,
                "stats_fitted": fitted, "library": str(lib.root),
@@ -83,8 +82,8 @@ def cmd_build(args) -> int:
 
     res = build_library(lib, args.episodes, progress=progress)
     bar.close()
-    res = {**res, "library_partition": True, "stats_fitted": fitted, "library": str(lib.root), "counts": dict(zip(("micro_demos", "episodes"),
-                                                                                        lib.counts()))}
+    res = {**res, "library_partition": True, "stats_fitted": fitted, "library": str(lib.root),
+           "counts": dict(zip(("micro_demos", "episodes"), lib.counts()))}
     emit(res, args.json, f"added {res['episodes_added']} episodes ({res['micro_demos_added']} micro-demos) to "
                          f"{res['library']}; now {res['counts']['micro_demos']} micro-demos"
                          + ("" if fitted else " (kept existing statistics)"))
