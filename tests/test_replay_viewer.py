@@ -137,7 +137,7 @@ def test_a_viewer_the_app_made_itself_ends_when_its_server_stops(rrd):
         req = urllib.request.Request(f"{server.url}api/recordings/{rrd.name}/replay", method="POST")
         with NO_PROXY.open(req, timeout=60) as r:
             assert r.status == 200 and b'"running":true' in r.read()
-        (viewer,) = [c.__self__ for c in server.app.state.on_close]
+        viewer = server.app.state.owned_replay
         pid = viewer.pid
         assert viewer.running
     finally:

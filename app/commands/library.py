@@ -67,26 +67,28 @@ def cmd_build(args) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if not (Path(args.episodes) / LIBRARY / "meta" / "info.json").is_file():  # e.g. a training-only generation
-        res = {"episodes_added": 0, "micro_demos_added": 0, "episodes_in_partition": 0, "library_partition": False,
-               "stats_fitted": fitted, "library": str(lib.root),
-               "counts": dict(zip(("micro_demos", "episodes"), lib.counts()))}
-        emit(res, args.json, f"{args.episodes} has no {LIBRARY} partition: no episodes added; statistics "
-                             + ("fitted from its policy_train" if fitted else "kept (the library has its own)"))
-        return 0
-    bar = tqdm(desc="library build", unit="ep", disable=args.json)
+    has_library = (Path(args.episodes) / LIBRARY / "meta" / "info.json").is_file()  # not in a training-only run
+    if has_library:
+        bar = tqdm(desc="library build", unit="ep", disable=args.json)
 
-    def progress(i, n):
-        bar.total = n
-        bar.update(1)
+        def progress(i, n):
+            bar.total = n
+            bar.update(1)
 
-    res = build_library(lib, args.episodes, progress=progress)
-    bar.close()
-    res = {**res, "library_partition": True, "stats_fitted": fitted, "library": str(lib.root),
+        res = build_library(lib, args.episodes, progress=progress)
+        bar.close()
+    else:
+        res = {"episodes_added": 0, "micro_demos_added": 0, "episodes_in_partition": 0}
+    res = {**res, "library_partition": has_library, "stats_fitted": fitted, "library": str(lib.root),
            "counts": dict(zip(("micro_demos", "episodes"), lib.counts()))}
-    emit(res, args.json, f"added {res['episodes_added']} episodes ({res['micro_demos_added']} micro-demos) to "
-                         f"{res['library']}; now {res['counts']['micro_demos']} micro-demos"
-                         + ("" if fitted else " (kept existing statistics)"))
+    if has_library:
+        text = (f"added {res['episodes_added']} episodes ({res['micro_demos_added']} micro-demos) to "
+                f"{res['library']}; now {res['counts']['micro_demos']} micro-demos"
+                + ("" if fitted else " (kept existing statistics)"))
+    else:
+        text = (f"{args.episodes} has no {LIBRARY} partition: no episodes added; statistics "
+                + ("fitted from its policy_train" if fitted else "kept (the library has its own)"))
+    emit(res, args.json, text)
     return 0
 
 

@@ -90,10 +90,9 @@ def create_app(viser_url: str | None = None, recordings_dir: str | Path | None =
     install_error_handlers(app, {lib_dir: "<data dir>", recordings_dir: "<recordings dir>", Path.home(): "~"})
     app.include_router(health_router(version, viser_url))
     app.include_router(tasks_router())
-    if replay is None:  # owned: a rerun viewer it starts must not outlive the app (it holds two ports and ~1 GiB)
-        replay = ReplayViewer()
-        app.state.on_close = [replay.close]
-    app.include_router(recordings_router(recordings_dir, replay))
+    # owned (none passed in): a rerun viewer it starts must not outlive the app (two ports, up to 1 GiB): close_app
+    app.state.owned_replay = ReplayViewer() if replay is None else None
+    app.include_router(recordings_router(recordings_dir, replay or app.state.owned_replay))
     app.include_router(library_router(provider, to_microdemos))
     app.include_router(exports_router(provider, export_quota))
     app.include_router(retrieval_router(retrieval or RetrievalService(provider)))
@@ -116,8 +115,9 @@ def create_app(viser_url: str | None = None, recordings_dir: str | Path | None =
 def close_app(app) -> None:
     """Release what ``create_app`` made for ``app`` itself (the rerun viewer when none was passed in); idempotent.
     What the caller passed in (library, sessions, a replay viewer) stays the caller's to stop."""
-    for close in getattr(getattr(app, "state", None), "on_close", []):
-        close()
+    owned = getattr(getattr(app, "state", None), "owned_replay", None)
+    if owned is not None:
+        owned.close()
 
 
 __all__ = ["assets_dir", "close_app", "create_app", "package_version"]
