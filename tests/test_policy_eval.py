@@ -108,6 +108,40 @@ def test_diagnose_reports_error_well_formedness_and_the_swaps(data_dir, tmp_path
         assert st["n"] == 6 and set(st) >= {"x", "y", "z", "mean_abs_error_cm", "recorded_std_cm"}
 
 
+def test_diagnose_without_library_demos_measures_no_context_only(data_dir, tmp_path, capsys):
+    """A training-only data dir (statistics, no micro-demos: `library build` on a policy_train generation) still
+    gets the no-context error and the goal check; the context conditions say why they are missing."""
+    import shutil
+
+    from backend.library import NORM_STATS_FILE, library_root
+
+    cfg = PolicyConfig.baby()
+    pool = library_pool(data_dir, cfg)
+    val = tmp_path / "val"
+    pool.save(val)
+    ck = tmp_path / "ck"
+    TextActionPolicy.create(cfg, _stats(data_dir), pool.instructions()).save(ck)
+    bare = tmp_path / "bare"
+    library_root(bare).mkdir(parents=True)
+    for f in library_root(data_dir).iterdir():
+        if f.is_file():  # the statistics files, not the tables
+            shutil.copy(f, library_root(bare) / f.name)
+    assert (library_root(bare) / NORM_STATS_FILE).is_file()
+    out = tmp_path / "offline.json"
+    args = ["policy", "diagnose", "--variant", "no-context", "--checkpoint", str(ck), "--val-cache", str(val),
+            "--data-dir", str(bare), "--windows", "4", "--threads", "1", "--out", str(out)]
+    assert main(args) == 0
+    assert "measuring without context only" in capsys.readouterr().err
+    c = json.loads(out.read_text())["variants"]["no-context"]["conditions"]
+    assert c["no-context"]["n"] == 4 and c["no-context"]["mae"] > 0
+    for name in ("reference", "wrong-phase", "wrong-task", "swapped-images"):
+        assert "no micro-demos" in c[name]["unavailable"], name
+    # nn-replay replays the library: without one it is an error, not an empty report
+    assert main(["policy", "diagnose", "--variant", "nn-replay", "--val-cache", str(val), "--data-dir", str(bare),
+                 "--windows", "4", "--out", str(tmp_path / "nn.json")]) == 2
+    assert "no micro-demos" in capsys.readouterr().err
+
+
 def test_eval_suite_runs_cells_reports_missing_ones_and_resumes(data_dir, tmp_path, capsys):
     """`icivla eval main`: the cells with a checkpoint run (nn-replay needs none), the others are listed as not run
     with the command that makes them; JSON + markdown + PNG are written; a rerun skips the finished cells."""

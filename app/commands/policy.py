@@ -152,7 +152,13 @@ def cmd_diagnose(args) -> int:
         val = load_validation(window_cfg, data_dir, episodes=args.episodes, val_cache=args.val_cache)
         from backend.runtime.rollout.pool import library_pool
 
-        pool = library_pool(data_dir, policy.cfg if args.variant != "nn-replay" else window_cfg)
+        try:
+            pool = library_pool(data_dir, policy.cfg if args.variant != "nn-replay" else window_cfg)
+        except FileNotFoundError as e:
+            if args.variant == "nn-replay":
+                raise  # it replays the library: nothing to measure without one
+            print(f"note: {e}; measuring without context only", file=sys.stderr)
+            pool = None
         report = diagnose(policy, val, pool, n_context=args.n_context, max_windows=args.windows)
     except (ValueError, FileNotFoundError, NotImplementedError, LookupError) as e:
         print(f"error: {e}", file=sys.stderr)

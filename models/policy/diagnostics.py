@@ -102,7 +102,9 @@ def _well_formed(policy, out: dict) -> bool | None:
 
 def diagnose(policy, val, pool, n_context: int = 3, max_windows: int = 200, seed: int = 0,
              progress: bool = True) -> dict:
-    """The report (a dict) over up to ``max_windows`` validation windows drawn with ``seed``."""
+    """The report (a dict) over up to ``max_windows`` validation windows drawn with ``seed``. ``pool``: the library's
+    windows the contexts come from; None (a library without micro-demos) measures the no-context condition only and
+    marks the others unavailable."""
     from tqdm import tqdm
 
     t0 = time.perf_counter()
@@ -110,7 +112,8 @@ def diagnose(policy, val, pool, n_context: int = 3, max_windows: int = 200, seed
     idx = np.sort(rng.choice(len(val), size=min(max_windows, len(val)), replace=False))
     providers, unavailable = {}, {}
     for name, prov in (("reference", "phase-nn"), ("wrong-phase", "wrong-phase"), ("wrong-task", "wrong-task")):
-        providers[name] = make_provider(prov, pool, val)
+        if pool is not None:
+            providers[name] = make_provider(prov, pool, val)
     k = getattr(getattr(policy, "cfg", None), "text", None)
     k = k.chunk_len if k is not None else None
     errs = {c: [] for c in CONDITIONS}
@@ -126,6 +129,8 @@ def diagnose(policy, val, pool, n_context: int = 3, max_windows: int = 200, seed
             try:
                 if cond == "no-context":
                     demos = []
+                elif pool is None:
+                    raise ValueError("no library pool: the library holds no micro-demos")
                 else:
                     demos = [pool.window(j) for j in providers["reference" if cond == "swapped-images"
                                                                else cond](i, n_context)]
