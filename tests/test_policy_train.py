@@ -276,5 +276,11 @@ def test_init_from_starts_at_the_checkpoints_weights(memorised, caches, tmp_path
         train(tc, replace(cfg, n_layer=1), q, None, c0, stats, tmp_path / "other", progress=False)
     with pytest.raises(ValueError, match="zebra"):
         warm_start(src, cfg, ["pick up the zebra"])
-    with pytest.raises(ValueError, match="vision_pretrain_steps"):
-        replace(tc, vision_pretrain_steps=5)
+    # with vision pretraining the source's tower goes on learning on this run's windows before step 0 (here frozen
+    # afterwards, so what changed it is the pretraining alone)
+    vp = train(replace(tc, vision_pretrain_steps=4, tower_lr_scale=0.0), cfg, q, None, c0, stats, tmp_path / "vp",
+               progress=False, stop_after=2)
+    assert vp.vision_pretrain["steps"] == 4
+    before = TextActionPolicy.from_checkpoint(src).model.state_dict()
+    after = TextActionPolicy.from_checkpoint(tmp_path / "vp" / "checkpoint").model.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith("tower."))

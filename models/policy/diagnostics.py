@@ -20,7 +20,8 @@ gripper where the recorded ones do (``steering.py``: per-axis slope and correlat
 
 For a policy with goal tokens the report has a ``goal`` section (no-context prompts): the generated goal's error
 against the window's hindsight goal, and steering with the goal tokens *forced* to that true goal — over every
-sampled window and over the episode-start windows (first subtask, phase < ``START_PHASE``). Forced steering near 1
+sampled window and over the episode-start windows (first subtask, phase < ``START_PHASE``); for windows of several
+tasks also per task (``per_task``: goal error and the generated chunk's end error). Forced steering near 1
 with generated steering near 0 says the chunk follows its goal and the goal is what is wrong (results/
 policy_experiments.md, row 11: from the start view the goal was 7.7 cm off).
 """
@@ -50,6 +51,7 @@ def goal_check(policy, val, idx) -> dict:
 
     fk = GripperFK()
     rows = {"all": [], "start": []}
+    per_task = {}
     for i in idx:
         i = int(i)
         w = val.window(i)
@@ -62,6 +64,7 @@ def goal_check(policy, val, idx) -> dict:
         row = (np.asarray(val.proprio[i], np.float64), gen["actions"][-1], forced["actions"][-1], true[k - 1],
                float(np.linalg.norm(gen["goal"] - w.goal, axis=-1).max()))
         rows["all"].append(row)
+        per_task.setdefault(str(val.task[i]), []).append(row)
         if int(val.subtask_index[i]) == 0 and float(val.phase[i]) < START_PHASE:
             rows["start"].append(row)
     out = {}
@@ -73,6 +76,14 @@ def goal_check(policy, val, idx) -> dict:
         out[name] = {"n": len(rs), "goal_error_cm_median": float(np.median(err) * 100),
                      "steering_generated": steering(p, gen, rec, fk),
                      "steering_forced_goal": steering(p, forced, rec, fk)}
+    if len(per_task) > 1:  # a multi-task policy: where is it worse?
+        out["per_task"] = {}
+        for task, rs in sorted(per_task.items()):
+            p, gen, rec, err = np.stack([r[0] for r in rs]), np.stack([r[1] for r in rs]), \
+                np.stack([r[3] for r in rs]), np.asarray([r[4] for r in rs])
+            st = steering(p, gen, rec, fk)
+            out["per_task"][task] = {"n": len(rs), "goal_error_cm_median": float(np.median(err) * 100),
+                                     "chunk_end_error_cm": st["mean_abs_error_cm"]}
     return out
 
 

@@ -62,7 +62,8 @@ class TrainConfig:
     ckpt_every, eval_every, eval_batches: checkpoint / validation cadence [steps] and validation size [batches].
     threads: torch intra-op threads (NOTES: under load from other processes 2 threads slowed 3-10x).
     vision_pretrain_steps: before step 0, pretrain the image tower this many steps on the windows' hindsight goals
-        (``vision_pretrain.py``; 0: off). Needs a training cache with goals.
+        (``vision_pretrain.py``; 0: off). Needs a training cache with goals. With ``init_from`` the checkpoint's
+        tower goes on pretraining (a fresh head) on this run's windows, e.g. on more scenes than it first saw.
     vision_start_weight: the pretraining's draw weight of episode-start windows (``VisionPretrainConfig.start_weight``).
     tower_lr_scale: the image tower's learning rate is ``lr`` × this during policy training (0: the tower is frozen,
         e.g. to keep what vision pretraining taught it; its backward pass is then skipped too).
@@ -110,8 +111,6 @@ class TrainConfig:
             raise ValueError("vision_start_weight must be > 0 and tower_lr_scale >= 0")
         if self.init_from is not None:
             self.init_from = str(self.init_from)
-            if self.vision_pretrain_steps:
-                raise ValueError("init_from starts from a trained tower: vision_pretrain_steps must be 0")
 
     @property
     def context_name(self) -> str | None:
@@ -205,6 +204,13 @@ def evaluate(policy: TextActionPolicy, queries: WindowCache, pool: WindowCache |
             "tf_action_mae_per_dim": e.tolist()}
 
 
+def _pretrain(policy: TextActionPolicy, tc: TrainConfig, train_cache: WindowCache, val_cache: WindowCache | None,
+              progress: bool) -> dict:
+    vp_val = val_cache if val_cache is not None and val_cache.goal is not None else None
+    return pretrain_tower(policy.model.tower, train_cache, vp_val, VisionPretrainConfig(
+        steps=tc.vision_pretrain_steps, seed=tc.seed, start_weight=tc.vision_start_weight), progress)
+
+
 def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: WindowCache | None,
           val_cache: WindowCache | None, stats: NormStats, out_dir, data_meta: dict | None = None,
           progress: bool = True, stop_after: int | None = None) -> Run:
@@ -246,6 +252,8 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
         run.vision_pretrain = state.get("vision_pretrain")
     elif tc.init_from:
         policy, state = warm_start(tc.init_from, cfg, instructions), None
+        if tc.vision_pretrain_steps:  # the checkpoint's tower goes on pretraining on this run's (new) windows
+            run.vision_pretrain = _pretrain(policy, tc, train_cache, val_cache, progress)
     else:
         k = cfg.text.chunk_len
         stats = fit_frame_stats(stats, np.asarray(train_cache.actions[:, :k]), np.asarray(train_cache.proprio),
@@ -258,9 +266,7 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
         policy = TextActionPolicy.create(cfg, stats, instructions, seed=tc.seed)
         state = None
         if tc.vision_pretrain_steps:
-            vp_val = val_cache if val_cache is not None and val_cache.goal is not None else None
-            run.vision_pretrain = pretrain_tower(policy.model.tower, train_cache, vp_val, VisionPretrainConfig(
-                steps=tc.vision_pretrain_steps, seed=tc.seed, start_weight=tc.vision_start_weight), progress)
+            run.vision_pretrain = _pretrain(policy, tc, train_cache, val_cache, progress)
     policy.model.train()
     opt = make_optimizer(policy.model, tc)
     if state is not None:

@@ -47,7 +47,8 @@ def add_arguments(p) -> None:
     p.add_argument("--ckpt-every", type=int)
     p.add_argument("--vision-pretrain-steps", type=int,
                    help="pretrain the image tower this many steps on the windows' hindsight goals before training "
-                        "(models/policy/vision_pretrain.py; 0 = off)")
+                        "(models/policy/vision_pretrain.py; 0 = off; with --init-from the checkpoint's tower goes on "
+                        "pretraining on this run's windows)")
     p.add_argument("--vision-start-weight", type=float,
                    help="draw episode-start windows this many times as often in vision pretraining (default 1)")
     p.add_argument("--tower-lr-scale", type=float,
