@@ -193,6 +193,11 @@ def test_diagnose_goal_check_forces_the_true_goal_and_reports_both_steerings(pyt
     for name in ("steering_generated", "steering_forced_goal"):
         assert set(rep["all"][name]) >= {"x", "y", "z", "n"}
     assert rep["all"]["goal_error_cm_median"] > 0
+    assert "per_task" not in rep  # one task: the overall figures say it all
+    val.text["task"] = [t if i % 2 else "OtherTask" for i, t in enumerate(val.task)]  # a two-task set
+    per = goal_check(pol, val, idx)["per_task"]
+    assert sorted(per) == sorted({"OtherTask", val.task[1]}) and sum(p["n"] for p in per.values()) == len(val)
+    assert all(p["goal_error_cm_median"] > 0 and len(p["chunk_end_error_cm"]) == 3 for p in per.values())
     plain = TextActionPolicy.create(replace(cfg, goal_tokens=False), stats, val.instructions())
     assert goal_check(plain, val, idx) == {}
     with pytest.raises(ValueError, match="no goal tokens"):
