@@ -13,7 +13,8 @@ Masking (``masking.mask_targets``), same grammar-constrained greedy decoding and
     out = policy.infer(observation, demos)
 
 Tokens, images: ``qwen_tokens`` (the tokenizer mapping, a tiny config, Qwen3-VL's image processor). Decoding:
-``qwen_decoding`` (numbers-only greedy decoding against the model's KV cache).
+``qwen_decoding`` (numbers-only greedy decoding against the model's KV cache). Reading a local model directory:
+``qwen_loading``.
 
 ``transformers`` is an optional extra (``pip install -e .[qwen]``); it is imported only when this backend is used.
 """
@@ -39,6 +40,8 @@ from models.policy.masking import IGNORE, mask_targets
 from models.policy.policy import chunk_result, query_window, window_from_demo
 from models.policy.prompt import Prompt, PromptBuilder, PromptVocab
 from models.policy.qwen_decoding import generate_numbers_hf
+from models.policy.qwen_loading import (base_normalisation, init_new_rows, load_model, local_dir, read_hf_config,
+                                        torch_dtype, verify_weights)
 from models.policy.qwen_tokens import (IMAGE_PAD, VISION_END, VISION_START, build_tokenizer, make_image_processor,
                                        require_transformers, tiny_config, token_map)
 from models.normalization import NormStats
@@ -47,10 +50,6 @@ from models.text_actions import TextActionCodec
 FORMAT = "icivla-qwen3vl-text-action-policy"
 VERSION = 1
 META = "icivla_policy.json"
-
-
-def _dtype(name: str) -> torch.dtype:
-    return {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}[name]
 
 
 # ---------------------------------------------------------------------------------------------- batches
@@ -119,7 +118,7 @@ class QwenTextActionPolicy:
         tokenizer = build_tokenizer(vocab)
         config = tiny_config(tokenizer, **arch)
         torch.manual_seed(seed)
-        model = hf.Qwen3VLForConditionalGeneration(config).to(_dtype(backend.dtype))
+        model = hf.Qwen3VLForConditionalGeneration(config).to(torch_dtype(backend.dtype))
         return cls(model, tokenizer, make_image_processor(config.vision_config, cfg.image_sizes), cfg, vocab, stats,
                    backend)
 
@@ -130,9 +129,9 @@ class QwenTextActionPolicy:
         its tokenizer gains our number/marker tokens, its image processor gets our pixel bounds. The new tokens'
         input and output embedding rows start at the mean of the tokenizer's old rows, also where they land in
         the padding rows a checkpoint keeps beyond its tokenizer (Qwen3-VL: 151,936 rows for ~151.7k tokens)."""
-        path = _local_dir(backend)
+        path = local_dir(backend)
         hf = require_transformers()
-        config = _read_hf_config(path)
+        config = read_hf_config(path)
         try:
             tokenizer = hf.AutoTokenizer.from_pretrained(path, local_files_only=True)
         except Exception as e:  # noqa: BLE001 - transformers raises many kinds on a bad tokenizer
@@ -140,19 +139,19 @@ class QwenTextActionPolicy:
         vocab = PromptVocab.from_instructions(cfg.text, instructions)
         n_before = len(tokenizer)
         token_map(vocab, tokenizer, add_missing=True)
-        model = _load_model(path, backend, config)
+        model = load_model(path, backend, config)
         if len(tokenizer) > model.config.text_config.vocab_size:
             model.resize_token_embeddings(len(tokenizer), mean_resizing=False)
-        _init_new_rows(model, n_before, len(tokenizer))
+        init_new_rows(model, n_before, len(tokenizer))
         return cls(model, tokenizer, make_image_processor(config.vision_config, cfg.image_sizes,
-                                                          _base_normalisation(path)), cfg, vocab, stats, backend)
+                                                          base_normalisation(path)), cfg, vocab, stats, backend)
 
     @classmethod
     def from_checkpoint(cls, backend: QwenBackendConfig | str) -> "QwenTextActionPolicy":
         """A policy this backend saved. Missing, corrupt or mismatched files raise ``CheckpointError``."""
         if not isinstance(backend, QwenBackendConfig):
             backend = QwenBackendConfig(path=backend)
-        path = _local_dir(backend)
+        path = local_dir(backend)
         hf = require_transformers()
         f = path / META
         if not f.is_file():
@@ -171,8 +170,8 @@ class QwenTextActionPolicy:
         except (KeyError, TypeError, ValueError) as e:
             raise ckpt.CheckpointError(f"{f}: invalid policy config ({type(e).__name__}: {e})") from None
         if backend.verify_weights:
-            _verify_weights(path, meta.get("weights_sha256") or {})
-        config = _read_hf_config(path)
+            verify_weights(path, meta.get("weights_sha256") or {}, META)
+        config = read_hf_config(path)
         try:
             tokenizer = hf.AutoTokenizer.from_pretrained(path, local_files_only=True)
             image_processor = hf.AutoImageProcessor.from_pretrained(path, local_files_only=True, backend="pil")
@@ -182,7 +181,7 @@ class QwenTextActionPolicy:
         if len(tokenizer) != meta.get("tokenizer_size"):
             raise ckpt.CheckpointError(f"{path}: tokenizer has {len(tokenizer)} tokens, {META} says "
                                        f"{meta.get('tokenizer_size')}")
-        model = _load_model(path, backend, config)
+        model = load_model(path, backend, config)
         try:
             return cls(model, tokenizer, image_processor, cfg, vocab, stats, backend)
         except ValueError as e:
@@ -331,78 +330,6 @@ class QwenTextActionPolicy:
         result = chunk_result(self.codec, out, len(demos), int(batch.input_ids.shape[1]), t0)
         self.steps += 1
         return result
-
-
-# ---------------------------------------------------------------------------------------------- loading helpers
-def _local_dir(backend: QwenBackendConfig) -> Path:
-    if backend.path is None:
-        raise ckpt.CheckpointError("QwenBackendConfig.path is None: give the local checkpoint directory")
-    path = Path(backend.path)
-    if not path.is_dir():
-        raise ckpt.CheckpointError(f"{path}: no checkpoint directory (a local path; nothing is downloaded)")
-    return path
-
-
-def _read_hf_config(path: Path):
-    hf = require_transformers()
-    f = path / "config.json"
-    if not f.is_file():
-        raise ckpt.CheckpointError(f"{f}: missing (not a Hugging Face model directory)")
-    try:
-        config = hf.AutoConfig.from_pretrained(path, local_files_only=True)
-    except Exception as e:  # noqa: BLE001 - JSON errors, unknown model types, strict-dataclass errors
-        raise ckpt.CheckpointError(f"{f}: unreadable model config ({type(e).__name__}: {e})") from None
-    if getattr(config, "model_type", None) != "qwen3_vl":
-        raise ckpt.CheckpointError(f"{f}: model_type {getattr(config, 'model_type', None)!r}, expected 'qwen3_vl'")
-    return config
-
-
-@torch.no_grad()
-def _init_new_rows(model, n_old: int, n_new: int) -> None:
-    """Rows n_old..n_new of the input and output embeddings ← the mean of rows 0..n_old."""
-    if n_new <= n_old:
-        return
-    for emb in {id(m.weight): m for m in (model.get_input_embeddings(), model.get_output_embeddings())}.values():
-        emb.weight[n_old:n_new] = emb.weight[:n_old].float().mean(0).to(emb.weight.dtype)
-
-
-def _base_normalisation(path: Path) -> tuple | None:
-    """(image_mean, image_std) of a base checkpoint's preprocessor_config.json, if it has one."""
-    try:
-        d = json.loads((path / "preprocessor_config.json").read_text())
-        return tuple(d["image_mean"]), tuple(d["image_std"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
-
-def _verify_weights(path: Path, expected: dict) -> None:
-    files = sorted(f.name for f in path.glob("*.safetensors"))
-    if not files:
-        raise ckpt.CheckpointError(f"{path}: no *.safetensors weights")
-    if sorted(expected) != files:
-        raise ckpt.CheckpointError(f"{path}: weight files {files} are not the ones {META} lists {sorted(expected)}")
-    for name in files:
-        digest = ckpt._sha256(path / name)
-        if digest != expected[name]:
-            raise ckpt.CheckpointError(f"{path / name}: corrupt (sha256 {digest[:12]}… but {META} says "
-                                       f"{expected[name][:12]}…)")
-
-
-def _load_model(path: Path, backend: QwenBackendConfig, config):
-    hf = require_transformers()
-    if not list(path.glob("*.safetensors")):
-        raise ckpt.CheckpointError(f"{path}: no *.safetensors weights")
-    try:
-        model, info = hf.Qwen3VLForConditionalGeneration.from_pretrained(
-            path, config=config, dtype=_dtype(backend.dtype), attn_implementation=backend.attn_implementation,
-            local_files_only=True, output_loading_info=True)
-    except Exception as e:  # noqa: BLE001 - safetensors, OSError, size mismatches...
-        raise ckpt.CheckpointError(f"{path}: cannot load the weights ({type(e).__name__}: {e})") from None
-    bad = {k: v for k, v in info.items() if k in ("missing_keys", "unexpected_keys", "mismatched_keys") and v}
-    if bad:
-        raise ckpt.CheckpointError(f"{path}: weights do not match config.json: "
-                                   + "; ".join(f"{k} {sorted(map(str, v))[:5]}" for k, v in bad.items()))
-    return model
 
 
 __all__ = ["FORMAT", "META", "QwenBatch", "QwenTextActionPolicy"]
