@@ -37,6 +37,34 @@ def test_presets_are_valid_and_fingerprints_chain_downstream():
     more_data = replace(SMOKE, episodes={**SMOKE.episodes, "library": 7}).fingerprints()
     assert all(more_data[s] != fp[s] for s in STAGES)
     assert replace(SMOKE, workers=2, threads=2).fingerprints() == fp  # how it runs is not what it makes
+    other_planner = replace(SMOKE, planner_steps=61).fingerprints()
+    assert [s for s in STAGES if other_planner[s] != fp[s]] == ["planner", "eval"]  # the policies do not read it
+    assert [s for s in STAGES if replace(SMOKE, eval_tracker="visual").fingerprints()[s] != fp[s]] == ["eval"]
+
+
+def test_default_preset_trains_the_recipe_and_fine_tunes_the_context_variants(tmp_path):
+    """The default preset's policy commands: no-context first, from scratch with the recipe's overrides and vision
+    pretraining; naive-icl and full `--init-from` its checkpoint for the fine-tuning length, with the pipeline's
+    RD-Encoder; the table's rollouts advance subtasks with the planner stage's detector."""
+    from app.pipeline.stages import Paths, policy_argv
+
+    d = PipelineConfig.named("default")
+    paths = Paths(tmp_path / "data", tmp_path / "results", d.name)
+    assert d.eval_tracker == "visual" and d.finetune_from == "no-context" and d.episodes["policy_train"] == 2400
+    nc = policy_argv(d, paths, "no-context")
+    assert "--init-from" not in nc and "--retriever" not in nc
+    assert nc[nc.index("--steps") + 1] == "9600" and nc[nc.index("--vision-pretrain-steps") + 1] == "3000"
+    assert [nc[i + 1] for i, a in enumerate(nc) if a == "--set"] == list(d.policy_overrides)
+    assert "goal_tokens=true" in d.policy_overrides and nc[nc.index("--tower-lr-scale") + 1] == "0.0"
+    for v in ("naive-icl", "full"):
+        ft = policy_argv(d, paths, v)
+        assert ft[ft.index("--init-from") + 1] == str(paths.policy("no-context") / "checkpoint")
+        assert ft[ft.index("--steps") + 1] == "900" and ft[ft.index("--lr") + 1] == "0.0003"
+        assert ft[ft.index("--retriever") + 1] == str(paths.retriever) and "--vision-pretrain-steps" not in ft
+        assert [ft[i + 1] for i, a in enumerate(ft) if a == "--set"] == list(d.policy_overrides)
+    # the smoke preset: every variant from scratch, no overrides
+    sm = policy_argv(SMOKE, paths, "full")
+    assert "--init-from" not in sm and "--set" not in sm and "--vision-pretrain-steps" not in sm
 
 
 @pytest.mark.parametrize("change, message", [
@@ -44,6 +72,11 @@ def test_presets_are_valid_and_fingerprints_chain_downstream():
     ({"retriever_config": "baby", "index_library": True}, r"only the default \(256-d\) retriever"),
     ({"episodes": {"policy_train": 3}}, "every stage needs retriever_train"),
     ({"name": "a/b"}, "name must be"),
+    ({"eval_tracker": "psychic"}, "eval_tracker must be"),
+    ({"finetune_from": "no-context"}, "is not one of the variants"),
+    ({"variants": ("no-context", "full"), "finetune_from": "no-context"}, "finetune_steps"),
+    ({"policy_overrides": ("goal_tokens",)}, "KEY=VALUE"),
+    ({"planner_config": "huge"}, "planner_config"),
 ])
 def test_bad_configs_are_refused(change, message):
     with pytest.raises(ValueError, match=message):
@@ -51,6 +84,9 @@ def test_bad_configs_are_refused(change, message):
 
 
 def test_stage_selection():
+    from app.commands.pipeline import STAGE_NAMES  # the CLI's copy (it imports nothing heavy)
+
+    assert STAGE_NAMES == STAGES
     assert selected_stages() == list(STAGES)
     assert selected_stages(until="retriever") == ["data", "library", "retriever"]
     assert selected_stages(only="eval") == ["eval"]
@@ -59,7 +95,8 @@ def test_stage_selection():
 
 
 def test_only_a_stage_whose_upstream_is_not_done_says_what_to_run(tmp_path):
-    with pytest.raises(PipelineError, match=r"stage 'policy' needs data, library, retriever first.*--until retriever"):
+    with pytest.raises(PipelineError,
+                       match=r"stage 'policy' needs data, library, retriever, planner first.*--until planner"):
         run_pipeline(SMOKE, tmp_path / "data", tmp_path / "results", only="policy")
 
 
@@ -128,7 +165,7 @@ def finished(smoke_run):
 
 def test_the_rerun_continues_the_interrupted_stage_and_runs_every_stage(finished):
     data, results, err = finished
-    assert "[1/5] data: continuing an interrupted run" in err
+    assert f"[1/{len(STAGES)}] data: continuing an interrupted run" in err
     manifest = json.loads((data / "episodes" / "pipeline-smoke" / "manifest.json").read_text())
     assert manifest["figures"]["episodes_resumed"] >= 3  # the killed run's finished episodes were kept, not re-recorded
     state = json.loads(state_path(data, "smoke").read_text())
@@ -136,6 +173,7 @@ def test_the_rerun_continues_the_interrupted_stage_and_runs_every_stage(finished
     assert state["stages"]["data"]["attempts"] == 2
     assert (data / "retriever" / "full" / "cycle_1").is_dir()
     assert (data / "runs" / "policy-full" / "checkpoint" / "config.json").is_file()
+    assert (data / "planner" / "detector.safetensors").is_file()  # trained, though smoke's table uses the oracle
 
 
 def test_results_hold_every_stage_time_the_table_and_chance(finished):
@@ -164,7 +202,7 @@ def test_a_third_run_skips_every_stage_and_keeps_the_outputs(finished, capsys):
     t0 = time.perf_counter()
     assert main(["pipeline", "run", "--config", "smoke", "--data-dir", str(data), "--results-dir", str(results)]) == 0
     err = capsys.readouterr().err
-    assert all(f"[{i}/5] {s}: done earlier in" in err and "skipped" in err for i, s in enumerate(STAGES, 1))
+    assert all(f"[{i}/{len(STAGES)}] {s}: done earlier in" in err and "skipped" in err for i, s in enumerate(STAGES, 1))
     assert time.perf_counter() - t0 < 30 and ck.stat().st_mtime_ns == before
 
 
@@ -178,6 +216,6 @@ def test_a_changed_config_is_refused_then_restart_reruns_only_what_changed(finis
                  "--only", "eval"]) == 0  # the unchanged preset still runs (nothing to do)
     doc = run_pipeline(changed, data, results, restart=True)
     err = capsys.readouterr().err
-    assert "--restart: discarded stage eval" in err and "[4/5] policy: done earlier" in err
+    assert "--restart: discarded stage eval" in err and "[5/6] policy: done earlier" in err
     assert all(c["n"] == 2 for c in doc["eval"]["cells"])
     assert doc["stages"]["data"]["attempts"] == 2  # upstream untouched

@@ -1,5 +1,5 @@
-"""`icivla pipeline run --config default|smoke`: data → library → retriever → policy → evaluation table, resumable
-stage by stage (`<data dir>/pipeline/<config>/state.json`), each stage's wall and CPU time in
+"""`icivla pipeline run --config default|smoke`: data → library → retriever → planner → policy → evaluation table,
+resumable stage by stage (`<data dir>/pipeline/<config>/state.json`), each stage's wall and CPU time in
 `results/pipeline_<config>.json`."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import sys
 
-STAGE_NAMES = ("data", "library", "retriever", "policy", "eval")  # app.pipeline.config.STAGES, without its imports
+STAGE_NAMES = ("data", "library", "retriever", "planner", "policy", "eval")  # app.pipeline.config.STAGES, without its imports
 
 
 def register(groups) -> None:
@@ -16,8 +16,10 @@ def register(groups) -> None:
     r = verbs.add_parser("run", help="run the stages not yet done: a rerun skips finished stages, continues an "
                                      "interrupted one and refuses a changed config (unless --restart)")
     r.add_argument("--config", default="default", choices=["default", "smoke"],
-                   help="default: SingleArmGrasp, 620 episodes, RD-Encoder, three 2400-step policies, 50 rollouts "
-                        "a row (~50 min on 2 cores); smoke: a few dozen episodes, baby models, 10 rollouts (CI)")
+                   help="default: SingleArmGrasp, 2,540 episodes, RD-Encoder, completion detector, the no-context "
+                        "policy (9,600 steps) and naive-icl / full fine-tuned from it, 50 rollouts a row with the "
+                        "visual planner (~2 h on 2 cores, estimated); smoke: a few dozen episodes, baby models, "
+                        "10 rollouts (CI)")
     r.add_argument("--data-dir", help="data dir (default: $ICIVLA_DATA_DIR or ./data); one pipeline config each")
     r.add_argument("--results-dir", default="results", help="writes pipeline_<config>.json and pipeline_<config>/")
     r.add_argument("--until", choices=STAGE_NAMES, help="stop after this stage")
@@ -26,7 +28,7 @@ def register(groups) -> None:
                    help="discard the recorded stages (and their outputs) from the first one whose config changed "
                         "on, or, if none changed, from the first stage selected to run")
     r.add_argument("--workers", type=int, help="processes for recording and rollouts (default: the config's)")
-    r.add_argument("--threads", type=int, help="torch threads of the trainings (default: the config's, 1)")
+    r.add_argument("--threads", type=int, help="torch threads of the trainings (default: the config's: default 2, smoke 1)")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_run)
 

@@ -1,6 +1,6 @@
 """``PipelineConfig``: what each stage of ``icivla pipeline run`` runs with, and its named presets.
 
-    config = PipelineConfig.named("default")     # SingleArmGrasp, 620 episodes, RD-Encoder, 3 policy variants
+    config = PipelineConfig.named("default")     # SingleArmGrasp, 2,540 episodes, RD-Encoder, detector, 3 policies
     config = PipelineConfig.named("smoke")       # SingleArmGrasp, 82 episodes, baby models, a 10-rollout loop
     config.stage_inputs("policy")                # what the policy stage's fingerprint covers
 
@@ -16,9 +16,13 @@ from dataclasses import asdict, dataclass, field
 
 from backend.library.partitions import LIBRARY, PARTITIONS, POLICY_TRAIN, RETRIEVER_TRAIN, VALIDATION
 
-STAGES = ("data", "library", "retriever", "policy", "eval")
-UPSTREAM = {"data": (), "library": ("data",), "retriever": ("library",), "policy": ("retriever",),
-            "eval": ("policy",)}  # each stage reads its upstream's outputs (and, through them, theirs)
+STAGES = ("data", "library", "retriever", "planner", "policy", "eval")
+UPSTREAM = {"data": (), "library": ("data",), "retriever": ("library",), "planner": ("data",),
+            "policy": ("retriever",), "eval": ("policy", "planner")}  # each stage reads its upstream's outputs
+TRACKERS = ("visual", "oracle")
+# the shipped policy's recipe (results/policy_experiments.md rows 12-16): gripper-frame chunks executed by IK,
+# gripper-frame goal tokens before the chunk, number embeddings that know their value
+POLICY_RECIPE = ("number_embedding=value", "action_frame=ee", "goal_tokens=true", "goal_frame=gripper")
 TRAINED_VARIANTS = ("no-context", "naive-icl", "full")  # the main table's trained rows; the ablations need
 # retrievers trained without DTW / the semantic filter, which this pipeline does not train
 BASELINES = ("nn-replay",)  # evaluated without training: nearest-neighbour replay of the library
@@ -37,10 +41,22 @@ class PipelineConfig:
         epochs per cycle.
     index_library: embed the library with the trained encoder (what ``icivla serve`` retrieves from). Only a
         256-d encoder fits the library's vector column, so the baby encoder cannot be indexed.
+    planner_config, planner_steps: the visual completion detector's size ("default" or "baby") and training steps
+        (``icivla planner train``: trained on retriever_train, its best step and gate picked on policy_train).
+    eval_tracker: what advances the subtask in the table's rollouts: "visual" (the planner stage's detector, what
+        the paper's runtime does) or "oracle" (the simulator's predicates; the detector is still trained).
     policy_config: the policy's model + schedule preset ("default" or "baby").
+    policy_overrides: ``PolicyConfig`` fields over the preset (``--set KEY=VALUE``).
     policy_steps: optimisation steps (None: the preset's; default 2400, baby 300).
+    vision_pretrain_steps, vision_start_weight, tower_lr_scale: the image tower's pretraining on hindsight goals
+        before the first policy, how often it draws episode starts, and its learning-rate scale afterwards (0:
+        frozen) — ``icivla policy train``'s flags of the same names.
     variants: the policy variants trained, each a row of the table (full and naive-icl retrieve with the
         RD-Encoder trained here).
+    finetune_from: a variant trained first from scratch; every other variant starts from its checkpoint
+        (``--init-from``) for ``finetune_steps`` at ``finetune_lr`` (None: each variant from scratch). The context
+        variants train ~4x slower per step (their prompts hold the demos), so they get the recipe's no-context
+        run and then learn to read demos, as in rows 14-15 of results/policy_experiments.md.
     baselines: untrained rows of the table (nn-replay).
     eval_episodes: closed-loop rollouts per task and row, on evaluation seeds 0..n-1 of the partition.
     chance: also roll out a policy that holds its start pose on the same seeds: what doing nothing scores.
@@ -57,9 +73,19 @@ class PipelineConfig:
     retriever_cycles: int = 5
     retriever_epochs: int = 3
     index_library: bool = True
+    planner_config: str = "default"
+    planner_steps: int = 3000
+    eval_tracker: str = "visual"
     policy_config: str = "default"
+    policy_overrides: tuple[str, ...] = ()
     policy_steps: int | None = None
+    vision_pretrain_steps: int = 0
+    vision_start_weight: float = 1.0
+    tower_lr_scale: float = 1.0
     variants: tuple[str, ...] = TRAINED_VARIANTS
+    finetune_from: str | None = None
+    finetune_steps: int | None = None
+    finetune_lr: float | None = None
     baselines: tuple[str, ...] = BASELINES
     eval_episodes: int = 50
     chance: bool = True
@@ -69,6 +95,7 @@ class PipelineConfig:
 
     def __post_init__(self):
         self.tasks, self.variants, self.baselines = tuple(self.tasks), tuple(self.variants), tuple(self.baselines)
+        self.policy_overrides = tuple(self.policy_overrides)
         if not self.name or not all(ch.isalnum() or ch in "-_" for ch in self.name):
             raise ValueError(f"name must be letters, digits, - or _, got {self.name!r}")
         if not self.tasks:
@@ -97,14 +124,36 @@ class PipelineConfig:
             raise ValueError("the table needs at least one variant or baseline")
         if self.eval_episodes < 1 or self.workers < 1 or self.threads < 1:
             raise ValueError("eval_episodes, workers and threads must be >= 1")
+        if self.planner_config not in ("default", "baby") or self.planner_steps < 1:
+            raise ValueError("planner_config must be 'default' or 'baby' and planner_steps >= 1")
+        if self.eval_tracker not in TRACKERS:
+            raise ValueError(f"eval_tracker must be one of {TRACKERS}, got {self.eval_tracker!r}")
+        bad = [o for o in self.policy_overrides if "=" not in o]
+        if bad:
+            raise ValueError(f"policy_overrides are KEY=VALUE pairs, got {bad}")
+        if self.vision_pretrain_steps < 0 or self.vision_start_weight <= 0 or self.tower_lr_scale < 0:
+            raise ValueError("need vision_pretrain_steps >= 0, vision_start_weight > 0, tower_lr_scale >= 0")
+        if self.finetune_from is not None:
+            if self.finetune_from not in self.variants:
+                raise ValueError(f"finetune_from {self.finetune_from!r} is not one of the variants {self.variants}")
+            if self.finetune_steps is None or self.finetune_steps < 1:
+                raise ValueError("finetune_from needs finetune_steps >= 1")
+        if self.finetune_lr is not None and not 0 < self.finetune_lr < 1:
+            raise ValueError(f"finetune_lr must be in (0, 1), got {self.finetune_lr}")
 
     # ------------------------------------------------------------------------------------------------ presets
     @classmethod
     def default(cls) -> "PipelineConfig":
-        """The measured SingleArmGrasp shape (2 cores): 620 episodes ~4.3 min, library ~15 s, the RD-Encoder
-        (stops after ~3 cycles) ~2 min, three policies of 2400 steps ~12 min each at one thread, the table
-        (4 rows x 50 rollouts) ~5 min: ~50 min of the 120 min target."""
-        return cls(name="default")
+        """SingleArmGrasp with the shipped policy's recipe at the data scale it needed (results/
+        policy_experiments.md rows 12-16). Estimated from the parts' measured rates on 2 cores, not yet run end to
+        end: 2,540 episodes ~18 min (142 episodes/min), library ~15 s, the RD-Encoder ~2 min, the detector ~3 min,
+        the no-context policy ~49 min (vision pretraining 3,000 steps ~9 min, 9,600 steps at ~4 steps/s), naive-icl
+        and full fine-tuned from it 900 steps each at ~1 step/s ~30 min, the table (4 rows + chance, 50 rollouts
+        each, visual planner) ~15 min: ~117 min of the 120 min target."""
+        return cls(name="default", episodes={POLICY_TRAIN: 2400, RETRIEVER_TRAIN: 60, LIBRARY: 60, VALIDATION: 20},
+                   policy_overrides=POLICY_RECIPE, policy_steps=9600, vision_pretrain_steps=3000,
+                   vision_start_weight=8.0, tower_lr_scale=0.0, finetune_from="no-context", finetune_steps=900,
+                   finetune_lr=3e-4, threads=2)
 
     @classmethod
     def smoke(cls) -> "PipelineConfig":
@@ -116,6 +165,7 @@ class PipelineConfig:
         480 policy_train episodes, no-context and full), so the smoke run checks that it runs, not that it grasps."""
         return cls(name="smoke", episodes={POLICY_TRAIN: 24, RETRIEVER_TRAIN: 6, LIBRARY: 50, VALIDATION: 2},
                    retriever_config="baby", retriever_cycles=1, retriever_epochs=1, index_library=False,
+                   planner_config="baby", planner_steps=60, eval_tracker="oracle",
                    policy_config="baby", variants=("full",), eval_episodes=10, workers=1)
 
     @classmethod
@@ -140,12 +190,16 @@ class PipelineConfig:
         if stage == "retriever":
             return {"config": self.retriever_config, "cycles": self.retriever_cycles,
                     "epochs": self.retriever_epochs, "seed": self.seed, "index_library": self.index_library}
+        if stage == "planner":
+            return {"config": self.planner_config, "steps": self.planner_steps, "seed": self.seed}
         if stage == "policy":
             return {"config": self.policy_config, "steps": self.policy_steps, "variants": list(self.variants),
-                    "seed": self.seed}
+                    "seed": self.seed, "overrides": list(self.policy_overrides),
+                    "vision": [self.vision_pretrain_steps, self.vision_start_weight, self.tower_lr_scale],
+                    "finetune": [self.finetune_from, self.finetune_steps, self.finetune_lr]}
         if stage == "eval":
             return {"tasks": list(self.tasks), "variants": list(self.variants), "baselines": list(self.baselines),
-                    "episodes": self.eval_episodes, "chance": self.chance, "tracker": "oracle"}
+                    "episodes": self.eval_episodes, "chance": self.chance, "tracker": self.eval_tracker}
         raise ValueError(f"unknown stage {stage!r}; stages: {STAGES}")
 
     def fingerprints(self) -> dict[str, str]:
@@ -159,7 +213,8 @@ class PipelineConfig:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["tasks"], d["variants"], d["baselines"] = list(self.tasks), list(self.variants), list(self.baselines)
+        d["policy_overrides"] = list(self.policy_overrides)
         return d
 
 
-__all__ = ["BASELINES", "PipelineConfig", "STAGES", "TRAINED_VARIANTS", "UPSTREAM"]
+__all__ = ["BASELINES", "POLICY_RECIPE", "PipelineConfig", "STAGES", "TRACKERS", "TRAINED_VARIANTS", "UPSTREAM"]

@@ -1,4 +1,4 @@
-"""``run_pipeline``: data → library → retriever → policy → eval, resumable stage by stage.
+"""``run_pipeline``: data → library → retriever → planner → policy → eval, resumable stage by stage.
 
     result = run_pipeline(PipelineConfig.named("smoke"), data_dir="data", results_dir="results")
     result["stages"]["policy"]["wall_s"], result["eval"]["cells"], result["eval"]["chance"]
@@ -117,6 +117,8 @@ def run_pipeline(config: PipelineConfig, data_dir: str | Path, results_dir: str 
                     entry["info"] = st.run_library(config, paths)
                 elif s == "retriever":
                     entry["info"] = st.run_retriever(config, paths)
+                elif s == "planner":
+                    entry["info"] = st.run_planner(config, paths)
                 elif s == "policy":
                     entry["info"] = st.run_policy(config, paths, entry, state.save)
                 else:
@@ -172,7 +174,8 @@ def summary_table(doc: dict) -> str:
                  f"{_dur(t['this_run_wall_s'])})")
     ev = doc.get("eval")
     if ev:
-        lines.append("  closed loop (oracle subtask), success on evaluation seeds [95% Wilson]:")
+        how = "oracle subtask" if ev.get("oracle_subtask", True) else "visual planner"
+        lines.append(f"  closed loop ({how}), success on evaluation seeds [95% Wilson]:")
         for c in ev["cells"]:
             lines.append(f"    {c['name']:<14} {c['successes']}/{c['n']} = {c['success_rate']:.0%} "
                          f"[{c['wilson95'][0]:.2f}, {c['wilson95'][1]:.2f}]")

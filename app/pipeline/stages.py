@@ -4,7 +4,9 @@
                ``data generate`` config); resumes per recorded seed
     library    ``icivla library build``; adds only the episodes not yet in the library
     retriever  ``icivla retriever train`` (resumes per mining cycle), then ``icivla retriever index`` of its last cycle
-    policy     ``icivla policy train`` per variant (resumes from its checkpoint); a finished variant is not rerun
+    planner    ``icivla planner train``: the visual completion detector the table's rollouts advance subtasks with
+    policy     ``icivla policy train`` per variant (resumes from its checkpoint); a finished variant is not rerun;
+               with ``finetune_from`` that variant first, the others ``--init-from`` its checkpoint
     eval       the main table's cells through ``backend.runtime.rollout.suites.run_suite`` (a finished cell is kept),
                plus the chance row: a policy that holds its start pose on the same seeds
 
@@ -62,6 +64,10 @@ class Paths:
     def retriever(self) -> Path:
         return self.data_dir / "retriever" / "full"
 
+    @property
+    def planner(self) -> Path:
+        return self.data_dir / "planner" / "detector.safetensors"
+
     def policy(self, variant: str) -> Path:
         return self.data_dir / "runs" / f"policy-{variant}"
 
@@ -77,6 +83,7 @@ class Paths:
         return {"data": {"episodes": self.episodes},
                 "library": {"library": self.library, "cache": self.cache},
                 "retriever": {"run_dir": self.retriever},
+                "planner": {"detector": self.planner, "cache": self.planner.parent / "cache"},
                 "policy": {v: self.policy(v) for v in config.variants},
                 "eval": {"table": self.eval_dir}}[stage]
 
@@ -195,27 +202,60 @@ def run_retriever(config: PipelineConfig, paths: Paths) -> dict:
             "validation_recall": {k: last[k] for k in ("recall@1", "recall@5") if k in last} if last else None}
 
 
-def run_policy(config: PipelineConfig, paths: Paths, entry: dict, save) -> dict:
-    """Train each variant; ``entry["info"]["variants"]`` records each one's status and time as it goes (``save()``
-    writes the state), so a variant trained before an interrupt is not started again."""
-    import time
+def run_planner(config: PipelineConfig, paths: Paths) -> dict:
+    from backend.library.partitions import POLICY_TRAIN, RETRIEVER_TRAIN
 
+    out = paths.planner
+    out.parent.mkdir(parents=True, exist_ok=True)
+    icivla(["planner", "train", "--episodes", str(paths.episodes), "--cache", str(out.parent / "cache"),
+            "--out", str(out), "--config", config.planner_config, "--train-partition", RETRIEVER_TRAIN,
+            "--select-partition", POLICY_TRAIN, "--steps", str(config.planner_steps), "--seed", str(config.seed),
+            "--threads", str(config.threads)])
+    return {"detector": str(out)}
+
+
+def policy_argv(config: PipelineConfig, paths: Paths, variant: str) -> list[str]:
+    """``icivla policy train`` for ``variant``: the preset, the recipe's overrides and, for a variant fine-tuned
+    from ``config.finetune_from``, that run's checkpoint with the fine-tuning length (no vision pretraining: its
+    tower arrives pretrained)."""
     from models.policy.variants import VARIANTS
+
+    argv = ["policy", "train", "--variant", variant, "--config", config.policy_config, "--episodes",
+            str(paths.episodes), "--data-dir", str(paths.data_dir), "--out", str(paths.policy(variant)),
+            "--threads", str(config.threads), "--seed", str(config.seed)]
+    for o in config.policy_overrides:
+        argv += ["--set", o]
+    argv += ["--tower-lr-scale", str(config.tower_lr_scale)]
+    if config.finetune_from is not None and variant != config.finetune_from:
+        argv += ["--init-from", str(paths.policy(config.finetune_from) / "checkpoint"),
+                 "--steps", str(config.finetune_steps)]
+        if config.finetune_lr is not None:
+            argv += ["--lr", str(config.finetune_lr)]
+    else:
+        if config.policy_steps is not None:
+            argv += ["--steps", str(config.policy_steps)]
+        if config.vision_pretrain_steps:
+            argv += ["--vision-pretrain-steps", str(config.vision_pretrain_steps), "--vision-start-weight",
+                     str(config.vision_start_weight)]
+    if VARIANTS[variant]["context"] is not None:  # full / naive-icl: the RD-Encoder's contexts, not phase-nn
+        argv += ["--retriever", str(paths.retriever)]
+    return argv
+
+
+def run_policy(config: PipelineConfig, paths: Paths, entry: dict, save) -> dict:
+    """Train each variant (``finetune_from`` first); ``entry["info"]["variants"]`` records each one's status and
+    time as it goes (``save()`` writes the state), so a variant trained before an interrupt is not started again."""
+    import time
 
     info = entry.setdefault("info", {})
     done = info.setdefault("variants", {})
-    for v in config.variants:
+    order = sorted(config.variants, key=lambda v: v != config.finetune_from)  # stable: the rest keep their order
+    for v in order:
         if done.get(v, {}).get("status") == "done":
             print(f"  policy {v}: already trained ({done[v]['wall_s']:.0f} s), kept", file=sys.stderr)
             continue
         out = paths.policy(v)
-        argv = ["policy", "train", "--variant", v, "--config", config.policy_config, "--episodes",
-                str(paths.episodes), "--data-dir", str(paths.data_dir), "--out", str(out), "--threads",
-                str(config.threads), "--seed", str(config.seed)]
-        if config.policy_steps is not None:
-            argv += ["--steps", str(config.policy_steps)]
-        if VARIANTS[v]["context"] is not None:  # full / naive-icl: the RD-Encoder's contexts, not phase-nn
-            argv += ["--retriever", str(paths.retriever)]
+        argv = policy_argv(config, paths, v)
         t0 = time.perf_counter()
         rec = done.setdefault(v, {"wall_s": 0.0})
         rec["status"] = "running"
@@ -281,8 +321,11 @@ def run_eval(config: PipelineConfig, paths: Paths, provenance: dict) -> dict:
     from backend.runtime.rollout.suites import main_suite, run_suite
 
     rows = set(config.variants) | set(config.baselines)
+    tracker = {"tracker": config.eval_tracker}
+    if config.eval_tracker == "visual":
+        tracker["tracker_checkpoint"] = str(paths.planner)
     suite = main_suite(list(config.tasks), episodes=config.eval_episodes, data_dir=str(paths.data_dir),
-                       workers=config.workers, rollout={"tracker": "oracle"})
+                       workers=config.workers, rollout=tracker)
     suite.cells = [c for c in suite.cells if c.variant in rows]
     for c in suite.cells:
         if c.variant != "nn-replay":
@@ -296,9 +339,9 @@ def run_eval(config: PipelineConfig, paths: Paths, provenance: dict) -> dict:
     cells = [{"name": c["name"], "variant": c["cell"]["variant"], **c["average"],
               "tasks": c["tasks"], "wall_s": c["wall_s"]} for c in doc["cells"]]
     chance = run_chance(config, out) if config.chance else None
-    return {"table": str(out / f"{suite.name}.md"), "cells": cells, "oracle_subtask": True,
-            "chance": chance}
+    return {"table": str(out / f"{suite.name}.md"), "cells": cells,
+            "oracle_subtask": config.eval_tracker == "oracle", "tracker": tracker, "chance": chance}
 
 
-__all__ = ["HoldPolicy", "Paths", "check_library_is_ours", "icivla", "remove_outputs", "run_chance", "run_data",
-           "run_eval", "run_library", "run_policy", "run_retriever"]
+__all__ = ["HoldPolicy", "Paths", "check_library_is_ours", "icivla", "policy_argv", "remove_outputs", "run_chance",
+           "run_data", "run_eval", "run_library", "run_planner", "run_policy", "run_retriever"]
