@@ -225,6 +225,17 @@ def test_policy_run_pretrains_its_tower_and_records_it(caches, tmp_path):
     assert prov["metrics"]["vision_pretrain"]["steps"] == 8
     again = train(tc, cfg, c0, None, c1, stats, tmp_path, progress=False)
     assert again.resumed_from == 6 and again.steps == 12 and again.vision_pretrain == run.vision_pretrain
+    # killed right after the pretraining (before step 1's checkpoint): the tower is kept, a rerun starts at step 0
+    # with it instead of pretraining again
+    early = tmp_path / "early"
+    first = train(tc, cfg, c0, None, c1, stats, early, progress=False, stop_after=0)
+    tower = {k: v for k, v in TextActionPolicy.from_checkpoint(early / "checkpoint").model.state_dict().items()
+             if k.startswith("tower.")}
+    assert first.steps == 0 and ckpt.load_train_state(early / "checkpoint")["step"] == 0
+    resumed = train(tc, cfg, c0, None, c1, stats, early, progress=False, stop_after=0)
+    assert resumed.resumed_from == 0 and resumed.vision_pretrain == first.vision_pretrain
+    after = TextActionPolicy.from_checkpoint(early / "checkpoint").model.state_dict()
+    assert all(torch.equal(v, after[k]) for k, v in tower.items())
 
 
 def test_tower_lr_scale_zero_freezes_the_tower_and_trains_the_rest(caches, tmp_path):

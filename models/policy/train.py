@@ -288,6 +288,8 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
                                metrics=metrics | {"train_config": asdict(tc)})
         policy.save(ck_dir, prov, st)
 
+    if run.vision_pretrain is not None and start == 0 and not (ck_dir / ckpt.TRAIN_STATE).is_file():
+        save(0)  # a run killed before its first checkpoint keeps the pretrained tower (minutes of work)
     for step in range(start, end):
         rng = np.random.default_rng([tc.seed, step])
         torch.manual_seed(tc.seed * 1_000_003 + step)
