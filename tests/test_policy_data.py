@@ -109,5 +109,38 @@ def test_episode_caches_split_over_processes_equal_the_serial_one(tmp_path, caps
         np.testing.assert_array_equal(getattr(serial, name), getattr(split, name))
     for cam in CFG.cameras:
         np.testing.assert_array_equal(serial.images[cam], split.images[cam])
+    # in parts of one episode each, joined on disk at `out` (bounded memory): still the serial cache
+    parts = episodes_cache(out, "policy_train", tmp_path, CFG, {"source": "x"}, workers=2, part_episodes=1,
+                           out=tmp_path / "joined")
+    assert (tmp_path / "joined" / "meta.json").is_file() and isinstance(parts.images[CFG.cameras[0]], np.memmap)
+    assert parts.text == serial.text and parts.meta == split.meta
+    for name in ("subtask_index", "phase", "proprio", "actions", "last_action", "goal"):
+        np.testing.assert_array_equal(getattr(serial, name), getattr(parts, name))
+    for cam in CFG.cameras:
+        np.testing.assert_array_equal(serial.images[cam], parts.images[cam])
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".joined.parts")]  # its parts are gone
+    # a build killed midway keeps its saved parts: the rerun decodes only the others (here part 0 was "saved
+    # before the kill", doctored so that its reuse shows)
+    n0 = sum(1 for e in serial.episode_id if e == serial.episode_id[0])
+    first = serial.subset(range(n0))
+    first.phase = np.asarray(first.phase) + 10.0
+    first.save(tmp_path / ".resumed.parts-3" / "part0000")
+    resumed = episodes_cache(out, "policy_train", tmp_path, CFG, {"source": "x"}, workers=2, part_episodes=1,
+                             out=tmp_path / "resumed")
+    np.testing.assert_array_equal(resumed.phase[:n0], serial.phase[:n0] + 10.0)
+    np.testing.assert_array_equal(resumed.phase[n0:], serial.phase[n0:])
+    assert not (tmp_path / ".resumed.parts-3").exists()
+    # join_saved == concat, also where a part lacks an optional column (its rows become NaN)
+    from models.policy.data import WindowCache, join_saved
+
+    a, b = serial.subset(range(3)), serial.subset(range(3, len(serial)))
+    b.goal = None
+    joined = WindowCache.load(join_saved([a.save(tmp_path / "a"), b.save(tmp_path / "b")], tmp_path / "ab"))
+    ref = WindowCache.concat([a, b])
+    assert np.isnan(joined.goal[3:]).all() and joined.text == ref.text and len(joined) == len(serial)
+    for name in ("subtask_index", "phase", "proprio", "actions", "last_action", "goal"):
+        np.testing.assert_array_equal(getattr(ref, name), getattr(joined, name))
+    for cam in CFG.cameras:
+        np.testing.assert_array_equal(ref.images[cam], joined.images[cam])
     two = list(demos_from_episodes(out, "policy_train", tmp_path, episodes=slice(1, 3)))
     assert {d.episode_id for d in two} == set(serial.episode_id) - {serial.episode_id[0]}

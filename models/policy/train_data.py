@@ -46,9 +46,11 @@ def load_caches(args, cfg: PolicyConfig, data_dir: Path, need_pool: bool = True)
         s = stride if part == "policy_train" else None  # validation keeps the library's windows
         key = cache_key(str(Path(args.episodes).resolve()), part, sizes, stats.to_json(), "last_action+goal",
                         *([s] if s else []))
-        out[part] = cached(root / f"{part}-{key}", lambda part=part, s=s: episodes_cache(
+        dest = root / f"{part}-{key}"
+        out[part] = cached(dest, lambda part=part, s=s, dest=dest: episodes_cache(
             args.episodes, part, data_dir, cfg, meta | {"source": f"{args.episodes}:{part}", "window_stride": s},
-            s, workers=getattr(args, "cache_workers", 1) or 1, progress=not getattr(args, "json", False)))
+            s, workers=getattr(args, "cache_workers", 1) or 1, progress=not getattr(args, "json", False),
+            out=dest))  # joined on disk: a 4,200-episode cache (~13 GB) never sits in memory
     return out["policy_train"], pool_c, out["validation"], stats, {
         "episodes": str(args.episodes), "library": str(lib.root), "library_version": version,
         **({"window_stride": stride} if stride else {})}
