@@ -90,7 +90,8 @@ def test_episode_caches_split_over_processes_equal_the_serial_one(tmp_path, caps
     from backend.library.build import fit_training_stats, install_stats
     from backend.library.generate import generate
     from backend.library.generate_config import GenerateConfig
-    from models.policy.data import demos_from_episodes, episodes_cache
+    from models.policy.cache_build import episodes_cache
+    from models.policy.data import demos_from_episodes
 
     cams = {"overhead": (64, 48), "wrist_left": (48, 36), "wrist_right": (48, 36)}
     out = tmp_path / "episodes"
@@ -131,7 +132,8 @@ def test_episode_caches_split_over_processes_equal_the_serial_one(tmp_path, caps
     np.testing.assert_array_equal(resumed.phase[n0:], serial.phase[n0:])
     assert not (tmp_path / ".resumed.parts-3").exists()
     # join_saved == concat, also where a part lacks an optional column (its rows become NaN)
-    from models.policy.data import WindowCache, join_saved
+    from models.policy.cache_build import join_saved
+    from models.policy.data import WindowCache
 
     a, b = serial.subset(range(3)), serial.subset(range(3, len(serial)))
     b.goal = None
