@@ -157,7 +157,7 @@ def test_training_resumes_after_sigkill(caches, tmp_path):
     c0.save(tmp_path / "train")
     c1.save(tmp_path / "pool")
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "models.policy.train", "--config", "baby", "--variant", "full",
+    cmd = [sys.executable, "-m", "models.policy.train_cli", "--config", "baby", "--variant", "full",
            "--train-cache", str(tmp_path / "train"), "--pool-cache", str(tmp_path / "pool"), "--out", str(out),
            "--steps", "120", "--ckpt-every", "10", "--json"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}

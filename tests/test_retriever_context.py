@@ -192,7 +192,7 @@ def test_policy_eval_uses_the_retriever_given_on_the_cli(run_dir, eps, tmp_path,
 
 def test_policy_train_cli_takes_its_contexts_from_the_retriever(run_dir, toy_windows, tmp_path, capsys):
     from models.policy import checkpoint as ckpt
-    from models.policy.train import main
+    from models.policy.train_cli import main
     from models.retriever.checkpoint import read_provenance
 
     pool, queries = toy_windows

@@ -72,7 +72,7 @@ def register(groups) -> None:
 
 
 def cmd_train(args) -> int:
-    from models.policy.train import run_cli
+    from models.policy.train_cli import run_cli
 
     return run_cli(args)
 
