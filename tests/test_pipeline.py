@@ -39,6 +39,8 @@ def test_presets_are_valid_and_fingerprints_chain_downstream():
     assert replace(SMOKE, workers=2, threads=2).fingerprints() == fp  # how it runs is not what it makes
     other_planner = replace(SMOKE, planner_steps=61).fingerprints()
     assert [s for s in STAGES if other_planner[s] != fp[s]] == ["planner", "eval"]  # the policies do not read it
+    fewer_select = replace(SMOKE, planner_select_episodes=7).fingerprints()
+    assert [s for s in STAGES if fewer_select[s] != fp[s]] == ["planner", "eval"]
     assert [s for s in STAGES if replace(SMOKE, eval_tracker="visual").fingerprints()[s] != fp[s]] == ["eval"]
 
 
@@ -67,6 +69,24 @@ def test_default_preset_trains_the_recipe_and_fine_tunes_the_context_variants(tm
     assert "--init-from" not in sm and "--set" not in sm and "--vision-pretrain-steps" not in sm
 
 
+def test_the_planner_stage_tunes_on_a_sample_of_policy_train(tmp_path, capsys):
+    """The default preset's 2,400 policy_train episodes took ~18 min to cache for the detector's gate: the stage
+    passes its cap, and `planner train` refuses a bad cap or tuning on its training partition before reading data."""
+    from app.cli import main
+    from app.pipeline.stages import Paths, planner_argv
+
+    d = PipelineConfig.named("default")
+    argv = planner_argv(d, Paths(tmp_path / "data", tmp_path / "results", d.name))
+    assert argv[:2] == ["planner", "train"] and argv[argv.index("--select-episodes") + 1] == "100"
+    assert argv[argv.index("--select-partition") + 1] == "policy_train"
+    assert "--select-episodes" not in planner_argv(replace(d, planner_select_episodes=None), Paths(
+        tmp_path / "data", tmp_path / "results", d.name))
+    base = ["planner", "train", "--episodes", str(tmp_path / "none")]
+    assert main([*base, "--select-episodes", "0"]) == 2 and "--select-episodes must be >= 1" in capsys.readouterr().err
+    assert main([*base, "--select-partition", "retriever_train"]) == 2
+    assert "is the training partition" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("change, message", [
     ({"variants": ("no-dtw",)}, "variants must be"),
     ({"retriever_config": "baby", "index_library": True}, r"only the default \(256-d\) retriever"),
@@ -77,6 +97,7 @@ def test_default_preset_trains_the_recipe_and_fine_tunes_the_context_variants(tm
     ({"variants": ("no-context", "full"), "finetune_from": "no-context"}, "finetune_steps"),
     ({"policy_overrides": ("goal_tokens",)}, "KEY=VALUE"),
     ({"planner_config": "huge"}, "planner_config"),
+    ({"planner_select_episodes": 0}, "planner_select_episodes"),
 ])
 def test_bad_configs_are_refused(change, message):
     with pytest.raises(ValueError, match=message):

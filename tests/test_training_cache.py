@@ -152,3 +152,27 @@ def test_cli_cache(generated, tmp_path, capsys):
     assert main(args) == 2 and "exists" in capsys.readouterr().err
     assert main(["data", "cache", "--src", str(tmp_path), "--json"]) == 2
     assert main(["data", "cache", "--src", str(root), "--size", "overhead:16", "--json"]) == 2
+
+
+def test_max_episodes_caches_the_first_n_and_the_planner_rebuilds_on_another_cap(generated, tmp_path):
+    from models.planner.cache import partition_caches
+    from models.planner.configuration_detector import DetectorConfig
+
+    root, eps = generated
+    s = build_partition_cache(root / "policy_train", tmp_path / "c", TrainingCacheConfig(max_episodes=2))
+    c = TrainingCache.open(tmp_path / "c")
+    assert s["episodes"] == 2 and len(c.episodes) == 2
+    assert c.row_frame[c.episode_rows(1)].tolist() == list(range(0, 40, 5))  # episode 1 (40 frames), not 2 (17)
+    index = json.loads((tmp_path / "c" / "index.json").read_text())
+    assert index["max_episodes"] == 2 and index["source_episodes"] == 3
+    with pytest.raises(ValueError, match="max_episodes"):
+        TrainingCacheConfig(max_episodes=0)
+
+    cfg = DetectorConfig(cameras=("overhead",), image_sizes={"overhead": (32, 24)})
+    (capped,) = partition_caches(root, tmp_path / "p", ["policy_train"], cfg, max_episodes={"policy_train": 1})
+    assert len(capped.episodes) == 1
+    (again,) = partition_caches(root, tmp_path / "p", ["policy_train"], cfg, max_episodes={"policy_train": 1})
+    assert len(again.episodes) == 1  # reused as it is
+    (whole,) = partition_caches(root, tmp_path / "p", ["policy_train"], cfg)  # another cap: rebuilt, all three
+    assert len(whole.episodes) == 3 and json.loads((tmp_path / "p" / "policy_train" / "index.json").read_text())[
+        "max_episodes"] is None

@@ -20,6 +20,8 @@ def register(groups) -> None:
     t.add_argument("--train-partition", default="retriever_train")
     t.add_argument("--select-partition", default="policy_train",
                    help="held out from training: picks the best step's weights and tunes the gate")
+    t.add_argument("--select-episodes", type=int, metavar="N",
+                   help="tune on the select partition's first N episodes only (default: all of them)")
     t.add_argument("--steps", type=int, default=2000)
     t.add_argument("--batch-size", type=int, default=32)
     t.add_argument("--lr", type=float, default=2e-3)
@@ -54,7 +56,7 @@ def _bar(desc, quiet, total=0, unit="it"):
     return tqdm(desc=desc, total=total, unit=unit, disable=quiet, leave=False)
 
 
-def _data(args, partitions, config):
+def _data(args, partitions, config, max_episodes=None):
     from models.planner.cache import default_planner_cache, partition_caches
     from models.planner.data import CompletionData
 
@@ -66,7 +68,8 @@ def _data(args, partitions, config):
         b.n = i
         b.refresh()
 
-    caches = partition_caches(args.episodes, cache_dir, partitions, config, progress=progress)
+    caches = partition_caches(args.episodes, cache_dir, partitions, config, progress=progress,
+                              max_episodes=max_episodes)
     for b in bars.values():
         b.close()
     return cache_dir, [CompletionData.from_caches([c], config) for c in caches]
@@ -89,7 +92,13 @@ def cmd_train(args) -> int:
         tcfg = DetectorTrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                                    max_minutes=args.minutes, eval_every=args.eval_every, threads=args.threads,
                                    seed=args.seed)
-        cache_dir, (train, select) = _data(args, [args.train_partition, args.select_partition], config)
+        if args.select_episodes is not None and args.select_episodes < 1:
+            raise ValueError(f"--select-episodes must be >= 1, got {args.select_episodes}")
+        if args.select_partition == args.train_partition:
+            raise ValueError(f"--select-partition {args.select_partition!r} is the training partition: the gate "
+                             "must be tuned on episodes the detector did not train on")
+        cache_dir, (train, select) = _data(args, [args.train_partition, args.select_partition], config,
+                                           {args.select_partition: args.select_episodes})
     except (FileNotFoundError, FileExistsError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

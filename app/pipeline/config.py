@@ -43,6 +43,8 @@ class PipelineConfig:
         256-d encoder fits the library's vector column, so the baby encoder cannot be indexed.
     planner_config, planner_steps: the visual completion detector's size ("default" or "baby") and training steps
         (``icivla planner train``: trained on retriever_train, its best step and gate picked on policy_train).
+    planner_select_episodes: the step and the gate are picked on policy_train's first N episodes (None: all; the
+        default preset's 2,400 took ~18 min to cache for the detector, 100 take under a minute).
     eval_tracker: what advances the subtask in the table's rollouts: "visual" (the planner stage's detector, what
         the paper's runtime does) or "oracle" (the simulator's predicates; the detector is still trained).
     policy_config: the policy's model + schedule preset ("default" or "baby").
@@ -75,6 +77,7 @@ class PipelineConfig:
     index_library: bool = True
     planner_config: str = "default"
     planner_steps: int = 3000
+    planner_select_episodes: int | None = 100
     eval_tracker: str = "visual"
     policy_config: str = "default"
     policy_overrides: tuple[str, ...] = ()
@@ -126,6 +129,8 @@ class PipelineConfig:
             raise ValueError("eval_episodes, workers and threads must be >= 1")
         if self.planner_config not in ("default", "baby") or self.planner_steps < 1:
             raise ValueError("planner_config must be 'default' or 'baby' and planner_steps >= 1")
+        if self.planner_select_episodes is not None and self.planner_select_episodes < 1:
+            raise ValueError(f"planner_select_episodes must be >= 1 or None, got {self.planner_select_episodes}")
         if self.eval_tracker not in TRACKERS:
             raise ValueError(f"eval_tracker must be one of {TRACKERS}, got {self.eval_tracker!r}")
         bad = [o for o in self.policy_overrides if "=" not in o]
@@ -191,7 +196,8 @@ class PipelineConfig:
             return {"config": self.retriever_config, "cycles": self.retriever_cycles,
                     "epochs": self.retriever_epochs, "seed": self.seed, "index_library": self.index_library}
         if stage == "planner":
-            return {"config": self.planner_config, "steps": self.planner_steps, "seed": self.seed}
+            return {"config": self.planner_config, "steps": self.planner_steps, "seed": self.seed,
+                    "select_episodes": self.planner_select_episodes}
         if stage == "policy":
             return {"config": self.policy_config, "steps": self.policy_steps, "variants": list(self.variants),
                     "seed": self.seed, "overrides": list(self.policy_overrides),

@@ -202,16 +202,24 @@ def run_retriever(config: PipelineConfig, paths: Paths) -> dict:
             "validation_recall": {k: last[k] for k in ("recall@1", "recall@5") if k in last} if last else None}
 
 
-def run_planner(config: PipelineConfig, paths: Paths) -> dict:
+def planner_argv(config: PipelineConfig, paths: Paths) -> list[str]:
+    """``icivla planner train``: trained on retriever_train; the best step and the gate picked on policy_train (its
+    first ``config.planner_select_episodes`` episodes)."""
     from backend.library.partitions import POLICY_TRAIN, RETRIEVER_TRAIN
 
     out = paths.planner
-    out.parent.mkdir(parents=True, exist_ok=True)
-    icivla(["planner", "train", "--episodes", str(paths.episodes), "--cache", str(out.parent / "cache"),
-            "--out", str(out), "--config", config.planner_config, "--train-partition", RETRIEVER_TRAIN,
-            "--select-partition", POLICY_TRAIN, "--steps", str(config.planner_steps), "--seed", str(config.seed),
-            "--threads", str(config.threads)])
-    return {"detector": str(out)}
+    return (["planner", "train", "--episodes", str(paths.episodes), "--cache", str(out.parent / "cache"),
+             "--out", str(out), "--config", config.planner_config, "--train-partition", RETRIEVER_TRAIN,
+             "--select-partition", POLICY_TRAIN, "--steps", str(config.planner_steps), "--seed", str(config.seed),
+             "--threads", str(config.threads)]
+            + ([] if config.planner_select_episodes is None else ["--select-episodes",
+                                                                   str(config.planner_select_episodes)]))
+
+
+def run_planner(config: PipelineConfig, paths: Paths) -> dict:
+    paths.planner.parent.mkdir(parents=True, exist_ok=True)
+    icivla(planner_argv(config, paths))
+    return {"detector": str(paths.planner)}
 
 
 def policy_argv(config: PipelineConfig, paths: Paths, variant: str) -> list[str]:
@@ -344,4 +352,4 @@ def run_eval(config: PipelineConfig, paths: Paths, provenance: dict) -> dict:
 
 
 __all__ = ["HoldPolicy", "Paths", "check_library_is_ours", "icivla", "policy_argv", "remove_outputs", "run_chance",
-           "run_data", "run_eval", "run_library", "run_planner", "run_policy", "run_retriever"]
+           "planner_argv", "run_data", "run_eval", "run_library", "run_planner", "run_policy", "run_retriever"]

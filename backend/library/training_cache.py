@@ -65,6 +65,8 @@ class TrainingCacheConfig:
     sizes: camera → (width, height) [px] to resize to (area filter); cameras not listed keep their size. The three
         default cameras take ~99 kB a row at full size (~11 MB per 560-frame episode at 10 Hz).
     workers: processes decoding episodes in parallel (each fills its own rows of the memory maps).
+    max_episodes: cache only the first N episodes of each partition (in episode-index order); None: all of them.
+        For a consumer that needs a sample, not the partition (the planner's gate tuning).
     """
 
     every: int = 5
@@ -72,6 +74,7 @@ class TrainingCacheConfig:
     cameras: tuple[str, ...] = ()
     sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
     workers: int = 1
+    max_episodes: int | None = None
 
     def __post_init__(self):
         from backend.library.partitions import PARTITIONS
@@ -85,6 +88,8 @@ class TrainingCacheConfig:
                 raise ValueError(f"size of {cam!r} {(w, h)} out of range 8..2048 px")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if self.max_episodes is not None and self.max_episodes < 1:
+            raise ValueError(f"max_episodes must be >= 1 or None, got {self.max_episodes}")
 
 
 def _rows_of(length: int, every: int) -> int:
@@ -145,7 +150,8 @@ def build_partition_cache(dataset_dir: str | Path, out_dir: str | Path, config: 
         raise FileExistsError(f"{out} exists; pass overwrite=True to rebuild it")
     t0 = time.perf_counter()
     info = read_info(src)
-    metas = list_episodes(src)
+    all_metas = list_episodes(src)
+    metas = all_metas[: config.max_episodes]
     src_cams = {camera_of(k): tuple(f["shape"]) for k, f in info["features"].items() if f["dtype"] == "video"}
     unknown = set(config.cameras) - set(src_cams)
     if unknown:
@@ -213,7 +219,8 @@ def build_partition_cache(dataset_dir: str | Path, out_dir: str | Path, config: 
             "every": config.every, "rate_hz": info["fps"] / config.every, "rows": rows, "frames_50hz": frames,
             "cameras": {c: list(s) for c, s in cams.items()}, "source_cameras": {c: list(s) for c, s in
                                                                                 src_cams.items()},
-            "tasks": tasks, "episodes": episodes,
+            "tasks": tasks, "episodes": episodes, "max_episodes": config.max_episodes,
+            "source_episodes": len(all_metas),
             "arrays": {n: {"file": f"{n}.npy", "shape": list(s), "dtype": np.dtype(d).name}
                        for n, (s, d) in specs.items()},
             "bytes": nbytes, "build_s": round(time.perf_counter() - t0, 2),

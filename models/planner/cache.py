@@ -17,17 +17,23 @@ def default_planner_cache(episodes_dir: str | Path, data_dir: str | Path = "data
 
 
 def partition_caches(episodes_dir: str | Path, cache_dir: str | Path, partitions: list[str], config: DetectorConfig,
-                     progress=None) -> list:
+                     progress=None, max_episodes: dict[str, int] | None = None) -> list:
     """One opened ``TrainingCache`` per partition, building the missing ones (10 Hz rows, the config's cameras at
-    its image sizes)."""
+    its image sizes). ``max_episodes``: partition -> cache only its first N episodes (a sample to tune on; the
+    pipeline's 2,400-episode policy_train took ~18 min to cache whole). A cache built with another cap is rebuilt."""
+    import json
+
     from backend.library.training_cache import TrainingCache, TrainingCacheConfig, build_cache
 
-    cache_dir = Path(cache_dir)
-    missing = [p for p in partitions if not (cache_dir / p / "index.json").is_file()]
-    if missing:
-        build_cache(episodes_dir, TrainingCacheConfig(partitions=tuple(missing), cameras=config.cameras,
-                                                      sizes=dict(config.image_sizes)), out=cache_dir,
-                    progress=progress)
+    cache_dir, max_episodes = Path(cache_dir), max_episodes or {}
+    for p in partitions:
+        index = cache_dir / p / "index.json"
+        cap = max_episodes.get(p)
+        if index.is_file() and json.loads(index.read_text()).get("max_episodes") == cap:
+            continue
+        build_cache(episodes_dir, TrainingCacheConfig(partitions=(p,), cameras=config.cameras,
+                                                      sizes=dict(config.image_sizes), max_episodes=cap),
+                    out=cache_dir, overwrite=index.is_file(), progress=progress)
     return [TrainingCache.open(cache_dir / p) for p in partitions]
 
 
