@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from backend.library.lerobot.layout import (
@@ -48,6 +50,34 @@ def read_tasks(dataset_dir: str | Path) -> list[str]:
     return [s for _, s in sorted(zip(t["task_index"], t["task"]))]
 
 
+@functools.lru_cache(maxsize=8)
+def _row_group_map(path: str, mtime_ns: int, size: int) -> tuple[pq.ParquetFile, dict[int, list[int]]] | None:
+    """A data file opened once, with the row groups that hold each episode (from the footer's statistics of
+    ``episode_index``; our writer puts one episode per row group). None when the statistics are missing."""
+    pf = pq.ParquetFile(path)
+    col = pf.schema_arrow.get_field_index("episode_index")
+    groups: dict[int, list[int]] = {}
+    for g in range(pf.metadata.num_row_groups):
+        st = pf.metadata.row_group(g).column(col).statistics
+        if st is None or not st.has_min_max:
+            return None
+        for e in range(int(st.min), int(st.max) + 1):
+            groups.setdefault(e, []).append(g)
+    return pf, groups
+
+
+def _episode_rows(data_path: Path, episode_index: int) -> pa.Table:
+    """The rows of one episode: only its row groups are read (the whole file, filtered, when the footer cannot say
+    where they are). Reading a 2,400-episode file filtered took ~0.9 s per episode."""
+    st = data_path.stat()
+    found = _row_group_map(str(data_path), st.st_mtime_ns, st.st_size)
+    if found is None:
+        return pq.read_table(data_path, filters=[("episode_index", "=", episode_index)])
+    pf, groups = found
+    table = pf.read_row_groups(groups.get(episode_index, []))
+    return table.filter(pc.equal(table.column("episode_index"), episode_index))
+
+
 def read_episode(dataset_dir: str | Path, episode_index: int, images: bool = True,
                  meta: dict | None = None) -> EpisodeData:
     """Load one episode back, decoding its camera frames (``images=False`` skips the videos).
@@ -64,8 +94,7 @@ def read_episode(dataset_dir: str | Path, episode_index: int, images: bool = Tru
     fps = info["fps"]
     data_path = root / info["data_path"].format(chunk_index=meta["data/chunk_index"],
                                                 file_index=meta["data/file_index"])
-    frames = pq.read_table(data_path, filters=[("episode_index", "=", episode_index)])
-    frames = frames.sort_by("frame_index")
+    frames = _episode_rows(data_path, episode_index).sort_by("frame_index")
     if frames.num_rows != meta["length"]:
         raise ValueError(f"{data_path}: episode {episode_index} has {frames.num_rows} frames, metadata says "
                          f"{meta['length']}")
