@@ -215,6 +215,25 @@ def test_read_episode_round_trip(ds, episodes):
         read_episode(ds, 3)
 
 
+def test_episodes_read_the_same_from_a_file_rewritten_without_row_group_statistics(ds, episodes, tmp_path):
+    """The reader finds an episode's rows from the footer's statistics (one row group per episode, as written);
+    a data file rewritten by another tool as one row group without statistics reads the same, whole-file filtered."""
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    copy = tmp_path / "ds"
+    shutil.copytree(ds, copy)
+    (data_file,) = sorted((copy / "data").rglob("*.parquet"))
+    assert pq.ParquetFile(data_file).metadata.num_row_groups == len(LENGTHS)
+    table = pq.read_table(data_file)
+    pq.write_table(table, data_file, row_group_size=len(table) + 1, write_statistics=False)
+    assert pq.ParquetFile(data_file).metadata.num_row_groups == 1
+    for i, ep in enumerate(episodes):
+        r = read_episode(copy, i, images=False)
+        assert np.array_equal(r.actions, ep.actions) and np.array_equal(r.proprio, ep.proprio), i
+
+
 def test_episode_without_executed_actions_stores_the_labels(tmp_path):
     ep = make_episode(7, 12, executed=False)
     out = write_dataset([ep], tmp_path / "teleop")
