@@ -16,11 +16,9 @@ the pipeline dies, so a killed pipeline leaves nothing running.
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -31,6 +29,7 @@ import numpy as np
 import app
 from app.pipeline.config import PipelineConfig
 from app.pipeline.errors import PipelineError, StageFailedError
+from backend.library.worker_process import die_with_parent
 
 ROOT = Path(app.__file__).resolve().parents[1]  # the checkout the children import (the one running now)
 
@@ -102,20 +101,12 @@ def remove_outputs(outputs: dict) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------------------- child commands
-def _die_with_parent() -> None:
-    """In the child, before exec: SIGTERM when the pipeline process ends (Linux prctl PR_SET_PDEATHSIG)."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
-    except OSError:
-        pass
-
-
 def icivla(argv: list[str]) -> None:
     """Run ``icivla ARGV`` (this checkout's CLI) as a child; its output goes to ours. Raises StageFailedError."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
     cmd = [sys.executable, "-m", "app.cli", *argv]
-    proc = subprocess.Popen(cmd, env=env, preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+    proc = subprocess.Popen(cmd, env=env, preexec_fn=die_with_parent if sys.platform == "linux" else None)
     try:
         rc = proc.wait()
     except BaseException:  # Ctrl-C, SIGTERM (the runner turns it into KeyboardInterrupt): stop the child too

@@ -39,6 +39,7 @@ from typing import Callable
 from backend.library.atomic_dir import move_into_place, partial_dir, remove_stale_partials
 from backend.library.generate_config import GenerateConfig
 from backend.library.generate_work import ConfigMismatchError, RunLockedError, WorkDir
+from backend.library.worker_process import die_with_parent
 from backend.library.lerobot import DatasetWriter, VideoConfig, dataset_bytes, encode_episode
 from backend.library.partitions import PARTITIONS, SEED_RANGES, check_disjoint, partition_of
 from backend.library.schema import EXPERT, FPS, EpisodeData
@@ -312,7 +313,7 @@ def _run_jobs(config, slots, work: WorkDir, workers, progress, record, resumed: 
                 finish(slot, nj[0], record(nj[1]))
         return stats
 
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=die_with_parent)
     try:
         running = {}
 

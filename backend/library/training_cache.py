@@ -44,6 +44,7 @@ import numpy as np
 from backend.library.partitions import LIBRARY, POLICY_TRAIN, RETRIEVER_TRAIN, VALIDATION
 from backend.library.atomic_dir import move_into_place, partial_dir, remove_stale_partials
 from backend.library.lerobot import camera_of, is_dataset, list_episodes, read_episode, read_info
+from backend.library.worker_process import die_with_parent
 
 FORMAT = "icivla.training_cache"
 VERSION = 1
@@ -202,7 +203,8 @@ def build_partition_cache(dataset_dir: str | Path, out_dir: str | Path, config: 
                  "cameras": cams, "episodes": jobs_eps[i: i + batch]} for i in range(0, len(jobs_eps), batch)]
         done = 0
         if config.workers > 1 and len(jobs) > 1:
-            with ProcessPoolExecutor(config.workers, mp_context=get_context("spawn")) as pool:
+            with ProcessPoolExecutor(config.workers, mp_context=get_context("spawn"),
+                                     initializer=die_with_parent) as pool:
                 for job, _ in zip(jobs, pool.map(_fill, jobs)):
                     done += len(job["episodes"])
                     if progress:

@@ -40,9 +40,11 @@ def episodes_cache(episodes_dir, partition: str, data_dir, cfg: PolicyConfig, me
     from there; the parts wait beside it, so a build killed midway decodes only the missing parts when run again);
     without it the result is in memory. A partition of up to ``part_episodes`` episodes with one worker
     is built in memory directly. ``progress``: a bar over episodes."""
+    import tempfile
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
-    import tempfile
+
+    from backend.library.worker_process import die_with_parent
 
     from tqdm import tqdm
 
@@ -78,7 +80,8 @@ def episodes_cache(episodes_dir, partition: str, data_dir, cfg: PolicyConfig, me
                 jobs.append((str(episodes_dir), partition, str(data_dir), stride, cfg.to_dict(), meta, int(lo),
                              int(hi), str(part), done))
         if jobs:
-            with ProcessPoolExecutor(max(1, min(workers, len(jobs))), mp_context=ctx) as pool:
+            with ProcessPoolExecutor(max(1, min(workers, len(jobs))), mp_context=ctx,
+                                     initializer=die_with_parent) as pool:
                 futures = [pool.submit(_cache_part, j) for j in jobs]
                 while not all(f.done() for f in futures):
                     _drain(done, bar, timeout=0.5)

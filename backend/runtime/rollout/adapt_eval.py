@@ -59,6 +59,14 @@ def plan_seeds(task: str, seeds: list[int], library, scene: bool = False) -> dic
 _W: dict = {}
 
 
+def _init_pool_worker(spec_dict: dict) -> None:
+    """A pool worker: ends with its parent (a killed eval leaves no rollouts running), then ``_init_worker``."""
+    from backend.library.worker_process import die_with_parent
+
+    die_with_parent()
+    _init_worker(spec_dict)
+
+
 def _init_worker(spec_dict: dict) -> None:
     import torch
 
@@ -125,7 +133,7 @@ def evaluate_planned(spec: EvalSpec, plans: dict[int, dict], progress: bool = Tr
             tick(_run_planned(*j))
     elif jobs:
         with ProcessPoolExecutor(min(spec.workers, len(jobs)), mp_context=mp.get_context("spawn"),
-                                 initializer=_init_worker, initargs=(spec_dict,)) as ex:
+                                 initializer=_init_pool_worker, initargs=(spec_dict,)) as ex:
             for f in as_completed([ex.submit(_run_planned, *j) for j in jobs]):
                 tick(f.result())
     bar.close()

@@ -156,6 +156,14 @@ def trained_variant(policy_checkpoint) -> str | None:
 _W: dict = {}
 
 
+def _init_pool_worker(spec_dict: dict) -> None:
+    """A pool worker: ends with its parent (a killed eval leaves no rollouts running), then ``_init_worker``."""
+    from backend.library.worker_process import die_with_parent
+
+    die_with_parent()
+    _init_worker(spec_dict)
+
+
 def _init_worker(spec_dict: dict) -> None:
     import torch
 
@@ -211,7 +219,7 @@ def evaluate(spec: EvalSpec, progress: bool = True) -> list[dict]:
         for t, s in jobs:
             tick(_run_one(t, s))
     else:
-        with ProcessPoolExecutor(spec.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+        with ProcessPoolExecutor(spec.workers, mp_context=mp.get_context("spawn"), initializer=_init_pool_worker,
                                  initargs=(spec_dict,)) as ex:
             futs = [ex.submit(_run_one, t, s) for t, s in jobs]
             for f in as_completed(futs):
