@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import json
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -51,9 +52,11 @@ def read_tasks(dataset_dir: str | Path) -> list[str]:
 
 
 @functools.lru_cache(maxsize=8)
-def _row_group_map(path: str, mtime_ns: int, size: int) -> tuple[pq.ParquetFile, dict[int, list[int]]] | None:
+def _row_group_map(path: str, mtime_ns: int, size: int) -> tuple[pq.ParquetFile, dict[int, list[int]],
+                                                                  threading.Lock] | None:
     """A data file opened once, with the row groups that hold each episode (from the footer's statistics of
-    ``episode_index``; our writer puts one episode per row group). None when the statistics are missing."""
+    ``episode_index``; our writer puts one episode per row group) and a lock that serialises reads of the shared
+    reader (the API serves from several threads). None when the statistics are missing."""
     pf = pq.ParquetFile(path)
     col = pf.schema_arrow.get_field_index("episode_index")
     groups: dict[int, list[int]] = {}
@@ -63,7 +66,7 @@ def _row_group_map(path: str, mtime_ns: int, size: int) -> tuple[pq.ParquetFile,
             return None
         for e in range(int(st.min), int(st.max) + 1):
             groups.setdefault(e, []).append(g)
-    return pf, groups
+    return pf, groups, threading.Lock()
 
 
 def _episode_rows(data_path: Path, episode_index: int) -> pa.Table:
@@ -73,8 +76,9 @@ def _episode_rows(data_path: Path, episode_index: int) -> pa.Table:
     found = _row_group_map(str(data_path), st.st_mtime_ns, st.st_size)
     if found is None:
         return pq.read_table(data_path, filters=[("episode_index", "=", episode_index)])
-    pf, groups = found
-    table = pf.read_row_groups(groups.get(episode_index, []))
+    pf, groups, lock = found
+    with lock:
+        table = pf.read_row_groups(groups.get(episode_index, []))
     return table.filter(pc.equal(table.column("episode_index"), episode_index))
 
 
