@@ -70,8 +70,9 @@ def test_default_preset_trains_the_recipe_and_fine_tunes_the_context_variants(tm
 
 
 def test_the_planner_stage_tunes_on_a_sample_of_policy_train(tmp_path, capsys):
-    """The default preset's 2,400 policy_train episodes took ~18 min to cache for the detector's gate: the stage
-    passes its cap, and `planner train` refuses a bad cap or tuning on its training partition before reading data."""
+    """The default preset's 2,400 policy_train episodes would take ~18 min to cache for the detector's gate: the
+    stage passes its cap, and `planner train` refuses a bad cap or tuning on its training partition before reading
+    data."""
     from app.cli import main
     from app.pipeline.stages import Paths, planner_argv
 

@@ -24,7 +24,8 @@ def work(_):
     time.sleep(60)
 
 if __name__ == "__main__":
-    pool = ProcessPoolExecutor(1, mp_context=get_context("spawn"), initializer=die_with_parent if sys.argv[1] == "1" else None)
+    init = die_with_parent if sys.argv[1] == "1" else None
+    pool = ProcessPoolExecutor(1, mp_context=get_context("spawn"), initializer=init)
     pool.submit(work, 0)
     time.sleep(60)
 """

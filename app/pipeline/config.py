@@ -44,7 +44,7 @@ class PipelineConfig:
     planner_config, planner_steps: the visual completion detector's size ("default" or "baby") and training steps
         (``icivla planner train``: trained on retriever_train, its best step and gate picked on policy_train).
     planner_select_episodes: the step and the gate are picked on policy_train's first N episodes (None: all; the
-        default preset's 2,400 took ~18 min to cache for the detector, 100 take under a minute).
+        default preset's 2,400 would take ~18 min to cache for the detector at the 2.2 episodes/s measured, 100 ~40 s).
     eval_tracker: what advances the subtask in the table's rollouts: "visual" (the planner stage's detector, what
         the paper's runtime does) or "oracle" (the simulator's predicates; the detector is still trained).
     policy_config: the policy's model + schedule preset ("default" or "baby").

@@ -20,7 +20,8 @@ def partition_caches(episodes_dir: str | Path, cache_dir: str | Path, partitions
                      progress=None, max_episodes: dict[str, int] | None = None) -> list:
     """One opened ``TrainingCache`` per partition, building the missing ones (10 Hz rows, the config's cameras at
     its image sizes). ``max_episodes``: partition -> cache only its first N episodes (a sample to tune on; the
-    pipeline's 2,400-episode policy_train took ~18 min to cache whole). A cache built with another cap is rebuilt."""
+    pipeline's 2,400-episode policy_train, cached whole at 2.2 episodes/s, would take ~18 min). A cache built with
+    another cap is rebuilt."""
     import json
 
     from backend.library.training_cache import TrainingCache, TrainingCacheConfig, build_cache
