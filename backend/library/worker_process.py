@@ -19,10 +19,14 @@ PR_SET_PDEATHSIG = 1
 
 def die_with_parent() -> None:
     """Linux: this process gets SIGTERM when its parent ends (prctl ``PR_SET_PDEATHSIG``); one whose parent is
-    already gone exits now. Elsewhere it does nothing."""
+    already gone exits now (a pool worker knows its parent's pid from multiprocessing; a child forked for exec
+    compares with the parent it had just before the prctl). Elsewhere it does nothing."""
+    import multiprocessing
+
     if not sys.platform.startswith("linux"):
         return
-    parent = os.getppid()
+    spawner = multiprocessing.parent_process()
+    parent = spawner.pid if spawner is not None else os.getppid()
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
     except (OSError, AttributeError):
