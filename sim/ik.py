@@ -7,7 +7,8 @@ One QP for both arms: a FrameTask per gripper site, a light posture task towards
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+import weakref
+from dataclasses import astuple, dataclass
 
 import mink
 import mujoco
@@ -107,3 +108,18 @@ class BimanualIK:
             goal = targets[arm][0] if arm in targets else achieved
             err[arm] = float(np.linalg.norm(np.asarray(goal) - achieved))
         return IKResult(joints, err)
+
+
+_SHARED: "weakref.WeakKeyDictionary[mujoco.MjModel, dict]" = weakref.WeakKeyDictionary()
+
+
+def shared_ik(model: mujoco.MjModel, config: IKConfig | None = None, neutral: np.ndarray | None = None) -> BimanualIK:
+    """One ``BimanualIK`` per (model, settings, neutral posture), reused: ``solve`` starts from the qpos it is given
+    and resets both targets, so successive users of one model (an expert per recorded episode) share it. Building
+    one copies the model and sets up mink (~60 ms, ~10 % of an expert episode's simulation before it was shared)."""
+    config = config or IKConfig()
+    key = (astuple(config), None if neutral is None else np.asarray(neutral, np.float64).tobytes())
+    per_model = _SHARED.setdefault(model, {})
+    if key not in per_model:
+        per_model[key] = BimanualIK(model, config, neutral=neutral)
+    return per_model[key]

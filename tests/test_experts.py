@@ -164,3 +164,21 @@ def test_skipped_stage_fails(envs):
             break
     assert not info["success"]
     assert env.progress.index == 1, "stuck at the skipped stage"
+
+
+def test_experts_on_one_env_share_its_ik_and_stay_deterministic(envs):
+    """The IK is built once per model and settings (``sim.ik.shared_ik``); an episode recorded after others on the
+    same env commands exactly what it commands with an IK built afresh."""
+    import sim.ik
+    from sim.env import NEUTRAL_ARM
+    from sim.ik import IKConfig, shared_ik
+
+    env = envs("SingleArmGrasp")
+    noise = NoiseConfig(joint_std=0.02)
+    sim.ik._SHARED.pop(env.model, None)  # the next expert builds its IK afresh
+    first = np.asarray(run_expert(env, 5, noise).actions)
+    a, b = ScriptedExpert(env, []), ScriptedExpert(env, [])
+    assert a.ik is b.ik is shared_ik(env.model, IKConfig(), neutral=NEUTRAL_ARM)
+    assert shared_ik(env.model, IKConfig(iterations=5), neutral=NEUTRAL_ARM) is not a.ik
+    run_expert(env, 4, noise)  # the shared IK solves a whole other episode
+    np.testing.assert_array_equal(np.asarray(run_expert(env, 5, noise).actions), first)

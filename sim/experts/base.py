@@ -16,7 +16,7 @@ import mink
 import numpy as np
 
 from sim.constants import ARM_JOINTS, ARM_OFFSET, ARMS, CONTROL_HZ
-from sim.ik import BimanualIK, IKConfig, top_down_rotation
+from sim.ik import IKConfig, shared_ik, top_down_rotation
 from sim.state import SceneState
 
 StatePredicate = Callable[[SceneState], bool]
@@ -120,7 +120,7 @@ class ScriptedExpert:
         self.env = env
         self.config = config or ExpertConfig()
         self.skills = skills
-        self.ik = BimanualIK(env.model, self.config.ik, neutral=NEUTRAL_ARM)
+        self.ik = shared_ik(env.model, self.config.ik, neutral=NEUTRAL_ARM)
         self._active = -1
         self._ref: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self.held_grip = {a: 1.0 for a in ARMS}
