@@ -14,6 +14,10 @@ B-frames are off so decode order equals presentation order and timestamps stay e
 from __future__ import annotations
 
 import logging
+import os
+import threading
+from collections import OrderedDict
+from contextlib import contextmanager
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -149,17 +153,45 @@ class VideoConcatenator:
             self._out = None
 
 
+_OPEN_MAX = 8  # open input containers kept per process (3 cameras x a few partitions)
+_open: "OrderedDict[tuple, tuple[object, threading.Lock]]" = OrderedDict()  # (path, inode, mtime, size) → entry
+_open_lock = threading.Lock()
+os.register_at_fork(after_in_child=_open.clear)  # a child opens its own: a shared one would share file offsets
+
+
+@contextmanager
+def _opened(path: str | Path):
+    """An open PyAV input container of ``path``, kept open for the next call (LRU of ``_OPEN_MAX``), used by one
+    thread at a time. Opening parses the file's whole index: 40-80 ms for a partition's file of 354k frames, most
+    of an episode's decode time before it was kept. A file replaced or appended to since (other inode, mtime or
+    size) is opened afresh; an entry evicted while in use closes when its last user lets go."""
+    av = _quiet()
+    st = os.stat(path)
+    key = (str(path), st.st_ino, st.st_mtime_ns, st.st_size)
+    with _open_lock:
+        entry = _open.pop(key, None)
+        if entry is None:
+            for k in [k for k in _open if k[0] == key[0]]:  # an older state of the same file
+                del _open[k]
+            entry = (av.open(str(path)), threading.Lock())
+            entry[0].streams.video[0].thread_type = "AUTO"
+        _open[key] = entry  # most recently used last
+        while len(_open) > _OPEN_MAX:
+            _open.popitem(last=False)
+    container, lock = entry
+    with lock:
+        yield container
+
+
 def decode_frames(path: str | Path, from_timestamp: float, to_timestamp: float, fps: int) -> np.ndarray:
     """Frames with ``from_timestamp <= t < to_timestamp`` [s] of an mp4 as (N, H, W, 3) uint8 RGB."""
-    av = _quiet()
     first = round(from_timestamp * fps)
     last = round(to_timestamp * fps)  # exclusive
     out = []
-    with av.open(str(path)) as inp:
+    with _opened(path) as inp:
         stream = inp.streams.video[0]
-        stream.thread_type = "AUTO"
-        if first > 0:
-            inp.seek(int(first / fps / stream.time_base), stream=stream, backward=True, any_frame=False)
+        # always seek: a kept container stands wherever its last read stopped (seeking flushes the decoder)
+        inp.seek(int(first / fps / stream.time_base), stream=stream, backward=True, any_frame=False)
         for frame in inp.decode(stream):
             i = round(float(frame.pts * stream.time_base) * fps)
             if i < first:
