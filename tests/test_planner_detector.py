@@ -126,6 +126,10 @@ def test_saved_detector_reloads_identically(trained, tmp_path):
     assert read_detector_provenance(path)["gate"] == GATE.to_dict()
     tracker = make_tracker(RolloutConfig(tracker="visual", tracker_checkpoint=str(path)))
     assert isinstance(tracker, VisualTracker) and tracker.oracle is False and tracker.gate_config == GATE
+    # a rollout's own gate overrides the stored one (fields left out: GateConfig's defaults)
+    tracker = make_tracker(RolloutConfig(tracker="visual", tracker_checkpoint=str(path),
+                                         gate={"threshold": 0.8, "consecutive": 3}))
+    assert tracker.gate_config == GateConfig(threshold=0.8, consecutive=3)
 
 
 def test_corrupt_checkpoint_is_a_clear_error(trained, tmp_path):
@@ -157,6 +161,12 @@ def test_rollout_config_tracker_choice():
     with pytest.raises(ValueError, match="tracker must be one of"):
         RolloutConfig(tracker="psychic")
     assert make_tracker(RolloutConfig()).oracle is True
+    with pytest.raises(ValueError, match="gate is only read by tracker 'visual'"):
+        RolloutConfig(gate={"threshold": 0.8})
+    with pytest.raises(ValueError, match="threshold must be in"):
+        RolloutConfig(tracker="visual", tracker_checkpoint="d.safetensors", gate={"threshold": 1.5})
+    with pytest.raises(ValueError, match="unexpected keyword"):
+        RolloutConfig(tracker="visual", tracker_checkpoint="d.safetensors", gate={"treshold": 0.8})
 
 
 class ExpertPolicy:

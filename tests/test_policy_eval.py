@@ -10,7 +10,7 @@ import torch
 
 from app.cli import main
 from backend.library import Library, LibraryConfig
-from backend.library.partitions import EVALUATION, partition_of
+from backend.library.partitions import EVALUATION, VALIDATION, partition_of
 from backend.runtime.rollout.pool import library_pool
 from library_fixtures import cache_dir as _cache_dir, write_builder_files
 from models.policy.configuration_policy import PolicyConfig
@@ -80,7 +80,24 @@ def test_eval_errors_are_clear_and_write_nothing(data_dir, tmp_path, capsys):
     assert "no policy checkpoint" in capsys.readouterr().err
     assert main([*base[:2], "--variant", "nn-replay", "--task", "NoSuchTask", *base[4:]]) == 2
     assert "unknown tasks" in capsys.readouterr().err
+    visual = [*base, "--variant", "nn-replay", "--tracker", "visual", "--tracker-checkpoint", "d.safetensors"]
+    assert main([*visual, "--gate", "threshold"]) == 2
+    assert "not KEY=VALUE" in capsys.readouterr().err
+    assert main([*visual, "--gate", "threshold=2"]) == 2
+    assert "threshold must be in (0, 1)" in capsys.readouterr().err
+    assert main([*base, "--variant", "nn-replay", "--gate", "threshold=0.8"]) == 2
+    assert "only read by tracker 'visual'" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_eval_on_validation_seeds_says_so(data_dir, tmp_path):
+    out = tmp_path / "v.json"
+    assert main(["policy", "eval", "--variant", "nn-replay", "--task", "SingleArmGrasp", "--episodes", "1",
+                 "--workers", "1", "--max-steps", "10", "--no-record", "--partition", "validation", "--seed-offset",
+                 "7", "--data-dir", str(data_dir), "--out", str(out)]) == 0
+    v = json.loads(out.read_text())["variants"]["nn-replay"]
+    seed = v["episodes"]["SingleArmGrasp"][0]["seed"]
+    assert partition_of(seed) == VALIDATION and v["seeds"] == {"partition": "validation", "offset": 7, "per_task": 1}
 
 
 def test_diagnose_reports_error_well_formedness_and_the_swaps(data_dir, tmp_path):

@@ -50,7 +50,13 @@ def register(groups) -> None:
     e.add_argument("--replay-frame", choices=["absolute", "relative", "ee"], default="absolute",
                    help="nn-replay: how the neighbour's chunk is carried over (recorded joint targets, its joint "
                         "motion, or its gripper motion by IK)")
-    e.add_argument("--seed-offset", type=int, default=0, help="first evaluation seed, counted into the range")
+    e.add_argument("--gate", metavar="K=V,…",
+                   help="--tracker visual: the detector's hysteresis instead of the one stored with it, e.g. "
+                        "threshold=0.8,consecutive=2 (fields of GateConfig: threshold, consecutive, min_dwell, every)")
+    e.add_argument("--partition", choices=["evaluation", "validation"], default="evaluation",
+                   help="whose seeds: evaluation (reported results) or validation (to choose settings without "
+                        "looking at the evaluation seeds)")
+    e.add_argument("--seed-offset", type=int, default=0, help="first seed, counted into the partition's range")
     e.add_argument("--no-record", action="store_true", help="do not write an .rrd per rollout")
     e.add_argument("--out", default="results/policy_eval.json", help="results JSON (a .md is written beside it)")
     e.add_argument("--json", action="store_true")
@@ -93,6 +99,23 @@ def _tasks(names: list[str]) -> list[str]:
     return list(dict.fromkeys(names))
 
 
+def _gate(text: str | None) -> dict | None:
+    """``threshold=0.8,consecutive=2`` → {"threshold": 0.8, "consecutive": 2} (ValueError on anything else)."""
+    if not text:
+        return None
+    out = {}
+    for part in text.split(","):
+        key, sep, value = part.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--gate: {part!r} is not KEY=VALUE (e.g. threshold=0.8,consecutive=2)")
+        key = key.strip()
+        try:
+            out[key] = float(value) if key == "threshold" else int(value)
+        except ValueError:
+            raise ValueError(f"--gate: {key}={value!r} is not a number") from None
+    return out
+
+
 def cmd_eval(args) -> int:
     from app.commands.provenance import provenance
     from backend.library.config import RECORDINGS_DIR
@@ -110,9 +133,9 @@ def cmd_eval(args) -> int:
                                   execution=args.execution, execute_steps=args.execute_steps,
                                   max_steps=args.max_steps, tracker=args.tracker,
                                   tracker_checkpoint=(args.tracker_checkpoint or "data/planner/detector.safetensors")
-                                  if args.tracker == "visual" else None),
+                                  if args.tracker == "visual" else None, gate=_gate(args.gate)),
             recordings_dir=None if args.no_record else str(data_dir / RECORDINGS_DIR), seed_offset=args.seed_offset,
-            retriever=args.retriever, replay_frame=args.replay_frame)
+            retriever=args.retriever, replay_frame=args.replay_frame, partition=args.partition)
         spec.seeds()
         results = evaluate(spec, progress=not args.json)
     except (ValueError, FileNotFoundError, NotImplementedError, LookupError, RetrieverError,

@@ -35,6 +35,10 @@ class RolloutConfig:
         ``oracle_subtask: true``); "visual": the learned completion detector on images + proprio
         (``VisualTracker``; ``oracle_subtask: false``).
     tracker_checkpoint: the completion detector's checkpoint (.safetensors), for tracker "visual".
+    gate: for tracker "visual", the hysteresis that turns its probabilities into advances, as ``GateConfig``'s
+        fields (threshold, consecutive, min_dwell, every; one left out takes GateConfig's default). None: the gate
+        stored with the checkpoint (tuned at training on recorded episodes). ``icivla policy eval --gate …
+        --partition validation`` tries one in closed loop without touching the evaluation seeds.
     """
 
     n_context: int = 3
@@ -46,6 +50,7 @@ class RolloutConfig:
     frame_every: int = 5
     tracker: str = "oracle"
     tracker_checkpoint: str | None = None
+    gate: dict | None = None
 
     def __post_init__(self):
         if not 0 <= self.n_context <= 16:
@@ -69,6 +74,15 @@ class RolloutConfig:
             raise ValueError("tracker 'visual' needs tracker_checkpoint (train one with `icivla planner train`)")
         if self.tracker == "oracle" and self.tracker_checkpoint:
             raise ValueError("tracker_checkpoint is only read by tracker 'visual'")
+        if self.gate is not None:
+            if self.tracker != "visual":
+                raise ValueError("gate is only read by tracker 'visual'")
+            from models.planner.configuration_detector import GateConfig
+
+            try:
+                self.gate = GateConfig(**self.gate).to_dict()  # validated, every field filled in
+            except TypeError as e:
+                raise ValueError(f"gate: {e}") from e
 
     def to_dict(self) -> dict:
         return asdict(self)

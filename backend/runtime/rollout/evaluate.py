@@ -35,7 +35,7 @@ class EvalSpec:
     """Args:
     variant: a trained variant (full, naive-icl, no-context, no-dtw, no-semantic) or "nn-replay" (no checkpoint).
     tasks: task names.
-    episodes: evaluation episodes per task (seeds ``seed_offset`` .. of the evaluation partition).
+    episodes: episodes per task (seeds ``seed_offset`` .. of ``partition``).
     workers: processes (each loads the policy and the library pool once).
     checkpoint: the policy checkpoint dir (None: ``<data dir>/runs/policy-<variant>/checkpoint``).
     data_dir: the library's data dir.
@@ -46,6 +46,9 @@ class EvalSpec:
         with it instead of the phase-nn stand-in; no-dtw / no-semantic need one trained with that ablation. None:
         the retriever the policy was trained with (its provenance), if any.
     replay_frame: nn-replay only: how a neighbour's chunk is carried over (``NNReplayConfig.frame``).
+    partition: whose seeds: "evaluation" (every reported table) or "validation" (choosing settings such as the
+        planner's gate, ``icivla policy eval --partition validation --gate …``, without looking at the evaluation
+        seeds).
     """
 
     variant: str
@@ -60,12 +63,15 @@ class EvalSpec:
     threads: int = 1
     retriever: str | None = None
     replay_frame: str = "absolute"
+    partition: str = "evaluation"
 
     def __post_init__(self):
         from models.policy.action_frame import check_frame
         from models.policy.variants import VARIANTS
 
         check_frame(self.replay_frame)
+        if self.partition not in ("evaluation", "validation"):
+            raise ValueError(f"partition must be evaluation or validation, got {self.partition!r}")
 
         known = sorted(VARIANTS) + [NN_REPLAY]
         if self.variant not in known:
@@ -85,9 +91,9 @@ class EvalSpec:
             / "checkpoint"
 
     def seeds(self) -> list[int]:
-        from backend.library.partitions import EVALUATION, partition_seeds
+        from backend.library.partitions import partition_seeds
 
-        return partition_seeds(EVALUATION, self.episodes, self.seed_offset)
+        return partition_seeds(self.partition, self.episodes, self.seed_offset)
 
 
 def load_policy(spec: EvalSpec):
@@ -267,7 +273,7 @@ def write_results(summary: dict, results: list[dict], spec: EvalSpec, path: str 
                  tracker=spec.rollout.tracker, tracker_checkpoint=spec.rollout.tracker_checkpoint,
                  checkpoint=str(spec.checkpoint_dir) if spec.checkpoint_dir else None, retriever=spec.retriever,
                  rollout_config=spec.rollout.to_dict(), data_dir=str(spec.data_dir),
-                 seeds={"partition": "evaluation", "offset": spec.seed_offset, "per_task": spec.episodes},
+                 seeds={"partition": spec.partition, "offset": spec.seed_offset, "per_task": spec.episodes},
                  provenance=provenance or {}, date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
     variants[spec.variant] = entry
     doc = {"what": "closed-loop success per task and variant (icivla policy eval); each variant says what advanced "

@@ -87,6 +87,10 @@ class Suite:
 def _fingerprint(spec: EvalSpec) -> str:
     d = asdict(spec)
     d.pop("workers"), d.pop("recordings_dir")  # how it runs, not what it measures
+    if d["partition"] == "evaluation":  # fields added later, at their defaults: earlier cells keep their prints
+        d.pop("partition")
+    if d["rollout"].get("gate") is None:
+        d["rollout"].pop("gate", None)
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 

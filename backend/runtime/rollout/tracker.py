@@ -71,7 +71,10 @@ def make_tracker(config) -> SubtaskTracker:
     if config.tracker == "visual":
         from backend.runtime.rollout.visual_tracker import VisualTracker
 
-        return VisualTracker.from_checkpoint(config.tracker_checkpoint)
+        from models.planner.configuration_detector import GateConfig
+
+        gate = GateConfig(**config.gate) if getattr(config, "gate", None) else None
+        return VisualTracker.from_checkpoint(config.tracker_checkpoint, gate)
     if config.tracker != "oracle":
         raise ValueError(f"unknown tracker {config.tracker!r}")
     return OracleTracker()
