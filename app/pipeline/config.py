@@ -150,12 +150,12 @@ class PipelineConfig:
     @classmethod
     def default(cls) -> "PipelineConfig":
         """SingleArmGrasp with the shipped policy's recipe at the data scale it needed (results/
-        policy_experiments.md rows 12-16). Its first run on 2 cores (README "Whole pipeline"): 2,540 episodes
-        24.1 min, library 3.3 min (before the row-group reader), the RD-Encoder 1.7 min, the detector 2.3 min, the
-        no-context policy ~65 min (window cache ~9 min, vision pretraining 3,000 steps 10.7 min, 9,600 steps at
-        3.5 steps/s 45.2 min), naive-icl and full fine-tuned from it 900 steps each at ~1 step/s (naive-icl 16.6
-        min), the table (4 rows + chance, 50 rollouts each, visual planner) ~15 min: ~142 min against the 120 min
-        target."""
+        policy_experiments.md rows 12-16). Its first run on 2 cores (README "Whole pipeline",
+        results/pipeline_default.json): 2,540 episodes 24.1 min, library 3.3 min (before the row-group reader),
+        the RD-Encoder 1.7 min, the detector 2.3 min, the no-context policy ~65 min (window cache ~9 min, vision
+        pretraining 3,000 steps 10.7 min, 9,600 steps at 3.5 steps/s 45.2 min), naive-icl 16.6 min and full 22.3
+        min (900 steps each at ~1 step/s), the table (4 rows + chance, 50 rollouts each, visual planner) 4.2 min:
+        ~140 min without a 20 min pause, against the 120 min target."""
         return cls(name="default", episodes={POLICY_TRAIN: 2400, RETRIEVER_TRAIN: 60, LIBRARY: 60, VALIDATION: 20},
                    policy_overrides=POLICY_RECIPE, policy_steps=9600, vision_pretrain_steps=3000,
                    vision_start_weight=8.0, tower_lr_scale=0.0, finetune_from="no-context", finetune_steps=900,
