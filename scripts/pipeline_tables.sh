@@ -1,7 +1,8 @@
 #!/bin/bash
 # Issue 9's other tables with the parts a finished `icivla pipeline run --config default` left in DATA_DIR:
 # the timeline figure, N_e sensitivity, mining cycles (a 7-cycle RD-Encoder), the retriever ablations and the
-# ablation table (two more policies fine-tuned like full). ~85 min on 2 cores. Resumable: a finished step is skipped
+# ablation table (two more policies fine-tuned like full). ~80 min on 2 cores (its first run: 100 min, a 22 min
+# pause included). Resumable: a finished step is skipped
 # (its output exists), trainings resume from their checkpoints.
 #   bash scripts/pipeline_tables.sh DATA_DIR [RESULTS_DIR]      (default results/pipeline_default)
 set -euo pipefail
