@@ -73,7 +73,7 @@ def make_tracker(config) -> SubtaskTracker:
 
         from models.planner.configuration_detector import GateConfig
 
-        gate = GateConfig(**config.gate) if getattr(config, "gate", None) else None
+        gate = GateConfig(**config.gate) if config.gate else None
         return VisualTracker.from_checkpoint(config.tracker_checkpoint, gate)
     if config.tracker != "oracle":
         raise ValueError(f"unknown tracker {config.tracker!r}")
