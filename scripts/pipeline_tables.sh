@@ -1,8 +1,8 @@
 #!/bin/bash
 # Issue 9's other tables with the parts a finished `icivla pipeline run --config default` left in DATA_DIR:
-# the timeline figure, N_e sensitivity, mining cycles (a 7-cycle RD-Encoder), the retriever ablations and the
-# ablation table (two more policies fine-tuned like full). ~80 min on 2 cores (its first run: 100 min, a 22 min
-# pause included). Resumable: a finished step is skipped
+# the timeline figure, N_e sensitivity, mining cycles (a 7-cycle RD-Encoder), the retriever ablations, the
+# ablation table (two more policies fine-tuned like full) and test-time adaptation (LiftCubeHigh). ~90 min on
+# 2 cores (its first run: 100 min, a 22 min pause included, before adaptation's ~7 min). Resumable: a finished step is skipped
 # (its output exists), trainings resume from their checkpoints.
 #   bash scripts/pipeline_tables.sh DATA_DIR [RESULTS_DIR]      (default results/pipeline_default)
 set -euo pipefail
@@ -35,4 +35,7 @@ trained "$D/runs/policy-no-dtw" || icv $PT --variant no-dtw --out "$D/runs/polic
 trained "$D/runs/policy-no-semantic" || \
   icv $PT --variant no-semantic --out "$D/runs/policy-no-semantic" --retriever "$D/retriever/no_semantic_filter"
 [ -f "$OUT/ablations.json" ] || icv eval ablations $EV
+# test-time adaptation on the one variant of this SingleArmGrasp policy's family (the first demo through teleop)
+[ -f "$OUT/adapt.json" ] || icv eval adapt --variants LiftCubeHigh --variant full --episodes 50 --workers 2 \
+  --data-dir "$D" --checkpoint-root "$D/runs" --out-dir "$OUT" --no-record $TR
 echo "=== done $(date -u +%H:%M:%S): $OUT"

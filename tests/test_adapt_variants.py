@@ -12,7 +12,7 @@ from models.planner.layout import fit_to_layout, step_arm
 from sim import EnvConfig, make_env
 from sim.tasks import REGISTRY, list_tasks, list_variants
 
-VARIANTS = ["SortCubesSwapped", "SortThenDrawer"]
+VARIANTS = ["SortCubesSwapped", "SortThenDrawer", "LiftCubeHigh"]
 
 
 def test_variants_are_registered_but_in_no_default_config():
@@ -130,3 +130,29 @@ def test_plan_seeds_scene_mode_gives_the_scenes_subtasks():
             assert p["source"] == "scene" and p["subtasks"] == [s.instruction for s in env.episode.subtasks]
     finally:
         env.close()
+
+
+def test_lift_cube_high_is_single_arm_grasp_s_scene_with_a_new_height(physics_envs):
+    """Seed for seed SingleArmGrasp's layout (the cube red), and lifted only when its centre passes 20 cm: the
+    SingleArmGrasp expert's successful episode, replayed in the variant, grasps but does not succeed."""
+    from sim.experts.runner import run_expert
+    from sim.tasks.variants import HIGH_LIFT_Z
+
+    high, sag = make_env("LiftCubeHigh", EnvConfig(render=False)), physics_envs("SingleArmGrasp")
+    try:
+        for seed in (400_000, 400_001, 400_002):
+            high.reset(seed=seed)
+            sag.reset(seed=seed)
+            assert high.episode.params["arm"] == sag.episode.params["arm"] and high.episode.params["color"] == "red"
+            assert (high.state.body_pos("cube") == sag.state.body_pos("cube")).all()
+            assert [s.name for s in high.episode.subtasks] == ["reach_cube", "grasp_cube", "lift_cube_high"]
+        rec = run_expert(sag, 400_003)
+        assert rec.success
+        high.reset(seed=400_003)
+        for a in rec.executed:
+            high.step(a)
+        z = high.state.body_pos("cube")[2]
+        assert 0.10 < z < HIGH_LIFT_Z and high.state.grasped(high.episode.params["arm"], "cube")
+        assert not high.episode.subtasks[2].done(high.state)
+    finally:
+        high.close()

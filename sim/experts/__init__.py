@@ -17,11 +17,12 @@ SKILLS = {
     # adaptation variants (sim/tasks/variants.py)
     "SortCubesSwapped": variants.sort_cubes_swapped,
     "SortThenDrawer": variants.sort_then_drawer,
+    "LiftCubeHigh": variants.lift_cube_high,
 }
 
 # experts whose grasps start over when they close off centre (``pick_phases(regrasp=True)``): the tasks a grasp fault
 # (``sim.experts.runner.grasp_fault``) can be injected into during data generation
-REGRASPING = frozenset({"SingleArmGrasp"})
+REGRASPING = frozenset({"SingleArmGrasp", "LiftCubeHigh"})
 
 
 def make_expert(env, config: ExpertConfig | None = None) -> ScriptedExpert:

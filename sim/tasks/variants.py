@@ -6,6 +6,11 @@ experiment (``icivla eval adapt``). Each is a known family changed in one way a 
   each placement), i.e. every scene shows the bins' colours the other way round from SortCubes'.
 - ``SortThenDrawer``: DrawerThenSort's subtasks in a new order — the blue cube into the blue bin first, and then the
   red cube into the drawer and the drawer closed.
+- ``LiftCubeHigh``: SingleArmGrasp (same layout draws, seed for seed; the cube always red) with a new place target:
+  the cube is lifted until its centre is above ``HIGH_LIFT_Z`` (0.20 m) instead of SingleArmGrasp's 0.10 m. Every
+  SingleArmGrasp recording ends the moment the cube passes 0.10 m, so a policy trained on them has never seen a
+  cube held higher: the new height can come only from the demos. The colour is fixed so that five demos cover every
+  instruction text the variant writes (the planner copies a demo's subtasks only when their colour agrees).
 
 They are in ``sim.tasks.REGISTRY`` (``make_task`` builds them, the API and teleop accept them) but not in
 ``list_tasks()``, the suite every default (data generation, the default library, ``--task all``) iterates.
@@ -17,7 +22,9 @@ from __future__ import annotations
 from sim.tasks.base import Episode, Subtask, Task
 from sim.tasks.bin_place import CUBE_HALF, add_color_bin, add_cube, cube_in_bin, move_bin
 from sim.tasks.drawer import drawer_subtasks
+from sim.objects import COLORS
 from sim.tasks.long_horizon import DrawerThenSort
+from sim.tasks.single_arm_grasp import SingleArmGrasp
 from sim.tasks.sort_cubes import COLORS_USED, default_config as sort_default_config
 
 
@@ -82,6 +89,35 @@ class SortThenDrawer(DrawerThenSort):
             "arm_of": {"blue": drawer_arm, "drawer": drawer_arm, "red": cube_arm}}
 
 
-VARIANTS: tuple[type[Task], ...] = (SortCubesSwapped, SortThenDrawer)
+HIGH_LIFT_Z = 0.20  # cube centre height that counts as lifted high [m] (SingleArmGrasp: 0.10)
 
-__all__ = ["SortCubesSwapped", "SortThenDrawer", "VARIANTS", "other_color"]
+
+class LiftCubeHigh(SingleArmGrasp):
+    """SingleArmGrasp's scene with the red cube, to be lifted twice as high (the subtask "lift the red cube high")."""
+
+    name = "LiftCubeHigh"
+    variant_of = "SingleArmGrasp"
+    max_steps = 360
+    description = "Pick up the red cube with one gripper and lift it high (its centre above 20 cm)."
+    instructions = (
+        "pick up the red cube and lift it high",
+        "raise the red cube high above the table",
+    )
+
+    def reset(self, rng, state) -> Episode:
+        ep = super().reset(rng, state)  # the same draws as SingleArmGrasp's, so seed for seed the same layout
+        state.model.geom("cube_geom").rgba[:] = COLORS["red"]
+        arm, cube = ep.params["arm"], ep.params["cube"]
+        subtasks = [
+            Subtask("reach_cube", f"move the {arm} gripper above the red cube", ep.subtasks[0].done),
+            Subtask("grasp_cube", f"grasp the red cube with the {arm} gripper", ep.subtasks[1].done),
+            Subtask("lift_cube_high", "lift the red cube high",
+                    lambda s: s.grasped(arm, cube) and s.body_pos(cube)[2] > HIGH_LIFT_Z),
+        ]
+        return Episode(self.pick(rng, self.instructions), subtasks,
+                       ep.params | {"color": "red", "lift_z": HIGH_LIFT_Z, "arm_of": {"red": arm}})
+
+
+VARIANTS: tuple[type[Task], ...] = (SortCubesSwapped, SortThenDrawer, LiftCubeHigh)
+
+__all__ = ["HIGH_LIFT_Z", "LiftCubeHigh", "SortCubesSwapped", "SortThenDrawer", "VARIANTS", "other_color"]
