@@ -209,3 +209,16 @@ def test_policy_train_cli_takes_its_contexts_from_the_retriever(run_dir, toy_win
     assert info["sha256"] == json.loads((run_dir / "cycle_1" / "config.json").read_text())["sha256"]
     assert prov["metrics"]["train_config"]["context"] == "retriever"
     assert read_provenance(run_dir / "cycle_1")["mining"]["no_dtw"] is False
+
+
+def test_near_tied_scores_rank_in_candidate_order_whatever_the_float_noise():
+    from backend.runtime.rollout.retriever_context import SCORE_TIE, rank_scores
+
+    s = np.array([0.5, 0.9999988, 0.2, 0.9999988, 0.9999988, 0.7])
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # noise of the size two processes' embeddings differ by
+        noisy = s + rng.normal(0, 1e-7, s.shape)
+        assert rank_scores(noisy, 4).tolist() == [1, 3, 4, 5]
+    assert np.argsort(-(s + np.array([0, 0, 0, 2e-7, 0, 0])), kind="stable")[:3].tolist() == [3, 1, 4]  # raw: noise
+    assert rank_scores(np.array([0.3, 0.3 + 3 * SCORE_TIE, 0.1]), 2).tolist() == [1, 0]  # real gaps still count
+    assert rank_scores(np.array([0.3]), 3).tolist() == [0]

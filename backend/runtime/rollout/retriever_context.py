@@ -31,6 +31,18 @@ def pool_key(pool, info: dict) -> str:
     return h.hexdigest()[:16]
 
 
+SCORE_TIE = 1e-5  # cosines closer than this rank as equal
+
+
+def rank_scores(scores: np.ndarray, n: int, tie: float = SCORE_TIE) -> np.ndarray:
+    """The indices of the ``n`` best ``scores``, best first; scores within ``tie`` of each other in candidate
+    order. At a subtask's start several windows score alike to the 6th decimal (0.9999988 three times), and the
+    float noise between two processes embedding the same query (~1e-7) then decided which demo sat where in the
+    prompt: rounding to ``tie`` first makes the order a property of the data, not of the process."""
+    key = np.round(np.asarray(scores, np.float64) / tie)
+    return np.argsort(-key, kind="stable")[:n]
+
+
 class RetrieverContext(ContextSource):
     """Args:
     pool: a ``WindowCache`` of the library's micro-demos at the policy's image sizes.
@@ -78,7 +90,7 @@ class RetrieverContext(ContextSource):
         c = self.index.candidates(query.instruction, query.subtask_instruction)
         q = self.embedder.embed_query(query.instruction, query.subtask_instruction, query.images, query.proprio)
         s = self.vectors[c] @ q
-        order = np.argsort(-s, kind="stable")[:n]
+        order = rank_scores(s, n)
         while len(order) < n:  # fewer windows than asked: repeat the best ones
             order = np.concatenate([order, order[: n - len(order)]])
         order = order[::-1]  # farthest first: the best sits right before the query
@@ -88,4 +100,4 @@ class RetrieverContext(ContextSource):
                                                            "candidates": int(len(c))})
 
 
-__all__ = ["RetrieverContext", "pool_key"]
+__all__ = ["RetrieverContext", "SCORE_TIE", "pool_key", "rank_scores"]
