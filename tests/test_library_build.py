@@ -31,7 +31,9 @@ def test_stats_are_fitted_on_policy_train_only(episodes):
     assert (bounds.high > bounds.low).all()
 
 
-def test_build_adds_the_library_partition_once(episodes, tmp_path):
+def test_build_adds_the_library_partition_once(episodes, tmp_path, monkeypatch):
+    from backend.library.lerobot import reader
+
     out, manifest = episodes
     lib = Library(LibraryConfig(data_dir=tmp_path))
     install_stats(tmp_path, *fit_training_stats(out))
@@ -40,7 +42,11 @@ def test_build_adds_the_library_partition_once(episodes, tmp_path):
     ids = {r["episode_id"] for r in lib.list_episodes(limit=100)[0]}
     assert ids == set(manifest["partitions"]["library"]["episode_ids"])
     assert not ids & set(manifest["partitions"]["evaluation"]["episode_ids"])
+    decoded = []
+    real = reader.decode_frames
+    monkeypatch.setattr(reader, "decode_frames", lambda *a, **k: decoded.append(a) or real(*a, **k))
     assert build_library(lib, out)["episodes_added"] == 0, "a re-run adds only what is missing"
+    assert decoded == [], "and decodes no video of the episodes it skips"
     with pytest.raises(ValueError, match="only the library partition"):
         build_library(lib, out, partition="evaluation")
 

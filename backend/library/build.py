@@ -14,7 +14,7 @@ import shutil
 from pathlib import Path
 from typing import Callable
 
-from backend.library.lerobot import iter_episodes, list_episodes
+from backend.library.lerobot import episode_id_of, iter_episodes, list_episodes, read_episode
 from backend.library.config import NORM_STATS_FILE, WORKSPACE_FILE, library_root
 from backend.library.partitions import LIBRARY, POLICY_TRAIN
 from models.normalization import NormStats, WorkspaceBounds
@@ -73,9 +73,10 @@ def build_library(library, episodes_dir: str | Path, partition: str = LIBRARY,
         dataset_path = _pointer(part, Path(library.data_dir))
     metas = list_episodes(part)
     added = demos = 0
-    for i, ep in enumerate(iter_episodes(part, images=True)):
-        if not library.has_episode(ep.episode_id):  # re-running adds only what is missing
-            res = library.add_episode(ep, dataset_path=dataset_path, episode_index=metas[i]["episode_index"])
+    for i, meta in enumerate(metas):
+        if not library.has_episode(episode_id_of(meta)):  # a rerun adds only what is missing, decoding nothing else
+            ep = read_episode(part, meta["episode_index"], images=True, meta=meta)
+            res = library.add_episode(ep, dataset_path=dataset_path, episode_index=meta["episode_index"])
             added += 1
             demos += res.n_demos
         if progress:

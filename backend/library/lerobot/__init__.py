@@ -24,7 +24,7 @@ from backend.library.lerobot.layout import (
     SUBTASK_INDEX, VIDEO_PATH, camera_of, image_key,
 )
 from backend.library.lerobot.reader import (
-    dataset_bytes, is_dataset, iter_episodes, list_episodes, read_episode, read_info, read_tasks,
+    dataset_bytes, episode_id_of, is_dataset, iter_episodes, list_episodes, read_episode, read_info, read_tasks,
 )
 from backend.library.lerobot.stats import aggregate_stats, feature_stats, image_stats
 from backend.library.lerobot.video import VideoConfig
@@ -35,6 +35,6 @@ __all__ = [
     "ACTION", "CODEBASE_VERSION", "DATA_PATH", "DatasetWriter", "EXECUTED_ACTION", "EncodedEpisode", "INFO_PATH",
     "NO_SUBTASK", "copy_encoded", "export_episodes",
     "OBS_GRIPPER_POS", "OBS_STATE", "SUBTASK_INDEX", "VIDEO_PATH", "VideoConfig", "aggregate_stats", "camera_of",
-    "dataset_bytes", "encode_episode", "feature_stats", "image_key", "image_stats", "is_dataset", "iter_episodes",
+    "dataset_bytes", "encode_episode", "episode_id_of", "feature_stats", "image_key", "image_stats", "is_dataset", "iter_episodes",
     "list_episodes", "read_episode", "read_info", "read_tasks", "write_dataset",
 ]

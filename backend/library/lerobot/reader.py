@@ -122,7 +122,7 @@ def read_episode(dataset_dir: str | Path, episode_index: int, images: bool = Tru
         meta.get("subtask_names") or [], meta.get("subtask_instructions") or [],
         meta.get("subtask_start_frames") or [], meta.get("subtask_end_frames") or [])]
     return EpisodeData(
-        episode_id=meta.get("episode_id") or f"episode-{episode_index:06d}",
+        episode_id=episode_id_of(meta),
         task=meta.get("task_family") or meta["tasks"][0],
         source=meta.get("source") or EXPERT,
         partition=meta.get("partition") or LIBRARY,
@@ -140,6 +140,11 @@ def read_episode(dataset_dir: str | Path, episode_index: int, images: bool = Tru
     )
 
 
+def episode_id_of(meta: dict) -> str:
+    """The id ``read_episode`` gives the episode of one ``list_episodes`` row, without reading the episode."""
+    return meta.get("episode_id") or f"episode-{int(meta['episode_index']):06d}"
+
+
 def iter_episodes(dataset_dir: str | Path, images: bool = True):
     """Yield every episode of a dataset in episode_index order."""
     for meta in list_episodes(dataset_dir):
@@ -153,4 +158,4 @@ def dataset_bytes(dataset_dir: str | Path) -> dict[str, int]:
     return {"data": size("data"), "videos": size("videos"), "meta": size("meta")}
 
 
-__all__ = ["dataset_bytes", "is_dataset", "iter_episodes", "list_episodes", "read_episode", "read_info", "read_tasks"]
+__all__ = ["dataset_bytes", "episode_id_of", "is_dataset", "iter_episodes", "list_episodes", "read_episode", "read_info", "read_tasks"]
