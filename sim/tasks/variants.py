@@ -19,10 +19,10 @@ They are in ``sim.tasks.REGISTRY`` (``make_task`` builds them, the API and teleo
 
 from __future__ import annotations
 
+from sim.objects import COLORS
 from sim.tasks.base import Episode, Subtask, Task
 from sim.tasks.bin_place import CUBE_HALF, add_color_bin, add_cube, cube_in_bin, move_bin
 from sim.tasks.drawer import drawer_subtasks
-from sim.objects import COLORS
 from sim.tasks.long_horizon import DrawerThenSort
 from sim.tasks.single_arm_grasp import SingleArmGrasp
 from sim.tasks.sort_cubes import COLORS_USED, default_config as sort_default_config

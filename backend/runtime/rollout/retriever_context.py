@@ -31,12 +31,12 @@ def pool_key(pool, info: dict) -> str:
     return h.hexdigest()[:16]
 
 
-SCORE_TIE = 1e-5  # cosines closer than this rank as equal
+SCORE_TIE = 1e-5  # cosines that round to the same multiple of this rank as equal
 
 
 def rank_scores(scores: np.ndarray, n: int, tie: float = SCORE_TIE) -> np.ndarray:
-    """The indices of the ``n`` best ``scores``, best first; scores within ``tie`` of each other in candidate
-    order. At a subtask's start several windows score alike to the 6th decimal (0.9999988 three times), and the
+    """The indices of the ``n`` best ``scores``, best first; scores that round to the same multiple of ``tie``
+    in candidate order (two that straddle a rounding boundary still rank by value). At a subtask's start several windows score alike to the 6th decimal (0.9999988 three times), and the
     float noise between two processes embedding the same query (~1e-7) then decided which demo sat where in the
     prompt: rounding to ``tie`` first makes the order a property of the data, not of the process."""
     key = np.round(np.asarray(scores, np.float64) / tie)
