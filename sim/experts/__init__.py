@@ -17,7 +17,7 @@ SKILLS = {
     # adaptation variants (sim/tasks/variants.py)
     "SortCubesSwapped": variants.sort_cubes_swapped,
     "SortThenDrawer": variants.sort_then_drawer,
-    "LiftCubeHigh": variants.lift_cube_high,
+    "LiftCubeHigh": single_arm_grasp.skills,  # its episode names a higher lift goal
 }
 
 # experts whose grasps start over when they close off centre (``pick_phases(regrasp=True)``): the tasks a grasp fault

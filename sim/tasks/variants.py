@@ -115,7 +115,8 @@ class LiftCubeHigh(SingleArmGrasp):
                     lambda s: s.grasped(arm, cube) and s.body_pos(cube)[2] > HIGH_LIFT_Z),
         ]
         return Episode(self.pick(rng, self.instructions), subtasks,
-                       ep.params | {"color": "red", "lift_z": HIGH_LIFT_Z, "arm_of": {"red": arm}})
+                       ep.params | {"color": "red", "lift_goal_z": HIGH_LIFT_Z + 0.06,  # the expert lifts 6 cm past it
+                                    "arm_of": {"red": arm}})
 
 
 VARIANTS: tuple[type[Task], ...] = (SortCubesSwapped, SortThenDrawer, LiftCubeHigh)
