@@ -50,7 +50,7 @@ class Workbench:
     context_retriever: the retriever the policy's contexts come from, when the operator names one (None: the one
         the policy was trained with, if on disk, else ``retriever``). A policy trained without context gets no
         context unless this names a retriever: ``retriever`` alone (the Retrieval panel's) does not give it one.
-    rollout_config: the runs' base ``RolloutConfig`` (None: the default: N_e 3, refresh below 0.65).
+    rollout_config: the runs' base ``RolloutConfig`` (None: the default: N_e 3, refresh below 0.81).
     """
 
     def __init__(self, host: str = "127.0.0.1", api_port: int = 0, viser_port: int = 0, task: str | None = None,

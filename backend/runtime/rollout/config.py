@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass
 
 EXECUTION_MODES = ("interpolate", "hold")
 TRACKERS = ("oracle", "visual")
+CONFIDENCE_THRESHOLD = 0.81  # chosen on validation seeds (the docstring)
 
 
 @dataclass
@@ -13,7 +14,10 @@ class RolloutConfig:
     """Args:
     n_context: N_e, demos retrieved for each chunk's prompt (the paper: 3). 0 runs without context.
     confidence_threshold: the context is refreshed when a chunk's confidence falls below it (the paper: 0.65,
-        chosen on its validation split; our small model's confidence is scaled differently, so choose it on ours).
+        chosen on its validation split; our small model's confidence is scaled differently, so ours is chosen on
+        our validation seeds: at 0.65 the SingleArmGrasp policy never refreshed (its least confident chunk: 0.67)
+        and scored 9/50, at 0.81 (the offline Youden threshold) 17/50, at 1.0 17/50 —
+        results/pipeline_default/refresh_threshold.md).
         A low-confidence chunk generated with a context retrieved for an earlier observation is thrown away: the
         context is retrieved again for the current observation and the chunk generated again (once). 0: never.
     confidence_key: which confidence of the policy's output the threshold reads ("confidence": mean p(chosen token);
@@ -42,7 +46,7 @@ class RolloutConfig:
     """
 
     n_context: int = 3
-    confidence_threshold: float = 0.65
+    confidence_threshold: float = CONFIDENCE_THRESHOLD
     confidence_key: str = "confidence"
     execution: str = "interpolate"
     execute_steps: int | None = None
