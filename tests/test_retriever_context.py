@@ -222,3 +222,104 @@ def test_near_tied_scores_rank_in_candidate_order_whatever_the_float_noise():
     assert np.argsort(-(s + np.array([0, 0, 0, 2e-7, 0, 0])), kind="stable")[:3].tolist() == [3, 1, 4]  # raw: noise
     assert rank_scores(np.array([0.3, 0.3 + 3 * SCORE_TIE, 0.1]), 2).tolist() == [1, 0]  # real gaps still count
     assert rank_scores(np.array([0.3]), 3).tolist() == [0]
+
+
+# ----------------------------------------------------------------------------- re-ranking by observation distance
+SMALL = {"overhead": (16, 12), "wrist_left": (8, 6), "wrist_right": (8, 6)}  # below the baby windows' sizes
+
+
+def _distance(pool, **kw):
+    from models.normalization import NormStats
+    from models.policy.observation_distance import ObservationDistance, ObservationDistanceConfig
+
+    return ObservationDistance(pool, NormStats.from_json(pool.meta["norm_stats"]).proprio,
+                               ObservationDistanceConfig(image_sizes=SMALL, **kw))
+
+
+def test_observation_distance_is_zero_at_the_window_itself_and_grows_with_pixels_and_proprio(toy_windows):
+    pool, queries = toy_windows
+    dist = _distance(pool)
+    every = np.arange(len(pool))
+    for i in (0, 7, len(pool) - 1):
+        w = pool.window(i)
+        d = dist(w.images, w.proprio, every)
+        assert d[i] == pytest.approx(0.0, abs=1e-9) and (d >= 0).all() and d.argmin() == i
+        assert dist.between(pool, i, every) == pytest.approx(d)
+    qw = queries.window(2)
+    assert dist.between(queries, 2, every) == pytest.approx(dist(qw.images, qw.proprio, every), rel=1e-5)
+    proprio_only = _distance(pool, w_overhead=0.0, w_wrist=0.0)(qw.images, qw.proprio, every)
+    stats = dist.bounds
+    want = np.mean((stats.normalize(np.asarray(pool.proprio, np.float64)) - stats.normalize(qw.proprio)) ** 2, 1)
+    assert proprio_only == pytest.approx(want, rel=1e-5)
+    moved = dict(qw.images, overhead=np.roll(qw.images["overhead"], 6, axis=1))  # the scene seen shifted
+    assert (dist(moved, qw.proprio, every) != dist(qw.images, qw.proprio, every)).any()
+    with pytest.raises(ValueError, match="wrist_right"):
+        dist({"overhead": qw.images["overhead"], "wrist_left": qw.images["wrist_left"]}, qw.proprio, every)
+
+
+def test_re_ranked_contexts_are_the_observation_nearest_of_the_cosine_top_k(run_dir, toy_windows):
+    from models.policy.retriever_contexts import RetrieverNeighbours
+
+    pool, queries = toy_windows
+    emb, _ = load_retriever(run_dir)
+    plain = RetrieverNeighbours(pool, queries, emb)
+    k = 6
+    near = RetrieverNeighbours(pool, queries, emb, plain.pool_vectors, plain.query_vectors, rerank_top_k=k)
+    dist, moved = near.distance, 0
+    for qi in range(len(queries)):
+        c = plain.candidates(qi)
+        top = c[np.argsort(-plain.scores(qi, c), kind="stable")][:k]
+        idx = near(qi, 3)
+        assert set(idx) <= set(top.tolist())
+        d = dist.between(queries, qi, np.asarray(idx))
+        assert (np.diff(d) <= 1e-12).all()  # farthest first: the nearest observation sits right before the query
+        assert d[-1] == pytest.approx(dist.between(queries, qi, top).min())
+        moved += idx != plain(qi, 3)
+    assert moved > 0  # re-ranking changed some prompts
+    assert RetrieverNeighbours(pool, queries, emb, plain.pool_vectors, plain.query_vectors, rerank_top_k=1)(0, 1) \
+        == plain(0, 1)  # K = 1: the cosine's best
+
+
+def test_closed_loop_re_ranks_like_training_and_reports_the_distances(run_dir, toy_windows):
+    from backend.runtime.rollout.context import ContextQuery
+
+    pool, queries = toy_windows
+    plain = RetrieverContext.from_checkpoint(pool, run_dir)
+    near = RetrieverContext.from_checkpoint(pool, run_dir, rerank_top_k=5)
+    for qi in (0, 4, 9):
+        w = queries.window(qi)
+        q = ContextQuery(w.images, w.proprio, queries.global_instruction[qi], queries.subtask_instruction[qi], 0, 0, 0)
+        got, base = near.retrieve(q, 3), plain.retrieve(q, 3)
+        assert "distances" not in base.info and len(got.info["distances"]) == 3
+        assert (np.diff(got.info["distances"]) <= 1e-12).all()
+        c = near.index.candidates(q.instruction, q.subtask_instruction)
+        top5 = {near.pool.demo_id[int(i)] for i in c[np.argsort(-(near.vectors[c] @ near.embedder.embed_query(
+            q.instruction, q.subtask_instruction, q.images, q.proprio)), kind="stable")[:5]]}
+        assert set(got.ids) <= top5
+
+
+def test_policy_train_records_rerank_and_context_pool_and_eval_reads_them(run_dir, toy_windows, tmp_path, capsys):
+    from backend.runtime.rollout.evaluate import trained_rerank
+    from models.policy import checkpoint as ckpt
+    from models.policy.train import TrainConfig, _fingerprint
+    from models.policy.train_cli import main
+
+    pool, queries = toy_windows
+    pool.save(tmp_path / "pool")
+    queries.save(tmp_path / "train")
+    base = ["--config", "baby", "--train-cache", str(tmp_path / "train"), "--pool-cache", str(tmp_path / "pool"),
+            "--steps", "2", "--json"]
+    assert main([*base, "--variant", "no-context", "--rerank-top-k", "8", "--out", str(tmp_path / "nc")]) == 2
+    assert "re-ranks" in capsys.readouterr().err
+    out = tmp_path / "near"
+    assert main([*base, "--variant", "full", "--retriever", str(run_dir), "--rerank-top-k", "8",
+                 "--context-pool", "policy_train", "--out", str(out)]) == 0
+    prov = ckpt.read_provenance(out / "checkpoint")
+    assert prov["metrics"]["train_config"]["rerank_top_k"] == 8 and prov["data"]["retriever"]["rerank_top_k"] == 8
+    assert prov["data"]["context_pool"] == "policy_train"
+    assert trained_rerank(out / "checkpoint") == 8 and trained_rerank(tmp_path / "absent") == 0
+    fp = _fingerprint(TrainConfig(), PolicyConfig.baby(), {})["train_config"]  # a run that predates the fields
+    assert "rerank_top_k" not in fp and "context_pool" not in fp
+    assert _fingerprint(TrainConfig(rerank_top_k=8), PolicyConfig.baby(), {})["train_config"]["rerank_top_k"] == 8
+    with pytest.raises(ValueError, match="context_pool"):
+        TrainConfig(context_pool="validation")

@@ -20,6 +20,7 @@ def register(groups) -> None:
 
     add_arguments(t)
     t.set_defaults(func=cmd_train)
+    from backend.runtime.rollout.config import CONFIDENCE_THRESHOLD
 
     e = verbs.add_parser("eval", help="closed-loop rollouts on evaluation seeds → results/policy_eval.{json,md} "
                                       "(success rate per task, 95%% Wilson interval, failure reasons, mean steps)")
@@ -34,8 +35,11 @@ def register(groups) -> None:
                    help="RD-Encoder checkpoint or run dir (last cycle) that retrieves the context: full / naive-icl "
                         "use it instead of phase-nn; no-dtw / no-semantic need one trained with that ablation "
                         "(default: the one the policy was trained with, from its provenance)")
+    e.add_argument("--rerank-top-k", type=int, metavar="K",
+                   help="re-rank the RD-Encoder's K best by observation distance (default: as the policy was trained)")
     e.add_argument("--n-context", type=int, default=3, help="N_e, retrieved demos per chunk")
-    e.add_argument("--confidence-threshold", type=float, default=0.65, help="refresh the context below this")
+    e.add_argument("--confidence-threshold", type=float, default=CONFIDENCE_THRESHOLD,
+                   help=f"refresh the context below this (default {CONFIDENCE_THRESHOLD}, chosen on validation seeds)")
     e.add_argument("--execution", choices=["interpolate", "hold"], default="interpolate",
                    help="how 10 Hz chunk labels become 50 Hz actions")
     e.add_argument("--execute-steps", type=int, metavar="N",
@@ -135,7 +139,8 @@ def cmd_eval(args) -> int:
                                   tracker_checkpoint=(args.tracker_checkpoint or "data/planner/detector.safetensors")
                                   if args.tracker == "visual" else None, gate=_gate(args.gate)),
             recordings_dir=None if args.no_record else str(data_dir / RECORDINGS_DIR), seed_offset=args.seed_offset,
-            retriever=args.retriever, replay_frame=args.replay_frame, partition=args.partition)
+            retriever=args.retriever, rerank_top_k=args.rerank_top_k, replay_frame=args.replay_frame,
+            partition=args.partition)
         spec.seeds()
         results = evaluate(spec, progress=not args.json)
     except (ValueError, FileNotFoundError, NotImplementedError, LookupError, RetrieverError,

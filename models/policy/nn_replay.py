@@ -7,8 +7,9 @@ and execute its recorded chunk. The baseline that shows what a learned policy ad
     out = policy.infer(observation)                    # actions (k, 14), demo_id, distance, neighbours
 
 Distance (from observable inputs only, among the windows of the query's subtask — ``InstructionIndex``, from the
-instructions; the subtask comes from the rollout's tracker): ``w_overhead · mse(overhead pixels) + w_wrist · mse(wrist pixels) + w_proprio · mse(proprio)``,
-pixels in [0, 1] at ``image_sizes``, proprio min–max normalised with the library's statistics. With
+instructions; the subtask comes from the rollout's tracker): ``ObservationDistance``, ``w_overhead · mse(overhead
+pixels) + w_wrist · mse(wrist pixels) + w_proprio · mse(proprio)``, pixels in [0, 1] at ``image_sizes``, proprio
+min–max normalised with the library's statistics. With
 ``neighbours`` > 1 the chunks of the nearest windows are averaged with weights softmax(−d / temperature) (VINN).
 It takes no retrieved context (``uses_context = False``) and has no confidence (None).
 
@@ -23,13 +24,12 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-import cv2
 import numpy as np
 
 from models.normalization import NormStats
 from models.policy.instruction_match import InstructionIndex
+from models.policy.observation_distance import CAMERAS, ObservationDistance, ObservationDistanceConfig
 
-CAMERAS = ("overhead", "wrist_left", "wrist_right")
 
 
 @dataclass
@@ -62,18 +62,15 @@ class NNReplayConfig:
         from models.policy.action_frame import check_frame
 
         check_frame(self.frame)
-        self.cameras = tuple(self.cameras)
-        self.image_sizes = {k: tuple(v) for k, v in self.image_sizes.items()}
-        missing = [c for c in self.cameras if c not in self.image_sizes]
-        if missing:
-            raise ValueError(f"image_sizes has no size for cameras {missing}")
-        if min(self.w_overhead, self.w_wrist, self.w_proprio) < 0 or not (
-                self.w_overhead or self.w_wrist or self.w_proprio):
-            raise ValueError("the weights must be >= 0 and not all 0")
+        d = self.distance_config()  # checks cameras, sizes and weights
+        self.cameras, self.image_sizes = d.cameras, d.image_sizes
         if self.neighbours < 1 or self.temperature <= 0 or self.chunk_rate < 1:
             raise ValueError("neighbours and chunk_rate must be >= 1 and temperature > 0")
         if self.chunk_len is not None and self.chunk_len < 1:
             raise ValueError(f"chunk_len must be >= 1 (or None), got {self.chunk_len}")
+
+    def distance_config(self) -> ObservationDistanceConfig:
+        return ObservationDistanceConfig(self.cameras, self.image_sizes, self.w_overhead, self.w_wrist, self.w_proprio)
 
     def window_config(self):
         """The ``PolicyConfig`` a ``WindowCache`` of this baseline's pool is cut with (only cameras, image sizes and
@@ -108,35 +105,14 @@ class NNReplayPolicy:
             raise ValueError(f"the pool's chunks have {pool.actions.shape[1]} steps, chunk_len is {self.cfg.chunk_len}")
         self.chunk_rate = self.cfg.chunk_rate
         self.index = InstructionIndex(pool.task, pool.global_instruction, pool.subtask_instruction)
-        self.proprio = stats.proprio.normalize(np.asarray(pool.proprio, np.float64)).astype(np.float32)
-        self._groups: dict = {}  # candidate set -> float32 features (built on first use)
+        self.distance = ObservationDistance(pool, stats.proprio, self.cfg.distance_config())
 
     def reset(self) -> None:
         """Nothing to reset: every chunk is a fresh look-up."""
 
-    def _features(self, key, idx: np.ndarray) -> dict[str, np.ndarray]:
-        if key not in self._groups:
-            self._groups[key] = {cam: self.pool.images[cam][idx].reshape(len(idx), -1).astype(np.float32) / 255.0
-                                 for cam in self.cfg.cameras}
-        return self._groups[key]
-
-    def distances(self, observation, idx: np.ndarray, key) -> np.ndarray:
-        feats = self._features(key, idx)
-        d = np.zeros(len(idx), np.float64)
-        for j, cam in enumerate(self.cfg.cameras):
-            w = self.cfg.w_overhead if j == 0 else self.cfg.w_wrist / max(1, len(self.cfg.cameras) - 1)
-            if not w:
-                continue
-            iw, ih = self.cfg.image_sizes[cam]
-            img = np.asarray(observation["images"][cam])
-            if img.shape[:2] != (ih, iw):
-                img = cv2.resize(img, (iw, ih), interpolation=cv2.INTER_AREA)
-            q = img.reshape(1, -1).astype(np.float32) / 255.0
-            d += w * np.mean((feats[cam] - q) ** 2, axis=1)
-        if self.cfg.w_proprio:
-            p = self.stats.proprio.normalize(np.asarray(observation["proprio"], np.float64)).astype(np.float32)
-            d += self.cfg.w_proprio * np.mean((self.proprio[idx] - p) ** 2, axis=1)
-        return d
+    def distances(self, observation, idx: np.ndarray) -> np.ndarray:
+        """(len(idx),) ``ObservationDistance`` of pool windows ``idx`` to ``observation``."""
+        return self.distance(observation["images"], observation["proprio"], idx)
 
     def infer(self, observation, demos=()) -> dict:
         missing = [k for k in ("images", "proprio", "instruction", "subtask_instruction") if k not in observation]
@@ -147,7 +123,7 @@ class NNReplayPolicy:
             raise ValueError(f"observation images lack cameras {absent}")
         key = (str(observation["instruction"]), str(observation["subtask_instruction"]))
         idx = self.index.candidates(*key)
-        d = self.distances(observation, idx, key)
+        d = self.distances(observation, idx)
         k = self.cfg.chunk_len or self.pool.actions.shape[1]
         order = np.argsort(d, kind="stable")[: self.cfg.neighbours]
         chunks = np.asarray(self.pool.actions[idx[order]][:, :k], np.float64)  # (n, k, 14) as recorded

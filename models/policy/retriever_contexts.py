@@ -97,20 +97,25 @@ def embed_windows(embedder, cache: WindowCache, batch_size: int = EMBED_BATCH, p
 
 
 class RetrieverNeighbours(_Grouped):
-    """Same task + subtask, other episodes, highest RD-Encoder cosine. With ``rng``, n are drawn from the best 2n
-    (as ``PhaseNeighbours`` does, so training sees some variety of contexts).
+    """Same task + subtask, other episodes, highest RD-Encoder cosine; with ``rerank_top_k`` K > 0, the K best by
+    cosine re-ranked by ``ObservationDistance`` (the closed loop's ``RetrieverContext`` does the same). With
+    ``rng``, n are drawn from the best 2n (as ``PhaseNeighbours`` does, so training sees some variety of contexts).
 
     Args:
         pool / queries: the context windows and the query windows.
         embedder: the retriever (``load_retriever``).
         pool_vectors / query_vectors: precomputed embeddings (else computed here, once).
+        rerank_top_k: K (0: rank by cosine alone).
     """
 
     name = "retriever"
 
-    def __init__(self, pool: WindowCache, queries: WindowCache, embedder, pool_vectors=None, query_vectors=None):
+    def __init__(self, pool: WindowCache, queries: WindowCache, embedder, pool_vectors=None, query_vectors=None,
+                 rerank_top_k: int = 0):
         super().__init__(pool, queries)
         self.embedder = embedder
+        self.rerank_top_k = int(rerank_top_k)
+        self.distance = observation_distance(pool) if self.rerank_top_k else None
         self.pool_vectors = embed_windows(embedder, pool) if pool_vectors is None else np.asarray(pool_vectors)
         if query_vectors is not None:
             self.query_vectors = np.asarray(query_vectors)
@@ -131,6 +136,9 @@ class RetrieverNeighbours(_Grouped):
         chosen: list[int] = []
         if len(c):
             order = c[np.argsort(-self.scores(qi, c), kind="stable")]
+            if self.distance is not None:
+                order = order[: self.rerank_top_k]
+                order = order[np.argsort(self.distance.between(self.queries, qi, order), kind="stable")]
             if rng is not None and len(order) > n:
                 top = order[: 2 * n]
                 order = top[np.sort(rng.choice(len(top), size=n, replace=False))]
@@ -138,12 +146,25 @@ class RetrieverNeighbours(_Grouped):
         return self.fill(chosen, n, self.by_task.get(self.queries.task[qi], np.zeros(0, np.int64)), rng)
 
 
-def register_retriever(context: str, path, minilm=None) -> dict:
-    """Load the retriever at ``path`` once and register provider ``context`` to rank with it. Returns its info."""
+def observation_distance(pool: WindowCache):
+    """The ``ObservationDistance`` that re-ranks ``pool``'s windows, proprio normalised with its statistics."""
+    from models.normalization import NormStats
+    from models.policy.observation_distance import ObservationDistance
+
+    stats = pool.meta.get("norm_stats")
+    if stats is None:
+        raise ValueError("the pool carries no norm_stats in its meta: re-ranking normalises proprio with them")
+    return ObservationDistance(pool, NormStats.from_json(stats).proprio)
+
+
+def register_retriever(context: str, path, minilm=None, rerank_top_k: int = 0) -> dict:
+    """Load the retriever at ``path`` once and register provider ``context`` to rank with it (its best
+    ``rerank_top_k`` re-ranked by observation distance, when > 0). Returns its info."""
     emb, info = load_retriever(path, context, minilm=minilm)
-    register_provider(context, lambda pool, queries: RetrieverNeighbours(pool, queries, emb))
-    return info
+    register_provider(context, lambda pool, queries: RetrieverNeighbours(pool, queries, emb,
+                                                                         rerank_top_k=rerank_top_k))
+    return info | ({"rerank_top_k": int(rerank_top_k)} if rerank_top_k else {})
 
 
 __all__ = ["EXPECTED_MINING", "RetrieverNeighbours", "embed_windows", "load_retriever", "mining_variant",
-           "register_retriever", "resolve_checkpoint"]
+           "observation_distance", "register_retriever", "resolve_checkpoint"]

@@ -46,6 +46,10 @@ from models.policy.vision_pretrain import VisionPretrainConfig, pretrain_tower
 from models.policy.warm_start import warm_start
 from models.normalization import NormStats
 
+CONTEXT_POOLS = ("library", "policy_train")
+LATER_FIELDS = {"rerank_top_k": 0, "context_pool": "library"}  # TrainConfig fields a resumable run may predate
+
+
 @dataclass
 class TrainConfig:
     """Args:
@@ -70,6 +74,12 @@ class TrainConfig:
         vocabulary and statistics, a fresh optimizer and schedule. What a pretrained VLM is to the paper's
         fine-tuning: e.g. the full variant fine-tuned from a no-context run, against the no-context run trained on
         for the same steps. Its path and weights' SHA-256 enter the run's fingerprint and provenance.
+    rerank_top_k: with an RD-Encoder context, its K best candidates by cosine are re-ranked by observation distance
+        (small images + proprio, ``ObservationDistance``); 0: by cosine alone. The closed loop re-ranks the same
+        way (``trained_rerank`` reads it from the provenance).
+    context_pool: where the training contexts come from: "library" (the library partition's windows) or
+        "policy_train" (the training windows themselves, other episodes only: 40x more scenes than a 60-episode
+        library, so the nearest demo is often nearly the query's own scene and copying it pays).
     """
 
     variant: str = "full"
@@ -91,8 +101,13 @@ class TrainConfig:
     vision_start_weight: float = 1.0
     tower_lr_scale: float = 1.0
     init_from: str | None = None
+    rerank_top_k: int = 0
+    context_pool: str = "library"
 
     def __post_init__(self):
+        if self.rerank_top_k < 0 or self.context_pool not in CONTEXT_POOLS:
+            raise ValueError(f"rerank_top_k must be >= 0 and context_pool one of {CONTEXT_POOLS}, got "
+                             f"{self.rerank_top_k}, {self.context_pool!r}")
         if self.variant not in VARIANTS:
             raise ValueError(f"variant must be one of {sorted(VARIANTS)}, got {self.variant!r}")
         self.context_sizes = tuple(int(n) for n in self.context_sizes)
@@ -173,7 +188,11 @@ class Run:
 
 
 def _fingerprint(tc: TrainConfig, cfg: PolicyConfig, data: dict) -> dict:
-    return {"train_config": asdict(tc) | {"threads": None}, "policy_config": cfg.to_dict(), "data": data}
+    t = asdict(tc) | {"threads": None}
+    for k, v in LATER_FIELDS.items():  # added after runs were trained: at their default they leave it as it was
+        if t[k] == v:
+            del t[k]
+    return {"train_config": t, "policy_config": cfg.to_dict(), "data": data}
 
 
 @torch.no_grad()

@@ -34,6 +34,8 @@ def _retriever_context(tc: TrainConfig, args) -> tuple[TrainConfig, dict | None]
     if name is None or not name.startswith("retriever"):
         if path:
             raise ValueError(f"--retriever given, but the context is {name!r}, which does not use it")
+        if tc.rerank_top_k:
+            raise ValueError(f"--rerank-top-k re-ranks the RD-Encoder's candidates; the context {name!r} has none")
         return tc, None
     if not path:
         raise ValueError(f"variant {tc.variant!r} (context {name!r}) needs --retriever DIR: a retriever checkpoint "
@@ -42,7 +44,7 @@ def _retriever_context(tc: TrainConfig, args) -> tuple[TrainConfig, dict | None]
                          .get(name, "") + "`)")
     from models.policy.retriever_contexts import register_retriever
 
-    return tc, register_retriever(name, path)
+    return tc, register_retriever(name, path, rerank_top_k=tc.rerank_top_k)
 
 
 def run_cli(args) -> int:
@@ -56,7 +58,7 @@ def run_cli(args) -> int:
     tc = TrainConfig.named(args.config, args.variant)
     over = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "seed", "threads", "ckpt_every", "context",
                                                 "vision_pretrain_steps", "vision_start_weight", "tower_lr_scale",
-                                                "init_from")
+                                                "init_from", "rerank_top_k", "context_pool")
             if getattr(args, k, None) is not None}
     try:
         tc = replace(tc, **over)
@@ -64,6 +66,8 @@ def run_cli(args) -> int:
         out = Path(args.out) if args.out else data_dir / "runs" / f"policy-{args.variant}"
         tc, retriever_info = _retriever_context(tc, args)
         train_c, pool_c, val_c, stats, meta = load_caches(args, cfg, data_dir, need_pool=bool(tc.context_name))
+        if tc.context_name and tc.context_pool == "policy_train":
+            pool_c, meta = train_c, meta | {"context_pool": "policy_train"}
         if retriever_info:
             meta = meta | {"retriever": retriever_info}
         run = train(tc, cfg, train_c, pool_c if tc.context_name else None, val_c, stats, out, meta,

@@ -56,6 +56,12 @@ def add_arguments(p) -> None:
     p.add_argument("--init-from", metavar="CKPT",
                    help="start from this policy checkpoint's weights (same --set config; fresh optimizer and "
                         "schedule), e.g. fine-tune the full variant from a no-context run")
+    p.add_argument("--rerank-top-k", type=int, metavar="K",
+                   help="RD-Encoder contexts: re-rank its K best candidates by observation distance (small images + "
+                        "proprio); the closed loop then does the same (default 0: by cosine alone)")
+    p.add_argument("--context-pool", choices=["library", "policy_train"],
+                   help="training contexts from the library's windows (default) or from the other episodes' "
+                        "training windows")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a PolicyConfig field of the preset (repeatable; VALUE is JSON or a string), e.g. "
                         "--set proprio_noise=0.0 --set relative_to=true")

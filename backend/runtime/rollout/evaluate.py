@@ -45,6 +45,8 @@ class EvalSpec:
     retriever: RD-Encoder checkpoint or run dir for the context (``RetrieverContext``): full / naive-icl retrieve
         with it instead of the phase-nn stand-in; no-dtw / no-semantic need one trained with that ablation. None:
         the retriever the policy was trained with (its provenance), if any.
+    rerank_top_k: the RD-Encoder's K best re-ranked by observation distance (``RetrieverContext``); None: as the
+        policy was trained (its provenance; 0 when unrecorded).
     replay_frame: nn-replay only: how a neighbour's chunk is carried over (``NNReplayConfig.frame``).
     partition: whose seeds: "evaluation" (every reported table) or "validation" (choosing settings such as the
         planner's gate, ``icivla policy eval --partition validation --gate …``, without looking at the evaluation
@@ -62,6 +64,7 @@ class EvalSpec:
     seed_offset: int = 0
     threads: int = 1
     retriever: str | None = None
+    rerank_top_k: int | None = None
     replay_frame: str = "absolute"
     partition: str = "evaluation"
 
@@ -76,6 +79,8 @@ class EvalSpec:
         known = sorted(VARIANTS) + [NN_REPLAY]
         if self.variant not in known:
             raise ValueError(f"variant must be one of {known}, got {self.variant!r}")
+        if self.rerank_top_k is not None and self.rerank_top_k < 0:
+            raise ValueError(f"rerank_top_k must be >= 0, got {self.rerank_top_k}")
         if self.episodes < 1 or self.workers < 1 or self.threads < 1:
             raise ValueError("episodes, workers and threads must be >= 1")
         if not self.tasks:
@@ -127,8 +132,11 @@ def load_policy(spec: EvalSpec):
         from backend.runtime.rollout.retriever_context import RetrieverContext
 
         name = ctx if ctx.startswith("retriever") else "retriever"
+        if spec.rerank_top_k is None:
+            spec.rerank_top_k = trained_rerank(ck)
         return policy, RetrieverContext.from_checkpoint(pool, spec.retriever, name,
-                                                        cache_dir=Path(spec.data_dir) / "cache" / "policy")
+                                                        cache_dir=Path(spec.data_dir) / "cache" / "policy",
+                                                        rerank_top_k=spec.rerank_top_k)
     if ctx != "phase-nn":
         flag = {"retriever-no-dtw": " --no-dtw", "retriever-no-semantic": " --no-semantic-filter"}.get(ctx, "")
         raise FileNotFoundError(f"variant {spec.variant!r} retrieves with {ctx!r}: pass --retriever DIR, a retriever "
@@ -150,6 +158,12 @@ def trained_retriever(policy_checkpoint) -> str | None:
     """The retriever checkpoint a policy was trained with (its provenance), if it is still on disk."""
     path = ((_provenance(policy_checkpoint).get("data") or {}).get("retriever") or {}).get("checkpoint")
     return path if path and Path(path).is_dir() else None
+
+
+def trained_rerank(policy_checkpoint) -> int:
+    """The K a policy's training contexts were re-ranked with (``TrainConfig.rerank_top_k``; 0: none or unrecorded)."""
+    tc = (_provenance(policy_checkpoint).get("metrics") or {}).get("train_config") or {}
+    return int(tc.get("rerank_top_k") or 0) if isinstance(tc, dict) else 0
 
 
 def trained_variant(policy_checkpoint) -> str | None:
@@ -307,5 +321,5 @@ def render_markdown(doc: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["EvalSpec", "NN_REPLAY", "evaluate", "load_policy", "render_markdown", "summarize", "trained_retriever",
-           "write_results"]
+__all__ = ["EvalSpec", "NN_REPLAY", "evaluate", "load_policy", "render_markdown", "summarize", "trained_rerank",
+           "trained_retriever", "write_results"]

@@ -50,22 +50,29 @@ class RetrieverContext(ContextSource):
     vectors: (len(pool), dim) the pool's embeddings (None: embedded here).
     name: the context's name in the rollout's records ("retriever", "retriever-no-dtw", ...).
     info: what the retriever is (checkpoint, sha256, ablation), copied into every Retrieval's info.
+    rerank_top_k: K > 0: the K best by cosine are re-ranked by observation distance (small camera images +
+        proprio, ``ObservationDistance``), as the policy's training contexts were when it was trained with
+        ``--rerank-top-k K``; the Retrieval's scores stay the cosines, its info gains the distances.
     """
 
     name = "retriever"
 
-    def __init__(self, pool, embedder, vectors=None, name: str = "retriever", info: dict | None = None):
-        from models.policy.retriever_contexts import embed_windows
+    def __init__(self, pool, embedder, vectors=None, name: str = "retriever", info: dict | None = None,
+                 rerank_top_k: int = 0):
+        from models.policy.retriever_contexts import embed_windows, observation_distance
 
         self.pool, self.embedder, self.name = pool, embedder, name
         self.info = dict(info or {})
+        self.rerank_top_k = int(rerank_top_k)
+        self.distance = observation_distance(pool) if self.rerank_top_k else None
         self.index = InstructionIndex(pool.task, pool.global_instruction, pool.subtask_instruction)
         self.vectors = embed_windows(embedder, pool) if vectors is None else np.asarray(vectors, np.float32)
         if self.vectors.shape != (len(pool), embedder.dim):
             raise ValueError(f"pool vectors have shape {self.vectors.shape}, expected ({len(pool)}, {embedder.dim})")
 
     @classmethod
-    def from_checkpoint(cls, pool, path, context: str = "retriever", cache_dir=None) -> "RetrieverContext":
+    def from_checkpoint(cls, pool, path, context: str = "retriever", cache_dir=None,
+                        rerank_top_k: int = 0) -> "RetrieverContext":
         """Load the retriever at ``path`` (a checkpoint or a run dir: its last cycle) for provider name ``context``
         and embed ``pool`` with it; ``cache_dir``: keep / reuse the pool's vectors there."""
         from models.policy.retriever_contexts import embed_windows, load_retriever
@@ -82,7 +89,7 @@ class RetrieverContext(ContextSource):
                 tmp = f.with_name(f".{f.stem}.{os.getpid()}.npy")
                 np.save(tmp, vectors)
                 tmp.replace(f)
-        return cls(pool, emb, vectors, name=context, info=info)
+        return cls(pool, emb, vectors, name=context, info=info, rerank_top_k=rerank_top_k)
 
     def retrieve(self, query: ContextQuery, n: int) -> Retrieval:
         if n == 0:
@@ -90,14 +97,22 @@ class RetrieverContext(ContextSource):
         c = self.index.candidates(query.instruction, query.subtask_instruction)
         q = self.embedder.embed_query(query.instruction, query.subtask_instruction, query.images, query.proprio)
         s = self.vectors[c] @ q
-        order = rank_scores(s, n)
+        info = {"retriever": self.info.get("checkpoint"), "candidates": int(len(c))}
+        if self.distance is None:
+            order = rank_scores(s, n)
+        else:  # the K best by cosine, nearest observation first (ties: in cosine order)
+            top = rank_scores(s, self.rerank_top_k)
+            d = self.distance(query.images, query.proprio, c[top])
+            near = np.argsort(d, kind="stable")[:n]
+            order, info["distances"] = top[near], d[near]
         while len(order) < n:  # fewer windows than asked: repeat the best ones
             order = np.concatenate([order, order[: n - len(order)]])
         order = order[::-1]  # farthest first: the best sits right before the query
+        if "distances" in info:
+            info["distances"] = [float(x) for x in np.resize(info["distances"], n)[::-1]]
         idx = c[order]
         return Retrieval([self.pool.window(int(i)) for i in idx], [self.pool.demo_id[int(i)] for i in idx],
-                         s[order].astype(float).tolist(), {"retriever": self.info.get("checkpoint"),
-                                                           "candidates": int(len(c))})
+                         s[order].astype(float).tolist(), info)
 
 
 __all__ = ["RetrieverContext", "SCORE_TIE", "pool_key", "rank_scores"]

@@ -89,6 +89,8 @@ def _fingerprint(spec: EvalSpec) -> str:
     d.pop("workers"), d.pop("recordings_dir")  # how it runs, not what it measures
     if d["partition"] == "evaluation":  # fields added later, at their defaults: earlier cells keep their prints
         d.pop("partition")
+    if d.get("rerank_top_k") is None:
+        d.pop("rerank_top_k", None)
     if d["rollout"].get("gate") is None:
         d["rollout"].pop("gate", None)
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]

@@ -94,7 +94,7 @@ def learned_choice(data_dir: str | Path, policy_dir: str | Path, retriever_dir: 
     shipped beside the policy — else the phase-nn stand-in). A policy trained as ``no-context`` gets no context
     unless ``retriever_dir`` asks for one: a retriever that is merely there (``fallback_retriever``) does not."""
     from backend.runtime.rollout.context import PhaseNNContext
-    from backend.runtime.rollout.evaluate import trained_retriever, trained_variant
+    from backend.runtime.rollout.evaluate import trained_rerank, trained_retriever, trained_variant
     from backend.runtime.rollout.pool import library_pool
     from backend.runtime.rollout.retriever_context import RetrieverContext
     from models.policy.policy import TextActionPolicy
@@ -110,8 +110,10 @@ def learned_choice(data_dir: str | Path, policy_dir: str | Path, retriever_dir: 
                                                      cache_dir=Path(data_dir) / "cache" / "policy")
             how += f"; references shown for audit from the RD-Encoder ({fallback_retriever}), not in its prompt"
     elif retriever:
-        ctx = RetrieverContext.from_checkpoint(pool, retriever, cache_dir=Path(data_dir) / "cache" / "policy")
-        how = f"RD-Encoder ({retriever})"
+        k = trained_rerank(policy_dir)
+        ctx = RetrieverContext.from_checkpoint(pool, retriever, cache_dir=Path(data_dir) / "cache" / "policy",
+                                               rerank_top_k=k)
+        how = f"RD-Encoder ({retriever})" + (f", its best {k} re-ranked by observation distance" if k else "")
     else:
         ctx, how = PhaseNNContext(pool), "phase-nn stand-in (no retriever given)"
     return PolicyChoice(LEARNED, policy, ctx, f"learned text-action policy ({policy_dir}) · contexts: {how}", True,
