@@ -236,8 +236,16 @@ def test_a_changed_config_is_refused_then_restart_reruns_only_what_changed(finis
     assert run_pipeline(changed, data, results, until="policy")["stages"]["eval"]["status"] == "done"  # not reached
     assert main(["pipeline", "run", "--config", "smoke", "--data-dir", str(data), "--results-dir", str(results),
                  "--only", "eval"]) == 0  # the unchanged preset still runs (nothing to do)
+    other = results / "pipeline_smoke" / "ablations.md"  # another table written beside the main one
+    other.write_text("kept")
+    main_cells = results / "pipeline_smoke" / "main"
+    assert main_cells.is_dir()
+    stale = main_cells / "stale.json"
+    stale.write_text("{}")
     doc = run_pipeline(changed, data, results, restart=True)
     err = capsys.readouterr().err
     assert "--restart: discarded stage eval" in err and "[5/6] policy: done earlier" in err
+    assert other.read_text() == "kept" and not stale.exists()  # the main table's files went, nothing else
+    assert (results / "pipeline_smoke" / "main.json").is_file() and (results / "pipeline_smoke" / "chance.json").is_file()
     assert all(c["n"] == 2 for c in doc["eval"]["cells"])
     assert doc["stages"]["data"]["attempts"] == 2  # upstream untouched

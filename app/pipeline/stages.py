@@ -84,7 +84,17 @@ class Paths:
                 "retriever": {"run_dir": self.retriever},
                 "planner": {"detector": self.planner, "cache": self.planner.parent / "cache"},
                 "policy": {v: self.policy(v) for v in config.variants},
-                "eval": {"table": self.eval_dir}}[stage]
+                "eval": self.eval_outputs}[stage]
+
+    @property
+    def eval_outputs(self) -> dict[str, Path]:
+        """The main table's own files. Not the whole ``eval_dir``: the other tables (``icivla eval …``,
+        ``scripts/pipeline_tables.sh``) are written beside them, and ``--restart`` of eval must leave those."""
+        from backend.runtime.rollout.suites import MAIN_SUITE
+
+        d = self.eval_dir
+        return {"table": d / f"{MAIN_SUITE}.json", "markdown": d / f"{MAIN_SUITE}.md",
+                "figure": d / f"{MAIN_SUITE}.png", "cells": d / MAIN_SUITE, "chance": d / "chance.json"}
 
 
 def remove_outputs(outputs: dict) -> list[str]:

@@ -145,8 +145,11 @@ def _slug(name: str) -> str:
 
 
 # ------------------------------------------------------------------------------------------------ the paper's tables
+MAIN_SUITE = "main"  # the main table's name: <out dir>/main.{json,md,png} and main/ (its cells)
+
+
 def main_suite(tasks, **kw) -> Suite:
-    return Suite("main", "Main table: does retrieved context help a fixed policy?",
+    return Suite(MAIN_SUITE, "Main table: does retrieved context help a fixed policy?",
                  "No context (VLA-0 style), naive in-context learning (context, no masking in training) and full "
                  "ICI-VLA (RD-Encoder context + Target Action Masking), with the nearest-neighbour replay of the "
                  "library (no learning) as the floor.",
@@ -179,5 +182,5 @@ def cycles_suite(tasks, retriever_run: str, cycles=(0, 1, 3, 5, 7), **kw) -> Sui
 SUITES = {"main": main_suite, "ablations": ablation_suite, "context-size": context_size_suite,
           "cycles": cycles_suite}
 
-__all__ = ["Cell", "SUITES", "Suite", "ablation_suite", "context_size_suite", "cycles_suite", "main_suite",
+__all__ = ["MAIN_SUITE", "Cell", "SUITES", "Suite", "ablation_suite", "context_size_suite", "cycles_suite", "main_suite",
            "missing_reason", "run_suite"]
