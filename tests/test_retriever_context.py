@@ -278,6 +278,13 @@ def test_re_ranked_contexts_are_the_observation_nearest_of_the_cosine_top_k(run_
     assert moved > 0  # re-ranking changed some prompts
     assert RetrieverNeighbours(pool, queries, emb, plain.pool_vectors, plain.query_vectors, rerank_top_k=1)(0, 1) \
         == plain(0, 1)  # K = 1: the cosine's best
+    best = RetrieverNeighbours(pool, queries, emb, plain.pool_vectors, plain.query_vectors, rerank_top_k=k, draw=1)
+    rng = np.random.default_rng(0)
+    assert all(best(qi, 2, rng=rng) == near(qi, 2) for qi in range(len(queries)))  # draw 1: always the best n
+    drawn = [tuple(near(qi, 2, rng=rng)) for qi in range(len(queries)) for _ in range(3)]
+    assert len(set(drawn)) > len(queries)  # draw 2 (default): some variety from the best 4
+    with pytest.raises(ValueError, match="draw"):
+        RetrieverNeighbours(pool, queries, emb, plain.pool_vectors, plain.query_vectors, draw=0)
 
 
 def test_closed_loop_re_ranks_like_training_and_reports_the_distances(run_dir, toy_windows):
@@ -313,13 +320,15 @@ def test_policy_train_records_rerank_and_context_pool_and_eval_reads_them(run_di
     assert "re-ranks" in capsys.readouterr().err
     out = tmp_path / "near"
     assert main([*base, "--variant", "full", "--retriever", str(run_dir), "--rerank-top-k", "8",
-                 "--context-pool", "policy_train", "--out", str(out)]) == 0
+                 "--context-pool", "policy_train", "--context-draw", "1", "--out", str(out)]) == 0
     prov = ckpt.read_provenance(out / "checkpoint")
     assert prov["metrics"]["train_config"]["rerank_top_k"] == 8 and prov["data"]["retriever"]["rerank_top_k"] == 8
-    assert prov["data"]["context_pool"] == "policy_train"
+    assert prov["data"]["context_pool"] == "policy_train" and prov["data"]["retriever"]["draw"] == 1
     assert trained_rerank(out / "checkpoint") == 8 and trained_rerank(tmp_path / "absent") == 0
     fp = _fingerprint(TrainConfig(), PolicyConfig.baby(), {})["train_config"]  # a run that predates the fields
     assert "rerank_top_k" not in fp and "context_pool" not in fp
     assert _fingerprint(TrainConfig(rerank_top_k=8), PolicyConfig.baby(), {})["train_config"]["rerank_top_k"] == 8
     with pytest.raises(ValueError, match="context_pool"):
         TrainConfig(context_pool="validation")
+    with pytest.raises(ValueError, match="context_draw"):
+        TrainConfig(context_draw=0)

@@ -106,15 +106,18 @@ class RetrieverNeighbours(_Grouped):
         embedder: the retriever (``load_retriever``).
         pool_vectors / query_vectors: precomputed embeddings (else computed here, once).
         rerank_top_k: K (0: rank by cosine alone).
+        draw: with ``rng``, the n demos are drawn from the best ``draw`` × n (1: always the best n).
     """
 
     name = "retriever"
 
     def __init__(self, pool: WindowCache, queries: WindowCache, embedder, pool_vectors=None, query_vectors=None,
-                 rerank_top_k: int = 0):
+                 rerank_top_k: int = 0, draw: int = 2):
         super().__init__(pool, queries)
         self.embedder = embedder
-        self.rerank_top_k = int(rerank_top_k)
+        self.rerank_top_k, self.draw = int(rerank_top_k), int(draw)
+        if self.draw < 1:
+            raise ValueError(f"draw must be >= 1, got {draw}")
         self.distance = observation_distance(pool) if self.rerank_top_k else None
         self.pool_vectors = embed_windows(embedder, pool) if pool_vectors is None else np.asarray(pool_vectors)
         if query_vectors is not None:
@@ -139,8 +142,8 @@ class RetrieverNeighbours(_Grouped):
             if self.distance is not None:
                 order = order[: self.rerank_top_k]
                 order = order[np.argsort(self.distance.between(self.queries, qi, order), kind="stable")]
-            if rng is not None and len(order) > n:
-                top = order[: 2 * n]
+            if rng is not None and self.draw > 1 and len(order) > n:
+                top = order[: self.draw * n]
                 order = top[np.sort(rng.choice(len(top), size=n, replace=False))]
             chosen = order[:n][::-1].tolist()  # farthest first: the best sits right before the query
         return self.fill(chosen, n, self.by_task.get(self.queries.task[qi], np.zeros(0, np.int64)), rng)
@@ -157,13 +160,15 @@ def observation_distance(pool: WindowCache):
     return ObservationDistance(pool, NormStats.from_json(stats).proprio)
 
 
-def register_retriever(context: str, path, minilm=None, rerank_top_k: int = 0) -> dict:
+def register_retriever(context: str, path, minilm=None, rerank_top_k: int = 0, draw: int = 2) -> dict:
     """Load the retriever at ``path`` once and register provider ``context`` to rank with it (its best
-    ``rerank_top_k`` re-ranked by observation distance, when > 0). Returns its info."""
+    ``rerank_top_k`` re-ranked by observation distance, when > 0; training draws from the best ``draw`` × n).
+    Returns its info."""
     emb, info = load_retriever(path, context, minilm=minilm)
     register_provider(context, lambda pool, queries: RetrieverNeighbours(pool, queries, emb,
-                                                                         rerank_top_k=rerank_top_k))
-    return info | ({"rerank_top_k": int(rerank_top_k)} if rerank_top_k else {})
+                                                                         rerank_top_k=rerank_top_k, draw=draw))
+    return info | ({"rerank_top_k": int(rerank_top_k)} if rerank_top_k else {}) | (
+        {"draw": int(draw)} if draw != 2 else {})
 
 
 __all__ = ["EXPECTED_MINING", "RetrieverNeighbours", "embed_windows", "load_retriever", "mining_variant",

@@ -47,7 +47,7 @@ from models.policy.warm_start import warm_start
 from models.normalization import NormStats
 
 CONTEXT_POOLS = ("library", "policy_train")
-LATER_FIELDS = {"rerank_top_k": 0, "context_pool": "library"}  # TrainConfig fields a resumable run may predate
+LATER_FIELDS = {"rerank_top_k": 0, "context_pool": "library", "context_draw": 2}  # TrainConfig fields a resumable run may predate
 
 
 @dataclass
@@ -80,6 +80,8 @@ class TrainConfig:
     context_pool: where the training contexts come from: "library" (the library partition's windows) or
         "policy_train" (the training windows themselves, other episodes only: 40x more scenes than a 60-episode
         library, so the nearest demo is often nearly the query's own scene and copying it pays).
+    context_draw: RD-Encoder contexts: each query's n demos are drawn from its best ``context_draw`` × n
+        (2: some variety; 1: always the best n, the nearest one right before the query).
     """
 
     variant: str = "full"
@@ -103,8 +105,11 @@ class TrainConfig:
     init_from: str | None = None
     rerank_top_k: int = 0
     context_pool: str = "library"
+    context_draw: int = 2
 
     def __post_init__(self):
+        if self.context_draw < 1:
+            raise ValueError(f"context_draw must be >= 1, got {self.context_draw}")
         if self.rerank_top_k < 0 or self.context_pool not in CONTEXT_POOLS:
             raise ValueError(f"rerank_top_k must be >= 0 and context_pool one of {CONTEXT_POOLS}, got "
                              f"{self.rerank_top_k}, {self.context_pool!r}")

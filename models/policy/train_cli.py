@@ -44,7 +44,7 @@ def _retriever_context(tc: TrainConfig, args) -> tuple[TrainConfig, dict | None]
                          .get(name, "") + "`)")
     from models.policy.retriever_contexts import register_retriever
 
-    return tc, register_retriever(name, path, rerank_top_k=tc.rerank_top_k)
+    return tc, register_retriever(name, path, rerank_top_k=tc.rerank_top_k, draw=tc.context_draw)
 
 
 def run_cli(args) -> int:
@@ -58,7 +58,7 @@ def run_cli(args) -> int:
     tc = TrainConfig.named(args.config, args.variant)
     over = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "seed", "threads", "ckpt_every", "context",
                                                 "vision_pretrain_steps", "vision_start_weight", "tower_lr_scale",
-                                                "init_from", "rerank_top_k", "context_pool")
+                                                "init_from", "rerank_top_k", "context_pool", "context_draw")
             if getattr(args, k, None) is not None}
     try:
         tc = replace(tc, **over)

@@ -62,6 +62,8 @@ def add_arguments(p) -> None:
     p.add_argument("--context-pool", choices=["library", "policy_train"],
                    help="training contexts from the library's windows (default) or from the other episodes' "
                         "training windows")
+    p.add_argument("--context-draw", type=int, metavar="D",
+                   help="RD-Encoder training contexts: n demos drawn from the best D x n (default 2; 1: the best n)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a PolicyConfig field of the preset (repeatable; VALUE is JSON or a string), e.g. "
                         "--set proprio_noise=0.0 --set relative_to=true")
