@@ -190,16 +190,21 @@ def test_policy_eval_uses_the_retriever_given_on_the_cli(run_dir, eps, tmp_path,
     assert ep["retrievals"] >= 1 and ep["chunks"] == 2
 
 
+def _train_cli_args(toy_windows, tmp_path, steps: int) -> list[str]:
+    """`policy train` arguments over the toy windows saved as caches (queries = the validation windows)."""
+    pool, queries = toy_windows
+    pool.save(tmp_path / "pool")
+    queries.save(tmp_path / "train")
+    return ["--config", "baby", "--train-cache", str(tmp_path / "train"), "--pool-cache", str(tmp_path / "pool"),
+            "--steps", str(steps), "--json"]
+
+
 def test_policy_train_cli_takes_its_contexts_from_the_retriever(run_dir, toy_windows, tmp_path, capsys):
     from models.policy import checkpoint as ckpt
     from models.policy.train_cli import main
     from models.retriever.checkpoint import read_provenance
 
-    pool, queries = toy_windows
-    pool.save(tmp_path / "pool")
-    queries.save(tmp_path / "train")
-    base = ["--config", "baby", "--train-cache", str(tmp_path / "train"), "--pool-cache", str(tmp_path / "pool"),
-            "--steps", "3", "--json"]
+    base = _train_cli_args(toy_windows, tmp_path, steps=3)
     assert main([*base, "--variant", "no-semantic", "--out", str(tmp_path / "ns")]) == 2
     assert "needs --retriever" in capsys.readouterr().err
     assert main([*base, "--variant", "full", "--retriever", str(run_dir), "--out", str(tmp_path / "full")]) == 0
@@ -311,11 +316,7 @@ def test_policy_train_records_rerank_and_context_pool_and_eval_reads_them(run_di
     from models.policy.train import TrainConfig, _fingerprint
     from models.policy.train_cli import main
 
-    pool, queries = toy_windows
-    pool.save(tmp_path / "pool")
-    queries.save(tmp_path / "train")
-    base = ["--config", "baby", "--train-cache", str(tmp_path / "train"), "--pool-cache", str(tmp_path / "pool"),
-            "--steps", "2", "--json"]
+    base = _train_cli_args(toy_windows, tmp_path, steps=2)
     assert main([*base, "--variant", "no-context", "--rerank-top-k", "8", "--out", str(tmp_path / "nc")]) == 2
     assert "re-ranks" in capsys.readouterr().err
     out = tmp_path / "near"

@@ -28,17 +28,15 @@ import numpy as np
 
 from models.normalization import NormStats
 from models.policy.instruction_match import InstructionIndex
-from models.policy.observation_distance import CAMERAS, ObservationDistance, ObservationDistanceConfig
+from models.policy.observation_distance import ObservationDistance, ObservationDistanceConfig
 
 
 
 @dataclass
 class NNReplayConfig:
     """Args:
-    cameras: image keys compared (the first is the main camera, weighted by ``w_overhead``; the rest by ``w_wrist``).
-    image_sizes: camera → (width, height) [px] the pixels are compared at. NOTES: at 40x30 the overhead pixels hardly
-        encode where a 4 cm cube is (retrieved cubes sat 2-2.5 cm off); 64x48 keeps the cube ~2-3 px.
-    w_overhead, w_wrist, w_proprio: weights of the three mean squared differences.
+    distance: what "nearest" means (``ObservationDistanceConfig``: cameras, the sizes their pixels are compared
+        at, the weights of pixels and proprio).
     neighbours: windows averaged (1: replay the single nearest window's chunk as recorded).
     temperature: softmax temperature of the distances when averaging.
     chunk_len: steps of the window's chunk executed (None: all the library's k).
@@ -46,12 +44,7 @@ class NNReplayConfig:
     frame: "absolute" | "relative" | "ee" — how a neighbour's chunk is carried over to the query (module docstring).
     """
 
-    cameras: tuple[str, ...] = CAMERAS
-    image_sizes: dict[str, tuple[int, int]] = field(default_factory=lambda: {
-        "overhead": (64, 48), "wrist_left": (32, 24), "wrist_right": (32, 24)})
-    w_overhead: float = 1.0
-    w_wrist: float = 1.0
-    w_proprio: float = 1.0
+    distance: ObservationDistanceConfig = field(default_factory=ObservationDistanceConfig)
     neighbours: int = 1
     temperature: float = 0.01
     chunk_len: int | None = None
@@ -62,15 +55,20 @@ class NNReplayConfig:
         from models.policy.action_frame import check_frame
 
         check_frame(self.frame)
-        d = self.distance_config()  # checks cameras, sizes and weights
-        self.cameras, self.image_sizes = d.cameras, d.image_sizes
+        if isinstance(self.distance, dict):
+            self.distance = ObservationDistanceConfig(**self.distance)
         if self.neighbours < 1 or self.temperature <= 0 or self.chunk_rate < 1:
             raise ValueError("neighbours and chunk_rate must be >= 1 and temperature > 0")
         if self.chunk_len is not None and self.chunk_len < 1:
             raise ValueError(f"chunk_len must be >= 1 (or None), got {self.chunk_len}")
 
-    def distance_config(self) -> ObservationDistanceConfig:
-        return ObservationDistanceConfig(self.cameras, self.image_sizes, self.w_overhead, self.w_wrist, self.w_proprio)
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        return self.distance.cameras
+
+    @property
+    def image_sizes(self) -> dict[str, tuple[int, int]]:
+        return self.distance.image_sizes
 
     def window_config(self):
         """The ``PolicyConfig`` a ``WindowCache`` of this baseline's pool is cut with (only cameras, image sizes and
@@ -82,9 +80,7 @@ class NNReplayConfig:
                             text=TextActionConfig(chunk_len=self.chunk_len or 1, chunk_rate=self.chunk_rate))
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["image_sizes"] = {k: list(v) for k, v in self.image_sizes.items()}
-        return d
+        return asdict(self) | {"distance": self.distance.to_dict()}
 
 
 class NNReplayPolicy:
@@ -105,7 +101,7 @@ class NNReplayPolicy:
             raise ValueError(f"the pool's chunks have {pool.actions.shape[1]} steps, chunk_len is {self.cfg.chunk_len}")
         self.chunk_rate = self.cfg.chunk_rate
         self.index = InstructionIndex(pool.task, pool.global_instruction, pool.subtask_instruction)
-        self.distance = ObservationDistance(pool, stats.proprio, self.cfg.distance_config())
+        self.distance = ObservationDistance(pool, stats.proprio, self.cfg.distance)
 
     def reset(self) -> None:
         """Nothing to reset: every chunk is a fresh look-up."""
