@@ -99,7 +99,8 @@ def embed_windows(embedder, cache: WindowCache, batch_size: int = EMBED_BATCH, p
 class RetrieverNeighbours(_Grouped):
     """Same task + subtask, other episodes, highest RD-Encoder cosine; with ``rerank_top_k`` K > 0, the K best by
     cosine re-ranked by ``ObservationDistance`` (the closed loop's ``RetrieverContext`` does the same). With
-    ``rng``, n are drawn from the best 2n (as ``PhaseNeighbours`` does, so training sees some variety of contexts).
+    ``rng``, n are drawn from the best ``draw`` × n (2, as ``PhaseNeighbours`` does, so training sees some variety
+    of contexts).
 
     Args:
         pool / queries: the context windows and the query windows.

@@ -47,7 +47,8 @@ from models.policy.warm_start import warm_start
 from models.normalization import NormStats
 
 CONTEXT_POOLS = ("library", "policy_train")
-LATER_FIELDS = {"rerank_top_k": 0, "context_pool": "library", "context_draw": 2}  # TrainConfig fields a resumable run may predate
+# TrainConfig fields that resumable runs may predate, with their defaults (left out of the fingerprint there)
+LATER_FIELDS = {"rerank_top_k": 0, "context_pool": "library", "context_draw": 2}
 
 
 @dataclass
