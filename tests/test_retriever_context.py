@@ -185,7 +185,7 @@ def test_policy_eval_uses_the_retriever_given_on_the_cli(run_dir, eps, tmp_path,
     assert "no_dtw" in capsys.readouterr().err and not out.exists()
     assert main([*base, "--variant", "full", "--retriever", str(run_dir)]) == 0
     full = json.loads(out.read_text())["variants"]["full"]
-    assert full["retriever"] == str(run_dir)
+    assert full["retriever"] == str(run_dir) and full["rerank_top_k"] == 0  # as trained: no re-ranking
     ep = full["episodes"][TASK][0]
     assert ep["retrievals"] >= 1 and ep["chunks"] == 2
 

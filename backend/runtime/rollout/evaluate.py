@@ -286,7 +286,7 @@ def write_results(summary: dict, results: list[dict], spec: EvalSpec, path: str 
     entry.update(average_success_rate=float(np.mean(rates)), oracle_subtask=summary["oracle_subtask"],
                  tracker=spec.rollout.tracker, tracker_checkpoint=spec.rollout.tracker_checkpoint,
                  checkpoint=str(spec.checkpoint_dir) if spec.checkpoint_dir else None, retriever=spec.retriever,
-                 rollout_config=spec.rollout.to_dict(), data_dir=str(spec.data_dir),
+                 rerank_top_k=spec.rerank_top_k, rollout_config=spec.rollout.to_dict(), data_dir=str(spec.data_dir),
                  seeds={"partition": spec.partition, "offset": spec.seed_offset, "per_task": spec.episodes},
                  provenance=provenance or {}, date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
     variants[spec.variant] = entry
