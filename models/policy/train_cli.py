@@ -65,8 +65,10 @@ def run_cli(args) -> int:
         data_dir = Path(args.data_dir or os.environ.get("ICIVLA_DATA_DIR") or "data")
         out = Path(args.out) if args.out else data_dir / "runs" / f"policy-{args.variant}"
         tc, retriever_info = _retriever_context(tc, args)
-        train_c, pool_c, val_c, stats, meta = load_caches(args, cfg, data_dir, need_pool=bool(tc.context_name))
-        if tc.context_name and tc.context_pool == "policy_train":
+        own_pool = bool(tc.context_name) and tc.context_pool == "policy_train"  # contexts from the train windows
+        train_c, pool_c, val_c, stats, meta = load_caches(args, cfg, data_dir,
+                                                          need_pool=bool(tc.context_name) and not own_pool)
+        if own_pool:
             pool_c, meta = train_c, meta | {"context_pool": "policy_train"}
         if retriever_info:
             meta = meta | {"retriever": retriever_info}

@@ -16,8 +16,8 @@ from models.policy.data import WindowCache
 
 def load_caches(args, cfg: PolicyConfig, data_dir: Path, need_pool: bool = True):
     """(train, pool, val, stats, data_meta) from saved caches or from the library + a generated dir. ``need_pool``
-    False (a variant without context): the library's windows are not cached, and pool is None, so a data dir whose
-    library holds no micro-demos will do."""
+    False (a variant without context, or one whose contexts come from the training windows): the library's windows
+    are not cached, and pool is None, so a data dir whose library holds no micro-demos will do."""
     from models.policy.cache_build import episodes_cache
     from models.policy.data import cache_key, cached
 
