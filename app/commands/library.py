@@ -1,4 +1,4 @@
-"""`icivla library build`, `icivla library default` and `icivla library stats`."""
+"""`icivla library build`, `icivla library default`, `icivla library stats` and `icivla library compact`."""
 
 from __future__ import annotations
 
@@ -36,6 +36,16 @@ def register(groups) -> None:
     s.add_argument("--data-dir")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_stats)
+
+    c = verbs.add_parser("compact", help="merge the tables' small files and delete old table versions (the disk "
+                                         "a library's past writes still hold)")
+    c.add_argument("--data-dir")
+    c.add_argument("--keep-versions-s", type=float, default=None, metavar="S",
+                   help="keep the versions superseded within the last S seconds, so a reader (a running `icivla "
+                        "serve`) can finish a snapshot it opened (default: the library config's, 600); 0 keeps "
+                        "only the latest: use it when nothing else reads this library")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_compact)
 
 
 def _open(data_dir):
@@ -135,4 +145,17 @@ def cmd_stats(args) -> int:
             lines.append(f"{k}:")
             lines += [f"  {kk}: {vv}" for kk, vv in v.items()]
     emit(st, args.json, "\n".join(lines))
+    return 0
+
+
+def cmd_compact(args) -> int:
+    from app.commands.output import emit
+
+    if args.keep_versions_s is not None and not args.keep_versions_s >= 0:
+        print(f"error: --keep-versions-s must be >= 0, got {args.keep_versions_s}", file=sys.stderr)
+        return 2
+    res = _open(args.data_dir).compact(keep_versions_s=args.keep_versions_s)
+    mb = 1 << 20
+    emit(res, args.json, f"compacted: tables {res['bytes_before'] / mb:.1f} MB -> {res['bytes_after'] / mb:.1f} MB "
+                         f"(versions superseded within {res['keep_versions_s']:g} s kept)")
     return 0

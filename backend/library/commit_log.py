@@ -11,6 +11,12 @@ any table whose latest version is past the head back to the head's version (``re
 and deletes kept-frame files no committed episode points at. The same scheme makes relabel and delete (two table
 writes each) atomic.
 
+Old versions cost disk: every compaction rewrites a table, and until LanceDB's clean-up the superseded files stay (a
+600-episode library grew to several times its data). ``compact`` therefore also deletes the versions that stopped being
+their table's latest more than ``LibraryConfig.keep_versions_s`` ago, with the files only they hold: a reader that
+opened a snapshot has that long to finish reading it (a later read re-opens the new head). History entries whose
+versions are gone can no longer be opened with ``snapshot(seq)``.
+
 Test hook: with ``ICIVLA_LIBRARY_PAUSE_AT=<point>`` a writer that reaches ``<point>`` (``after_demos``,
 ``after_episode``, ``after_relabel_demos``, ``after_delete_demos``) touches ``$ICIVLA_LIBRARY_PAUSE_FILE`` and sleeps,
 so a test can SIGKILL it there.
@@ -23,8 +29,9 @@ import fcntl
 import os
 import threading
 import time
+import warnings
 from dataclasses import dataclass
-from datetime import timedelta
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Iterator
 
@@ -34,6 +41,7 @@ import pyarrow as pa
 from backend.library import episode_files
 from backend.library.config import LibraryConfig, library_root
 from backend.library.errors import LibraryError, NotFound
+from backend.library.query import disk_usage
 from backend.library.table_schema import (
     DEMOS, EPISODES, EPISODES_SCHEMA, HISTORY, HISTORY_SCHEMA, demos_schema, now_utc, sql_str,
 )
@@ -42,6 +50,9 @@ PAUSE_ENV, PAUSE_FILE_ENV = "ICIVLA_LIBRARY_PAUSE_AT", "ICIVLA_LIBRARY_PAUSE_FIL
 # A read trusts its cached head while the history table's versions folder is unchanged and was last changed at least
 # this long ago (file times are coarse: a commit within the same tick would not change them).
 HEAD_SETTLE_NS = 50_000_000
+# Slack between reading a table's versions and LanceDB's clean-up running (which measures age from its own clock):
+# the oldest version to keep, and any made this long before it, survive.
+PRUNE_MARGIN = timedelta(seconds=120)
 
 
 @dataclass(frozen=True)
@@ -205,8 +216,11 @@ class CommitLog:
             if not rows:
                 raise NotFound(f"history entry {seq} not found")
             h = rows[0]
-            return Snapshot(seq=h["seq"], demos=self._db.open_table(DEMOS, version=h["demos_version"]),
-                            episodes=self._db.open_table(EPISODES, version=h["episodes_version"]))
+            try:
+                return Snapshot(seq=h["seq"], demos=self._db.open_table(DEMOS, version=h["demos_version"]),
+                                episodes=self._db.open_table(EPISODES, version=h["episodes_version"]))
+            except ValueError as e:  # "Version N no longer exists": a compaction pruned it
+                raise NotFound(f"history entry {seq}: its table versions were pruned by a compaction ({e})") from e
         stamp = self._history_stamp()
         with self._snap_lock:
             if stamp is not None and self._snap is not None and stamp == self._snap_stamp:
@@ -242,13 +256,22 @@ class CommitLog:
         rows = self._history.search().where(f"seq > {int(after)} AND seq <= {int(upto)}").limit(None).to_arrow()
         return sorted(rows.to_pylist(), key=lambda r: r["seq"])
 
-    def compact(self) -> None:
-        """Merge the small per-add files of all tables (old versions older than LanceDB's default 7 days go)."""
+    def compact(self, keep_versions_s: float | None = None) -> dict:
+        """Merge the small per-add files of all tables and delete the versions superseded more than
+        ``keep_versions_s`` ago (None: the config's; 0: all but the latest — only when no other process reads the
+        library). Returns the size of the tables on disk before and after [bytes]."""
+        keep = self.config.keep_versions_s if keep_versions_s is None else keep_versions_s
+        tables_dir = self.root / "lance"
         with self._write_lock():
             head = self._recover()
+            before = disk_usage(tables_dir)
             for table in (self._demos, self._episodes, self._history):
-                table.optimize()
-            self._commit(head["seq"] + 1, "compact", None, "compacted demos, episodes and history")
+                with warnings.catch_warnings():  # keep=0 is the caller's promise that nobody else reads
+                    warnings.filterwarnings("ignore", message=r"optimize\(cleanup_older_than=0\)")
+                    table.optimize(cleanup_older_than=prune_age(table.list_versions(), keep, datetime.now()))
+            self._commit(head["seq"] + 1, "compact", None, "compacted demos, episodes and history"
+                         + (f"; pruned versions superseded over {keep:g} s ago" if keep is not None else ""))
+            return {"bytes_before": before, "bytes_after": disk_usage(tables_dir), "keep_versions_s": keep}
 
     def _maybe_compact(self) -> None:
         n = self.config.compact_every
@@ -256,4 +279,21 @@ class CommitLog:
             self.compact()
 
 
-__all__ = ["CommitLog", "PAUSE_ENV", "PAUSE_FILE_ENV", "Snapshot", "pause_point"]
+def prune_age(versions: list[dict], keep_s: float | None, now: datetime) -> timedelta | None:
+    """LanceDB's ``cleanup_older_than`` that deletes only the versions superseded more than ``keep_s`` before
+    ``now`` — a version is superseded when the next one is made, the latest by the compaction about to run.
+
+    ``versions``: ``table.list_versions()`` (``version``, ``timestamp``, naive local time like ``now``). None keeps
+    LanceDB's default (7 days); 0 deletes every version but the latest.
+    """
+    if keep_s is None:
+        return None
+    if keep_s <= 0:
+        return timedelta(0)
+    vs = sorted(versions, key=lambda v: v["version"])
+    cutoff = now - timedelta(seconds=keep_s)
+    oldest_kept = next((v for v, nxt in zip(vs, vs[1:]) if nxt["timestamp"] > cutoff), vs[-1])
+    return max(now - oldest_kept["timestamp"], timedelta(0)) + PRUNE_MARGIN
+
+
+__all__ = ["CommitLog", "PAUSE_ENV", "PAUSE_FILE_ENV", "Snapshot", "pause_point", "prune_age"]

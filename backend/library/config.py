@@ -46,6 +46,8 @@ class LibraryConfig:
         dataset that already holds them; needed to export the episode later.
     compact_every: compact the tables (merge the one-file-per-add fragments) once the micro-demo table has more
         than this many fragments; 0: never.
+    keep_versions_s: [s] a compaction deletes the table versions superseded longer ago than this (with the files only
+        they hold); a reader has that long to finish with a snapshot it opened. None: LanceDB's default, 7 days.
     """
 
     data_dir: str | Path | None = None
@@ -53,6 +55,7 @@ class LibraryConfig:
     thumb_max_side: int = THUMB_MAX_SIDE
     keep_frames: bool = True
     compact_every: int = 32  # ~0.5 s for 6k micro-demos; a listing over 57 fragments took ~3x one over 1
+    keep_versions_s: float | None = 600.0
 
     def __post_init__(self):
         self.data_dir = Path(self.data_dir) if self.data_dir is not None else default_data_dir()
@@ -62,6 +65,8 @@ class LibraryConfig:
             raise ValueError(f"thumb_max_side must be >= 8 px, got {self.thumb_max_side}")
         if self.compact_every < 0:
             raise ValueError(f"compact_every must be >= 0, got {self.compact_every}")
+        if self.keep_versions_s is not None and not self.keep_versions_s >= 0:
+            raise ValueError(f"keep_versions_s must be >= 0 or None, got {self.keep_versions_s}")
 
 
 __all__ = [

@@ -243,13 +243,14 @@ def _build(data_dir: Path, config: DefaultLibraryConfig, episodes: Path, embedde
     finally:
         bar.close()
     n_demos, n_episodes = lib.counts()
+    sizes = lib.compact(keep_versions_s=0)  # nobody else reads the staging library: drop every old version
     del lib
     if not n_demos:
         raise DefaultLibraryError(f"{episodes / LIBRARY} made no micro-demos; nothing to serve")
     move_into_place(root, library_root(data_dir), overwrite=True)  # an empty library there is replaced whole
     shutil.rmtree(staging, ignore_errors=True)
     return {"library": str(library_root(data_dir)), "episodes": n_episodes, "micro_demos": n_demos,
-            "episodes_added_now": res["episodes_added"], "config": {
+            "episodes_added_now": res["episodes_added"], "tables_bytes": sizes["bytes_after"], "config": {
                 "episodes_per_task": config.episodes_per_task, "tasks": list(config.generate_config().task_list()),
                 "name": config.name}}
 
