@@ -333,3 +333,27 @@ def test_policy_train_records_rerank_and_context_pool_and_eval_reads_them(run_di
         TrainConfig(context_pool="validation")
     with pytest.raises(ValueError, match="context_draw"):
         TrainConfig(context_draw=0)
+
+
+def test_training_contexts_keep_the_windows_vectors_and_reuse_them(run_dir, toy_windows, tmp_path, monkeypatch):
+    import models.policy.retriever_contexts as rc
+
+    pool, queries = toy_windows
+    register_retriever("retriever", run_dir, cache_dir=tmp_path)
+    first = make_provider("retriever", pool, queries)
+    files = sorted(tmp_path.glob("retriever-vectors-*.npy"))
+    assert len(files) == 2  # the pool's and the queries' (the same windows as the pool share one)
+    np.testing.assert_allclose(first.pool_vectors, embed_windows(first.embedder, pool), atol=1e-6)
+
+    def refuse(*a, **k):
+        raise AssertionError("embedded again although the vectors are on disk")
+
+    monkeypatch.setattr(rc, "embed_windows", refuse)
+    again = make_provider("retriever", pool, queries)  # a rerun: read back, not embedded
+    np.testing.assert_array_equal(again.pool_vectors, first.pool_vectors)
+    assert [again(qi, 3) for qi in range(len(queries))] == [first(qi, 3) for qi in range(len(queries))]
+    own = make_provider("retriever", pool, pool)
+    assert own.query_vectors is own.pool_vectors
+    # another retriever (other weights) gets vectors of its own, not these
+    other = dict(rc.load_retriever(run_dir / "cycle_0")[1])
+    assert rc.vectors_key(pool, other) != rc.vectors_key(pool, rc.load_retriever(run_dir)[1])

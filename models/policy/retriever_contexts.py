@@ -18,7 +18,9 @@ never read. Candidates are the pool windows of the query's task and subtask from
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -96,6 +98,33 @@ def embed_windows(embedder, cache: WindowCache, batch_size: int = EMBED_BATCH, p
     return out
 
 
+def vectors_key(cache: WindowCache, info: dict) -> str:
+    """What a cached embedding of ``cache`` depends on: the retriever's weights, the image sizes and the windows."""
+    h = hashlib.sha1()
+    h.update(str(info.get("sha256")).encode())
+    h.update(repr(sorted((cache.meta.get("image_sizes") or {}).items())).encode())
+    h.update("\n".join(cache.demo_id).encode())
+    return h.hexdigest()[:16]
+
+
+def cached_embeddings(embedder, info: dict, cache: WindowCache, cache_dir=None) -> np.ndarray:
+    """``embed_windows`` once per retriever and window set: with ``cache_dir``, the vectors are kept there as
+    ``retriever-vectors-<vectors_key>.npy`` (written beside and renamed) and read back by the next run or rollout."""
+    if cache_dir is None:
+        return embed_windows(embedder, cache)
+    f = Path(cache_dir) / f"retriever-vectors-{vectors_key(cache, info)}.npy"
+    if f.is_file():
+        vectors = np.load(f)
+        if vectors.shape == (len(cache), embedder.dim):
+            return vectors
+    vectors = embed_windows(embedder, cache)
+    f.parent.mkdir(parents=True, exist_ok=True)
+    tmp = f.with_name(f".{f.stem}.{os.getpid()}.npy")
+    np.save(tmp, vectors)
+    tmp.replace(f)
+    return vectors
+
+
 class RetrieverNeighbours(_Grouped):
     """Same task + subtask, other episodes, highest RD-Encoder cosine; with ``rerank_top_k`` K > 0, the K best by
     cosine re-ranked by ``ObservationDistance`` (the closed loop's ``RetrieverContext`` does the same). With
@@ -161,16 +190,22 @@ def observation_distance(pool: WindowCache):
     return ObservationDistance(pool, NormStats.from_json(stats).proprio)
 
 
-def register_retriever(context: str, path, minilm=None, rerank_top_k: int = 0, draw: int = 2) -> dict:
+def register_retriever(context: str, path, minilm=None, rerank_top_k: int = 0, draw: int = 2,
+                       cache_dir=None) -> dict:
     """Load the retriever at ``path`` once and register provider ``context`` to rank with it (its best
     ``rerank_top_k`` re-ranked by observation distance, when > 0; training draws from the best ``draw`` × n).
-    Returns its info."""
+    ``cache_dir``: keep / reuse the windows' embeddings there (``cached_embeddings``). Returns its info."""
     emb, info = load_retriever(path, context, minilm=minilm)
-    register_provider(context, lambda pool, queries: RetrieverNeighbours(pool, queries, emb,
-                                                                         rerank_top_k=rerank_top_k, draw=draw))
+
+    def provider(pool, queries):
+        pool_v = cached_embeddings(emb, info, pool, cache_dir)
+        query_v = pool_v if queries is pool else cached_embeddings(emb, info, queries, cache_dir)
+        return RetrieverNeighbours(pool, queries, emb, pool_v, query_v, rerank_top_k=rerank_top_k, draw=draw)
+
+    register_provider(context, provider)
     return info | ({"rerank_top_k": int(rerank_top_k)} if rerank_top_k else {}) | (
         {"draw": int(draw)} if draw != 2 else {})
 
 
-__all__ = ["EXPECTED_MINING", "RetrieverNeighbours", "embed_windows", "load_retriever", "mining_variant",
-           "observation_distance", "register_retriever", "resolve_checkpoint"]
+__all__ = ["EXPECTED_MINING", "RetrieverNeighbours", "cached_embeddings", "embed_windows", "load_retriever",
+           "mining_variant", "observation_distance", "register_retriever", "resolve_checkpoint", "vectors_key"]

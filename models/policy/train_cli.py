@@ -44,7 +44,9 @@ def _retriever_context(tc: TrainConfig, args) -> tuple[TrainConfig, dict | None]
                          .get(name, "") + "`)")
     from models.policy.retriever_contexts import register_retriever
 
-    return tc, register_retriever(name, path, rerank_top_k=tc.rerank_top_k, draw=tc.context_draw)
+    data_dir = Path(args.data_dir or os.environ.get("ICIVLA_DATA_DIR") or "data")
+    return tc, register_retriever(name, path, rerank_top_k=tc.rerank_top_k, draw=tc.context_draw,
+                                  cache_dir=data_dir / "cache" / "policy")  # the windows' vectors, reused by reruns
 
 
 def run_cli(args) -> int:

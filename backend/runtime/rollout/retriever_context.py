@@ -13,22 +13,10 @@ of the checkpoint's weights and the pool's ids (the evaluation's worker processe
 
 from __future__ import annotations
 
-import hashlib
-import os
-from pathlib import Path
-
 import numpy as np
 
 from backend.runtime.rollout.context import ContextQuery, ContextSource, Retrieval
 from models.policy.instruction_match import InstructionIndex
-
-
-def pool_key(pool, info: dict) -> str:
-    h = hashlib.sha1()
-    h.update(str(info.get("sha256")).encode())
-    h.update(repr(sorted((pool.meta.get("image_sizes") or {}).items())).encode())
-    h.update("\n".join(pool.demo_id).encode())
-    return h.hexdigest()[:16]
 
 
 SCORE_TIE = 1e-5  # cosines that round to the same multiple of this rank as equal
@@ -75,20 +63,10 @@ class RetrieverContext(ContextSource):
                         rerank_top_k: int = 0) -> "RetrieverContext":
         """Load the retriever at ``path`` (a checkpoint or a run dir: its last cycle) for provider name ``context``
         and embed ``pool`` with it; ``cache_dir``: keep / reuse the pool's vectors there."""
-        from models.policy.retriever_contexts import embed_windows, load_retriever
+        from models.policy.retriever_contexts import cached_embeddings, load_retriever
 
         emb, info = load_retriever(path, context)
-        vectors = None
-        if cache_dir is not None:
-            f = Path(cache_dir) / f"retriever-vectors-{pool_key(pool, info)}.npy"
-            if f.is_file():
-                vectors = np.load(f)
-            else:
-                vectors = embed_windows(emb, pool)
-                f.parent.mkdir(parents=True, exist_ok=True)
-                tmp = f.with_name(f".{f.stem}.{os.getpid()}.npy")
-                np.save(tmp, vectors)
-                tmp.replace(f)
+        vectors = cached_embeddings(emb, info, pool, cache_dir) if cache_dir is not None else None
         return cls(pool, emb, vectors, name=context, info=info, rerank_top_k=rerank_top_k)
 
     def retrieve(self, query: ContextQuery, n: int) -> Retrieval:
@@ -115,4 +93,4 @@ class RetrieverContext(ContextSource):
                          s[order].astype(float).tolist(), info)
 
 
-__all__ = ["RetrieverContext", "SCORE_TIE", "pool_key", "rank_scores"]
+__all__ = ["RetrieverContext", "SCORE_TIE", "rank_scores"]
