@@ -11,11 +11,12 @@ any table whose latest version is past the head back to the head's version (``re
 and deletes kept-frame files no committed episode points at. The same scheme makes relabel and delete (two table
 writes each) atomic.
 
-Old versions cost disk: every compaction rewrites a table, and until LanceDB's clean-up the superseded files stay (a
-600-episode library grew to several times its data). ``compact`` therefore also deletes the versions that stopped being
-their table's latest more than ``LibraryConfig.keep_versions_s`` ago, with the files only they hold: a reader that
-opened a snapshot has that long to finish reading it (a later read re-opens the new head). History entries whose
-versions are gone can no longer be opened with ``snapshot(seq)``.
+Old versions cost disk: every compaction and every ``set_vectors`` rewrites the demos table, and until LanceDB's
+clean-up (7 days) the superseded files stay. Measured: a 600-episode library built in one go (17 compactions, then
+embedded) held 1,240 MB of tables, 113 MB once its old versions were deleted. ``compact`` therefore also deletes the
+versions that stopped being their table's latest more than ``LibraryConfig.keep_versions_s`` ago, with the files only
+they hold: a reader that opened a snapshot has that long to finish reading it (a later read re-opens the new head).
+History entries whose versions are gone can no longer be opened with ``snapshot(seq)``.
 
 Test hook: with ``ICIVLA_LIBRARY_PAUSE_AT=<point>`` a writer that reaches ``<point>`` (``after_demos``,
 ``after_episode``, ``after_relabel_demos``, ``after_delete_demos``) touches ``$ICIVLA_LIBRARY_PAUSE_FILE`` and sleeps,
