@@ -1,4 +1,4 @@
-"""``decode_frames`` keeps a file's container open between calls (``backend.library.lerobot.video._opened``): reads
+"""``decode_frames`` keeps a file's container open between calls (``backend.library.lerobot.video._containers``): reads
 in any order give what a freshly opened file gives, and a file rewritten since is read anew."""
 
 from __future__ import annotations
@@ -25,11 +25,11 @@ def test_reads_of_a_kept_container_match_fresh_reads_in_any_order(tmp_path):
     encode_frames(path, src, FPS)
     ranges = [(20, 30), (0, 10), (5, 12), (0, 30), (29, 30), (10, 20)]
     got = [decode_frames(path, a / FPS, b / FPS, FPS) for a, b in ranges]
-    assert sum(k[0] == str(path) for k in video._open) == 1, "one container kept open for the file"
+    assert len(video._containers.states(path)) == 1, "one container kept open for the file"
     for (a, b), frames in zip(ranges, got):
         assert frames.shape == (b - a, 16, 16, 3)
         np.testing.assert_allclose(frames[:, 8, 8, 0].astype(float), src[a:b, 8, 8, 0], atol=3)
-        video._open.clear()  # the same range from a freshly opened file
+        video._containers.clear()  # the same range from a freshly opened file
         np.testing.assert_array_equal(decode_frames(path, a / FPS, b / FPS, FPS), frames)
 
 
@@ -42,7 +42,7 @@ def test_a_rewritten_file_is_read_anew(tmp_path):
     after = decode_frames(path, 0.0, 2.0, FPS)
     assert len(after) == 20 and not np.array_equal(after[:12], before)
     np.testing.assert_allclose(after[:, 8, 8, 0].astype(float), new[:, 8, 8, 0], atol=3)
-    assert sum(k[0] == str(path) for k in video._open) == 1, "the old state of the file is dropped"
+    assert len(video._containers.states(path)) == 1, "the old state of the file is dropped"
 
 
 def test_threads_reading_one_file_get_their_own_ranges(tmp_path):

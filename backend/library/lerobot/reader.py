@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import functools
 import json
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +13,7 @@ import pyarrow.parquet as pq
 from backend.library.lerobot.layout import (
     ACTION, EPISODES_DIR, EXECUTED_ACTION, INFO_PATH, OBS_GRIPPER_POS, OBS_STATE, TASKS_PATH, camera_of,
 )
+from backend.library.lerobot.open_files import OpenFiles
 from backend.library.lerobot.video import decode_frames
 from backend.library.partitions import LIBRARY
 from backend.library.schema import EXPERT, EpisodeData, SubtaskSpan
@@ -51,35 +50,34 @@ def read_tasks(dataset_dir: str | Path) -> list[str]:
     return [s for _, s in sorted(zip(t["task_index"], t["task"]))]
 
 
-@functools.lru_cache(maxsize=8)
-def _row_group_map(path: str, mtime_ns: int, size: int) -> tuple[pq.ParquetFile, dict[int, list[int]],
-                                                                  threading.Lock] | None:
+def _open_data_file(path: str) -> tuple[pq.ParquetFile, dict[int, list[int]] | None]:
     """A data file opened once, with the row groups that hold each episode (from the footer's statistics of
-    ``episode_index``; our writer puts one episode per row group) and a lock that serialises reads of the shared
-    reader (the API serves from several threads). None when the statistics are missing."""
+    ``episode_index``; our writer puts one episode per row group); None for the map when the statistics are
+    missing."""
     pf = pq.ParquetFile(path)
     col = pf.schema_arrow.get_field_index("episode_index")
     groups: dict[int, list[int]] = {}
     for g in range(pf.metadata.num_row_groups):
         st = pf.metadata.row_group(g).column(col).statistics
         if st is None or not st.has_min_max:
-            return None
+            return pf, None
         for e in range(int(st.min), int(st.max) + 1):
             groups.setdefault(e, []).append(g)
-    return pf, groups, threading.Lock()
+    return pf, groups
+
+
+# data files kept open per process, each used by one thread at a time (the API serves from several)
+_data_files: OpenFiles = OpenFiles(_open_data_file, max_open=8)
 
 
 def _episode_rows(data_path: Path, episode_index: int) -> pa.Table:
     """The rows of one episode: only its row groups are read (the whole file, filtered, when the footer cannot say
     where they are). Reading a 2,400-episode file filtered took ~0.9 s per episode."""
-    st = data_path.stat()
-    found = _row_group_map(str(data_path), st.st_mtime_ns, st.st_size)
-    if found is None:
-        return pq.read_table(data_path, filters=[("episode_index", "=", episode_index)])
-    pf, groups, lock = found
-    with lock:
-        table = pf.read_row_groups(groups.get(episode_index, []))
-    return table.filter(pc.equal(table.column("episode_index"), episode_index))
+    with _data_files.use(data_path) as (pf, groups):
+        if groups is not None:
+            table = pf.read_row_groups(groups.get(episode_index, []))
+            return table.filter(pc.equal(table.column("episode_index"), episode_index))
+    return pq.read_table(data_path, filters=[("episode_index", "=", episode_index)])
 
 
 def read_episode(dataset_dir: str | Path, episode_index: int, images: bool = True,

@@ -14,15 +14,13 @@ B-frames are off so decode order equals presentation order and timestamps stay e
 from __future__ import annotations
 
 import logging
-import os
-import threading
-from collections import OrderedDict
-from contextlib import contextmanager
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
+
+from backend.library.lerobot.open_files import OpenFiles
 
 VIDEO_CODECS = ("libx264", "libsvtav1")
 
@@ -153,34 +151,14 @@ class VideoConcatenator:
             self._out = None
 
 
-_OPEN_MAX = 8  # open input containers kept per process (3 cameras x a few partitions)
-_open: "OrderedDict[tuple, tuple[object, threading.Lock]]" = OrderedDict()  # (path, inode, mtime, size) → entry
-_open_lock = threading.Lock()
-os.register_at_fork(after_in_child=_open.clear)  # a child opens its own: a shared one would share file offsets
+def _open_container(path: str):
+    container = _quiet().open(path)
+    container.streams.video[0].thread_type = "AUTO"
+    return container
 
 
-@contextmanager
-def _opened(path: str | Path):
-    """An open PyAV input container of ``path``, kept open for the next call (LRU of ``_OPEN_MAX``), used by one
-    thread at a time. Opening parses the file's whole index: 40-80 ms for a partition's file of 354k frames, most
-    of an episode's decode time before it was kept. A file replaced or appended to since (other inode, mtime or
-    size) is opened afresh; an entry evicted while in use closes when its last user lets go."""
-    av = _quiet()
-    st = os.stat(path)
-    key = (str(path), st.st_ino, st.st_mtime_ns, st.st_size)
-    with _open_lock:
-        entry = _open.pop(key, None)
-        if entry is None:
-            for k in [k for k in _open if k[0] == key[0]]:  # an older state of the same file
-                del _open[k]
-            entry = (av.open(str(path)), threading.Lock())
-            entry[0].streams.video[0].thread_type = "AUTO"
-        _open[key] = entry  # most recently used last
-        while len(_open) > _OPEN_MAX:
-            _open.popitem(last=False)
-    container, lock = entry
-    with lock:
-        yield container
+# open input containers kept per process (3 cameras x a few partitions); see ``open_files`` for the keying
+_containers: OpenFiles = OpenFiles(_open_container, max_open=8)
 
 
 def decode_frames(path: str | Path, from_timestamp: float, to_timestamp: float, fps: int) -> np.ndarray:
@@ -188,7 +166,7 @@ def decode_frames(path: str | Path, from_timestamp: float, to_timestamp: float, 
     first = round(from_timestamp * fps)
     last = round(to_timestamp * fps)  # exclusive
     out = []
-    with _opened(path) as inp:
+    with _containers.use(path) as inp:
         stream = inp.streams.video[0]
         # always seek: a kept container stands wherever its last read stopped (seeking flushes the decoder)
         inp.seek(int(first / fps / stream.time_base), stream=stream, backward=True, any_frame=False)
