@@ -1,18 +1,13 @@
 """`data generate`: a real (small) expert generation checked for partition leakage, noise and layout, plus fast
-scheduler checks with a fake recorder (failed seeds, growth, atomicity) and the CLI."""
+scheduler checks with a fake recorder (failed seeds, growth, atomicity) and the CLI; interruptions are in
+test_generate_interrupt.py."""
 
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 import pytest
 
 from app.cli import main
@@ -20,12 +15,10 @@ from backend.library.generate import MANIFEST, RecordJob, generate, read_manifes
 from backend.library.generate_config import GenerateConfig
 from backend.library.generate_work import ConfigMismatchError, RunLockedError, WorkDir
 from backend.library.lerobot import (
-    encode_episode, is_dataset, iter_episodes, list_episodes, read_episode, read_info,
+    is_dataset, iter_episodes, list_episodes, read_episode,
 )
 from backend.library.partitions import PARTITIONS, SEED_RANGES, partition_of
-from backend.library.schema import EpisodeData, SubtaskSpan
-
-SMALL_CAMS = {"overhead": (64, 48), "wrist_left": (48, 36), "wrist_right": (48, 36)}  # (width, height) [px]
+from generate_fakes import SMALL_CAMS, fake_config, fake_record
 
 
 # --- one real generation, shared by the module --------------------------------------------------------------------
@@ -120,29 +113,8 @@ def test_cli_export_rewrites_a_partition(gen, tmp_path, capsys):
 # --- the scheduler, with a fake recorder (no simulation) -----------------------------------------------------------
 
 
-def fake_record(job: RecordJob) -> dict:
-    """Fails every third seed of a range (its first included); a success is a 6-frame episode whose actions encode
-    the seed."""
-    if (job.seed - SEED_RANGES[job.partition].start) % 3 == 0:
-        return {"job": job, "success": False, "failure": "fake failure", "steps": 6, "encoded": None}
-    t = 6
-    ep = EpisodeData(
-        episode_id=f"{job.task}-expert-{job.seed:06d}", task=job.task, source="expert", partition=job.partition,
-        instruction=f"do {job.task}", subtasks=[SubtaskSpan("all", "do it all", 0, t)],
-        actions=np.full((t, 14), job.seed, np.float32), proprio=np.zeros((t, 14), np.float32),
-        gripper_pos=np.zeros((t, 2, 3), np.float32), images={"overhead": np.zeros((t, 16, 16, 3), np.uint8)},
-        executed=np.full((t, 14), job.seed + job.joint_std, np.float32), seed=job.seed)
-    return {"job": job, "success": True, "failure": None, "steps": t,
-            "encoded": encode_episode(ep, job.shard_dir, job.video)}
-
-
-def _fake_config(n: int, **kw) -> GenerateConfig:
-    return GenerateConfig(name="fake", tasks=("SingleArmGrasp", "DualArmLift"), episodes={p: n for p in PARTITIONS},
-                          **kw)
-
-
 def test_failed_seeds_are_replaced_by_the_next_seeds_of_the_range(tmp_path):
-    m = generate(_fake_config(2), tmp_path / "g", workers=1, record=fake_record)
+    m = generate(fake_config(2), tmp_path / "g", workers=1, record=fake_record)
     for p, v in m["partitions"].items():
         start = SEED_RANGES[p].start  # fails
         assert v["seeds"] == {"SingleArmGrasp": [start + 1, start + 2], "DualArmLift": [start + 1, start + 2]}
@@ -153,7 +125,7 @@ def test_failed_seeds_are_replaced_by_the_next_seeds_of_the_range(tmp_path):
 
 
 def test_all_five_partitions_are_disjoint_in_seeds_and_actions(tmp_path):
-    m = generate(_fake_config(2), tmp_path / "g", workers=1, record=fake_record)
+    m = generate(fake_config(2), tmp_path / "g", workers=1, record=fake_record)
     eps = _episodes(tmp_path / "g", m)
     assert set(eps) == set(PARTITIONS)
     seen: dict[int, str] = {}
@@ -166,8 +138,8 @@ def test_all_five_partitions_are_disjoint_in_seeds_and_actions(tmp_path):
 
 
 def test_more_episodes_later_keep_every_seed_in_its_partition(tmp_path):
-    small = generate(_fake_config(2), tmp_path / "small", workers=1, record=fake_record)
-    big = generate(_fake_config(5), tmp_path / "big", workers=2, record=fake_record)
+    small = generate(fake_config(2), tmp_path / "small", workers=1, record=fake_record)
+    big = generate(fake_config(5), tmp_path / "big", workers=2, record=fake_record)
     for p in PARTITIONS:
         for task in ("SingleArmGrasp", "DualArmLift"):
             a, b = small["partitions"][p]["seeds"][task], big["partitions"][p]["seeds"][task]
@@ -179,7 +151,7 @@ def _always_fail(job: RecordJob) -> dict:
 
 
 def test_shortfall_when_an_expert_keeps_failing(tmp_path):
-    m = generate(_fake_config(1, max_tries_per_episode=1.0), tmp_path / "g", workers=1, record=_always_fail)
+    m = generate(fake_config(1, max_tries_per_episode=1.0), tmp_path / "g", workers=1, record=_always_fail)
     assert m["partitions"]["library"]["failed_seeds"]["DualArmLift"] == {
         str(s): "fake failure" for s in range(200_000, 200_003)}  # 1 episode x 1 try + 2 spare seeds
     assert all(v["shortfall"] == {"SingleArmGrasp": 1, "DualArmLift": 1} for v in m["partitions"].values())
@@ -199,15 +171,15 @@ def _boom(job: RecordJob) -> dict:
 @pytest.mark.parametrize("workers", [1, 2])
 def test_a_failed_generation_leaves_no_dataset_and_the_rerun_resumes(tmp_path, workers):
     with pytest.raises(RuntimeError, match="killed mid-run"):
-        generate(_fake_config(1), tmp_path / "g", workers=workers, record=_boom)
+        generate(fake_config(1), tmp_path / "g", workers=workers, record=_boom)
     assert [p.name for p in tmp_path.iterdir()] == [".g.generate"]  # finished seeds only, no dataset
     kept_before = WorkDir(tmp_path / "g").finished()
     assert kept_before and all(partition_of(seed) != "validation" for _, seed in kept_before)
-    m = generate(_fake_config(1), tmp_path / "g", workers=workers, record=fake_record)
+    m = generate(fake_config(1), tmp_path / "g", workers=workers, record=fake_record)
     fig = m["figures"]
     assert fig["episodes_kept"] == 10 and fig["episodes_resumed"] == sum(v is None for v in kept_before.values())
     assert fig["seeds_run"] == 20 - len(kept_before)  # 10 slots x (one failure + one success), none run twice
-    ref = generate(_fake_config(1), tmp_path / "ref", workers=1, record=fake_record)
+    ref = generate(fake_config(1), tmp_path / "ref", workers=1, record=fake_record)
     assert {p: v["seeds"] for p, v in m["partitions"].items()} == {p: v["seeds"] for p, v in
                                                                      ref["partitions"].items()}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g", "ref"]
@@ -215,16 +187,16 @@ def test_a_failed_generation_leaves_no_dataset_and_the_rerun_resumes(tmp_path, w
 
 def test_another_config_is_refused_until_restart(tmp_path):
     with pytest.raises(RuntimeError):
-        generate(_fake_config(1), tmp_path / "g", workers=1, record=_boom)
+        generate(fake_config(1), tmp_path / "g", workers=1, record=_boom)
     with pytest.raises(ConfigMismatchError, match=r"another config \(differs in episodes; \d+ seeds recorded\)"):
-        generate(_fake_config(2), tmp_path / "g", workers=1, record=fake_record)
+        generate(fake_config(2), tmp_path / "g", workers=1, record=fake_record)
     assert WorkDir(tmp_path / "g").finished()  # refusing lost nothing
-    m = generate(_fake_config(2), tmp_path / "g", workers=1, restart=True, record=fake_record)
+    m = generate(fake_config(2), tmp_path / "g", workers=1, restart=True, record=fake_record)
     assert m["figures"]["episodes_resumed"] == 0 and m["partitions"]["library"]["counts"]["DualArmLift"] == 2
 
 
 def test_a_second_run_into_the_same_dir_is_refused_while_one_runs(tmp_path):
-    cfg = _fake_config(1)
+    cfg = fake_config(1)
     with WorkDir(tmp_path / "g").session(cfg.to_dict()):
         with pytest.raises(RunLockedError, match="another `data generate`"):
             generate(cfg, tmp_path / "g", workers=1, record=fake_record)
@@ -232,124 +204,15 @@ def test_a_second_run_into_the_same_dir_is_refused_while_one_runs(tmp_path):
 
 
 def test_existing_output_needs_overwrite(tmp_path):
-    generate(_fake_config(1), tmp_path / "g", workers=1, record=fake_record)
+    generate(fake_config(1), tmp_path / "g", workers=1, record=fake_record)
     with pytest.raises(FileExistsError):
-        generate(_fake_config(1), tmp_path / "g", workers=1, record=fake_record)
+        generate(fake_config(1), tmp_path / "g", workers=1, record=fake_record)
     with pytest.raises(RuntimeError):  # a failed overwrite keeps the old data
-        generate(_fake_config(1), tmp_path / "g", workers=1, overwrite=True, record=_boom)
+        generate(fake_config(1), tmp_path / "g", workers=1, overwrite=True, record=_boom)
     assert read_manifest(tmp_path / "g")["config"]["name"] == "fake"
-    generate(_fake_config(2), tmp_path / "g", workers=1, overwrite=True, restart=True, record=fake_record)
+    generate(fake_config(2), tmp_path / "g", workers=1, overwrite=True, restart=True, record=fake_record)
     assert read_manifest(tmp_path / "g")["partitions"]["library"]["counts"]["DualArmLift"] == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g"]
-
-
-def slow_fake_record(job: RecordJob) -> dict:
-    time.sleep(0.2)
-    return fake_record(job)
-
-
-_CHILD_FAKE = """
-import sys
-sys.path.insert(0, {tests!r})
-from backend.library.generate_config import GenerateConfig
-from backend.library.generate import generate
-from backend.library.schema import PARTITIONS
-from test_generate import slow_fake_record
-cfg = GenerateConfig(name="fake", tasks=("SingleArmGrasp", "DualArmLift"), episodes={{p: 2 for p in PARTITIONS}})
-try:
-    generate(cfg, sys.argv[1], workers=2, record=slow_fake_record)
-except KeyboardInterrupt:
-    sys.exit(130)
-"""
-
-
-def test_ctrl_c_stops_at_once_and_the_rerun_resumes(tmp_path):
-    out = tmp_path / "g"
-    work = WorkDir(out)
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    child = subprocess.Popen([sys.executable, "-c", _CHILD_FAKE.format(tests=str(Path(__file__).parent)), str(out)],
-                             env=env, start_new_session=True, stderr=subprocess.PIPE,
-                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    try:
-        deadline = time.monotonic() + 60
-        while len(work.finished()) < 3 and time.monotonic() < deadline and child.poll() is None:
-            time.sleep(0.02)
-        assert child.poll() is None, child.stderr.read().decode()[-2000:]
-        t = time.monotonic()
-        os.killpg(child.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends: the whole process group
-        assert child.wait(timeout=20) == 130 and time.monotonic() - t < 5
-    finally:
-        if child.poll() is None:
-            os.killpg(child.pid, signal.SIGKILL)
-            child.wait()
-    n = len(work.finished())
-    assert 3 <= n < 30 and not out.exists()
-    m = generate(_fake_config(2), out, workers=1, record=fake_record)
-    ref = generate(_fake_config(2), tmp_path / "ref", workers=1, record=fake_record)
-    assert m["figures"]["seeds_run"] == 30 - n  # 10 slots x (1 failure + 2 successes)
-    assert {p: v["seeds"] for p, v in m["partitions"].items()} == {p: v["seeds"] for p, v in ref["partitions"].items()}
-
-
-# --- a real kill -----------------------------------------------------------------------------------------------------
-
-_KILL_CFG = dict(name="kill", tasks=("SingleArmGrasp",), camera_sizes=SMALL_CAMS,
-                 episodes={"policy_train": 2, "evaluation": 1})
-_CHILD = """
-import sys
-from backend.library.generate import generate
-from backend.library.generate_config import GenerateConfig
-cfg = GenerateConfig(**{cfg!r})
-generate(cfg, sys.argv[1], workers=1)
-"""
-
-
-def test_sigkill_mid_run_then_rerun_equals_an_uninterrupted_run(tmp_path):
-    """A real generation killed with SIGKILL (the whole process group, as a session end does) after its first
-    episode; the rerun keeps what was finished, records the rest, and ends with the seeds and data of a run that was
-    never interrupted, every file valid."""
-    out = tmp_path / "g"
-    work = WorkDir(out)
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    child = subprocess.Popen([sys.executable, "-c", _CHILD.format(cfg=_KILL_CFG), str(out)], env=env,
-                             start_new_session=True, stderr=subprocess.PIPE)
-    try:
-        deadline = time.monotonic() + 120
-        while not [p for p in work.finished()] and time.monotonic() < deadline and child.poll() is None:
-            time.sleep(0.02)
-        assert child.poll() is None, child.stderr.read().decode()[-2000:]
-        os.killpg(child.pid, signal.SIGKILL)
-    finally:
-        if child.poll() is None:
-            os.killpg(child.pid, signal.SIGKILL)
-        child.wait()
-    assert not out.exists()
-    finished = work.finished()
-    assert 1 <= len(finished) < 3
-    for task, seed in finished:  # whole episodes only: every committed directory is complete
-        enc, _ = work.load(task, seed)
-        assert enc.episode.length > 0 and all(Path(v).stat().st_size > 0 for v in enc.videos.values())
-
-    cfg = GenerateConfig(**_KILL_CFG)
-    m = generate(cfg, out, workers=1)
-    assert m["figures"]["episodes_resumed"] == len(finished)
-    assert m["figures"]["episodes_recorded"] == 3 - len(finished)
-    assert not any(p.name.startswith(".") for p in tmp_path.iterdir())  # work dir and leftovers gone
-    ref = generate(cfg, tmp_path / "ref", workers=1)
-    for p in ("policy_train", "evaluation"):
-        assert m["partitions"][p]["seeds"] == ref["partitions"][p]["seeds"]
-        info = read_info(out / p)
-        a, b = list(iter_episodes(out / p)), list(iter_episodes(tmp_path / "ref" / p))
-        assert info["total_episodes"] == len(a) == len(b) and info["total_frames"] == sum(e.length for e in a)
-        for x, y in zip(a, b):
-            assert x.episode_id == y.episode_id and np.array_equal(x.actions, y.actions)
-            assert x.camera_every == 5 and all(len(v) == x.length for v in x.images.values())
-            # the same rendered frames through a lossy H.264 round trip, encoded in another process: a clean-clone
-            # run once saw a max difference of 4/255, so bound the codec noise, not bit equality; a wrong frame,
-            # episode or order differs by far more
-            diff = np.abs(x.images["overhead"].astype(int) - y.images["overhead"])
-            assert diff.max() <= 8 and diff.mean() <= 0.5
-        ts = pq.read_table(out / p / "data").to_pydict()
-        assert np.allclose(ts["timestamp"], np.asarray(ts["frame_index"]) / info["fps"])
 
 
 def test_named_configs():
@@ -365,12 +228,12 @@ def test_named_configs():
 
 def test_cli_refuses_another_config_into_an_unfinished_dir(tmp_path, capsys):
     out = tmp_path / "g"
-    with WorkDir(out).session(_fake_config(1).to_dict()):
+    with WorkDir(out).session(fake_config(1).to_dict()):
         pass
     assert main(["data", "generate", "--config", "tiny", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "unfinished run of another config" in err and "differs in" in err and "restart" in err
-    assert WorkDir(out).matches(_fake_config(1).to_dict())  # untouched
+    assert WorkDir(out).matches(fake_config(1).to_dict())  # untouched
 
 
 def test_grasp_and_hover_faults_split_the_training_seeds_of_regrasping_tasks_only():
