@@ -105,3 +105,14 @@ def cache_dir(pytestconfig, tmp_path_factory) -> Path:
     """pytest's cache folder for recorded episodes (a temporary one when the cache plugin is off)."""
     cache = getattr(pytestconfig, "cache", None)
     return Path(cache.mkdir("icivla_library")) if cache is not None else tmp_path_factory.mktemp("episodes")
+
+
+def fill(lib, episode: EpisodeData, build) -> list[EpisodeData]:
+    """Adds ep-a (library, expert), ep-b (policy_train, teleop) and ep-c (library, expert, first 60 frames) to
+    ``lib``; returns them."""
+    eps = [variant(episode, "ep-a", frames=100),
+           variant(episode, "ep-b", frames=100, partition="policy_train", source="teleop"),
+           variant(episode, "ep-c", frames=50)]
+    for ep in eps:
+        lib.add_episode(ep, build(ep))
+    return eps
