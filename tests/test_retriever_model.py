@@ -109,7 +109,7 @@ def test_word_path_learns_to_separate_open_from_close():
 
     def cos():
         e = torch.nn.functional.normalize(tower(t, words), dim=-1)
-        return e, float(e[0] @ e[1])
+        return e, float((e[0] @ e[1]).detach())
 
     before = cos()[1]
     for _ in range(50):
