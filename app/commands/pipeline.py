@@ -18,8 +18,8 @@ def register(groups) -> None:
     r.add_argument("--config", default="default", choices=["default", "smoke"],
                    help="default: SingleArmGrasp, 2,540 episodes, RD-Encoder, completion detector, the no-context "
                         "policy (9,600 steps) and naive-icl / full fine-tuned from it, 50 rollouts a row with the "
-                        "visual planner (~2 h on 2 cores, estimated); smoke: a few dozen episodes, baby models, "
-                        "10 rollouts (CI)")
+                        "visual planner (93 min on 2 cores, measured 2026-12-25); smoke: a few dozen episodes, "
+                        "baby models, 10 rollouts (CI)")
     r.add_argument("--data-dir", help="data dir (default: $ICIVLA_DATA_DIR or ./data); one pipeline config each")
     r.add_argument("--results-dir", default="results", help="writes pipeline_<config>.json and pipeline_<config>/")
     r.add_argument("--until", choices=STAGE_NAMES, help="stop after this stage")

@@ -155,7 +155,9 @@ class PipelineConfig:
         the RD-Encoder 1.7 min, the detector 2.3 min, the no-context policy ~65 min (window cache ~9 min, vision
         pretraining 3,000 steps 10.7 min, 9,600 steps at 3.5 steps/s 45.2 min), naive-icl 16.6 min and full 22.3
         min (900 steps each at ~1 step/s), the table (4 rows + chance, 50 rollouts each, visual planner) 4.2 min:
-        ~140 min without a 20 min pause, against the 120 min target."""
+        ~140 min without a 20 min pause, against the 120 min target. Its second run, uninterrupted
+        (results/pipeline_default_run2.json): data 14.2 min, library 10 s, RD-Encoder 58 s, detector 58 s, policy
+        73.5 min (no-context 46.3, naive-icl 15.2, full 12.0), table 3.3 min: 93.1 min."""
         return cls(name="default", episodes={POLICY_TRAIN: 2400, RETRIEVER_TRAIN: 60, LIBRARY: 60, VALIDATION: 20},
                    policy_overrides=POLICY_RECIPE, policy_steps=9600, vision_pretrain_steps=3000,
                    vision_start_weight=8.0, tower_lr_scale=0.0, finetune_from="no-context", finetune_steps=900,
