@@ -6,6 +6,7 @@ import copy
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from backend.library.microdemo import MicroDemoBuilder, MicroDemoConfig
 from backend.library.schema import EpisodeData
@@ -116,3 +117,18 @@ def fill(lib, episode: EpisodeData, build) -> list[EpisodeData]:
     for ep in eps:
         lib.add_episode(ep, build(ep))
     return eps
+
+
+# --- fixtures of the store tests (import them by name: `from library_fixtures import build, episode`) ----------------
+
+
+@pytest.fixture(scope="module")
+def episode(pytestconfig, tmp_path_factory) -> EpisodeData:
+    """The cached real expert episode as ep-a."""
+    return variant(cached_episode(cache_dir(pytestconfig, tmp_path_factory), seed=0), "ep-a")
+
+
+@pytest.fixture(scope="module")
+def build(episode):
+    """The micro-demo builder fitted on ``episode``, as a function of an episode."""
+    return builder([episode]).from_episode

@@ -15,19 +15,8 @@ from backend.library import (
     BuilderUnavailable, DuplicateEpisode, InvalidEpisode, Library, LibraryConfig, LibraryError, NotFound,
     default_data_dir,
 )
-from library_fixtures import (
-    assert_same_arrays, builder, cache_dir, cached_episode, fill, variant, write_builder_files,
-)
-
-
-@pytest.fixture(scope="module")
-def episode(pytestconfig, tmp_path_factory):
-    return variant(cached_episode(cache_dir(pytestconfig, tmp_path_factory), seed=0), "ep-a")
-
-
-@pytest.fixture(scope="module")
-def build(episode):
-    return builder([episode]).from_episode
+from library_fixtures import build, episode  # noqa: F401 (pytest fixtures)
+from library_fixtures import assert_same_arrays, builder, fill, variant, write_builder_files
 
 
 @pytest.fixture

@@ -7,17 +7,7 @@ import numpy as np
 import pytest
 
 from backend.library import Library, LibraryConfig, NotFound
-from library_fixtures import builder, cache_dir, cached_episode, fill, variant
-
-
-@pytest.fixture(scope="module")
-def episode(pytestconfig, tmp_path_factory):
-    return variant(cached_episode(cache_dir(pytestconfig, tmp_path_factory), seed=0), "ep-a")
-
-
-@pytest.fixture(scope="module")
-def build(episode):
-    return builder([episode]).from_episode
+from library_fixtures import build, episode, fill, variant  # noqa: F401 (build, episode: pytest fixtures)
 
 
 @pytest.fixture
