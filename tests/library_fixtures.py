@@ -109,8 +109,8 @@ def cache_dir(pytestconfig, tmp_path_factory) -> Path:
 
 
 def fill(lib, episode: EpisodeData, build) -> list[EpisodeData]:
-    """Adds ep-a (library, expert), ep-b (policy_train, teleop) and ep-c (library, expert, first 60 frames) to
-    ``lib``; returns them."""
+    """Adds ep-a (library, expert), ep-b (policy_train, teleop), each the first 100 frames of ``episode``, and ep-c
+    (library, expert, first 50 frames) to ``lib``; returns them."""
     eps = [variant(episode, "ep-a", frames=100),
            variant(episode, "ep-b", frames=100, partition="policy_train", source="teleop"),
            variant(episode, "ep-c", frames=50)]

@@ -74,10 +74,8 @@ def _episode_rows(data_path: Path, episode_index: int) -> pa.Table:
     """The rows of one episode: only its row groups are read (the whole file, filtered, when the footer cannot say
     where they are). Reading a 2,400-episode file filtered took ~0.9 s per episode."""
     with _data_files.use(data_path) as (pf, groups):
-        if groups is not None:
-            table = pf.read_row_groups(groups.get(episode_index, []))
-            return table.filter(pc.equal(table.column("episode_index"), episode_index))
-    return pq.read_table(data_path, filters=[("episode_index", "=", episode_index)])
+        table = pf.read() if groups is None else pf.read_row_groups(groups.get(episode_index, []))
+    return table.filter(pc.equal(table.column("episode_index"), episode_index))
 
 
 def read_episode(dataset_dir: str | Path, episode_index: int, images: bool = True,
