@@ -149,6 +149,27 @@ def test_low_confidence_refreshes_a_stale_context_and_regenerates_the_chunk(baby
     assert [r["reason"] for r in res.retrieval_log] == ["start"] and res.refreshes == 0
 
 
+def test_retrieve_every_chunk_gives_each_chunk_demos_for_its_own_observation(baby, env):
+    """``retrieve="chunk"`` (and a policy that declares ``retrieves_every_chunk``, as one writing residuals to its
+    nearest demo does): a retrieval per chunk, each for that chunk's observation; the default keeps the subtask's."""
+    policy, pool = baby
+    for cfg, spy in ((RolloutConfig(max_steps=40, retrieve="chunk", confidence_threshold=0), Spy(policy)),
+                     (RolloutConfig(max_steps=40, confidence_threshold=0), Spy(policy))):
+        if cfg.retrieve == "subtask":
+            spy.retrieves_every_chunk = True  # what TextActionPolicy says with action_reference="demo"
+        ctx = SpyContext(PhaseNNContext(pool))
+        res = run_rollout(env, EVAL_SEED, Rollout(spy, ctx, first_subtask_tracker(), cfg))
+        assert [r["reason"] for r in res.retrieval_log] == ["start"] + ["next-chunk"] * (len(res.chunk_log) - 1)
+        assert [q.step for q in ctx.queries] == [c["step"] for c in res.chunk_log] and len(res.chunk_log) == 4
+        seen = [[w.proprio.tolist() for w in d] for d in spy.demos]
+        assert seen[1] != seen[0]  # later in the subtask, other (phase-nearer) demos
+    res = run_rollout(env, EVAL_SEED, Rollout(Spy(policy), PhaseNNContext(pool), first_subtask_tracker(),
+                                              RolloutConfig(max_steps=40, confidence_threshold=0)))
+    assert [r["reason"] for r in res.retrieval_log] == ["start"]
+    with pytest.raises(ValueError, match="retrieve"):
+        RolloutConfig(retrieve="always")
+
+
 def test_execute_steps_replans_before_the_chunk_ends_and_sends_the_chunks_first_steps(baby, env):
     """``execute_steps`` (``policy eval --execute-steps``): a new chunk every N control steps, from a fresh
     observation, and the robot gets the first N of each chunk's 50 Hz steps; the policy sees as last action the one

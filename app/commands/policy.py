@@ -42,6 +42,9 @@ def register(groups) -> None:
                    help=f"refresh the context below this (default {CONFIDENCE_THRESHOLD}, chosen on validation seeds)")
     e.add_argument("--execution", choices=["interpolate", "hold"], default="interpolate",
                    help="how 10 Hz chunk labels become 50 Hz actions")
+    e.add_argument("--retrieve", choices=["subtask", "chunk"], default="subtask",
+                   help="retrieve the context per subtask (and on low confidence) or for every chunk (a policy "
+                        "trained with action_reference=demo always gets every chunk)")
     e.add_argument("--execute-steps", type=int, metavar="N",
                    help="control steps of each chunk executed before the next is generated (default: the whole "
                         "chunk, k*r)")
@@ -135,6 +138,7 @@ def cmd_eval(args) -> int:
             checkpoint=args.checkpoint, data_dir=str(data_dir),
             rollout=RolloutConfig(n_context=args.n_context, confidence_threshold=args.confidence_threshold,
                                   execution=args.execution, execute_steps=args.execute_steps,
+                                  retrieve=args.retrieve,
                                   max_steps=args.max_steps, tracker=args.tracker,
                                   tracker_checkpoint=(args.tracker_checkpoint or "data/planner/detector.safetensors")
                                   if args.tracker == "visual" else None, gate=_gate(args.gate)),

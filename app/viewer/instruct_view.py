@@ -9,8 +9,9 @@ import numpy as np
 
 from app.viewer.retrieval_view import camera_strip
 
-REASON_MARK = {"start": "●", "subtask-changed": "▲", "low-confidence": "✕"}
-REASON_TEXT = {"start": "start", "subtask-changed": "subtask changed", "low-confidence": "low confidence → refresh"}
+REASON_MARK = {"start": "●", "subtask-changed": "▲", "low-confidence": "✕", "next-chunk": "·"}
+REASON_TEXT = {"start": "start", "subtask-changed": "subtask changed", "low-confidence": "low confidence → refresh",
+               "next-chunk": "next chunk"}
 MAX_TIMELINE = 14  # events listed (the newest)
 STRIP_H = 56  # [px] height of each camera thumbnail in the references strip
 ORACLE_NOTE = "*oracle subtask*: the subtask advances by the simulator's own predicates, not a learned tracker"

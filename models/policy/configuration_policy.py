@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from models.policy.action_frame import check_frame
+from models.policy.action_reference import check_reference
 from models.text_actions import TextActionConfig
 
 CAMERAS = ("overhead", "wrist_left", "wrist_right")
@@ -81,6 +82,9 @@ class PolicyConfig:
         token), so the query and its chunk see the same position embeddings whatever N_e. Without it (positions
         from 0) the query moved by ~170 tokens per demo: the targets of N_e = 0..5 trained six different position
         ranges, and the full variant learned far slower than no-context in the same steps (results/policy_eval.md).
+    action_reference: "none" (the chunk is written in ``action_frame``) or "demo": with at least one retrieved demo
+        in the prompt the chunk is written as its difference from the last (nearest) demo's chunk in absolute joint
+        targets, so that copying the demo is writing zeros; without demos as "none". See ``action_reference.py``.
     Checkpoints saved before these fields existed load as "absolute", unanchored and without the last action.
     """
 
@@ -111,6 +115,7 @@ class PolicyConfig:
     augment_shift: int = 0
     goal_tokens: bool = False
     goal_frame: str = "absolute"
+    action_reference: str = "none"
 
     def __post_init__(self):
         if isinstance(self.text, dict):
@@ -144,6 +149,7 @@ class PolicyConfig:
         if not 0.0 <= self.p_unmasked <= 1.0:
             raise ValueError(f"p_unmasked must be in [0, 1], got {self.p_unmasked}")
         check_frame(self.action_frame)
+        check_reference(self.action_reference)
         if self.number_init not in ("random", "fourier"):
             raise ValueError(f"number_init must be 'random' or 'fourier', got {self.number_init!r}")
         if self.number_embedding not in ("token", "value"):

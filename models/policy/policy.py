@@ -28,6 +28,7 @@ import torch
 
 from models.policy import checkpoint as ckpt
 from models.policy.action_frame import to_robot
+from models.policy.action_reference import residual_bounds, residual_values
 from models.policy.configuration_policy import PolicyConfig
 from models.policy.data import demo_images
 from models.policy.decoding import generate_numbers
@@ -78,10 +79,17 @@ class TextActionPolicy:
         self.codec = TextActionCodec(cfg.text, stats)
         self.builder = PromptBuilder(vocab, self.codec, cfg.visual_tokens_per_window, cfg.block_size,
                                      cfg.max_context, cfg.action_frame, cfg.relative_to, cfg.use_last_action,
-                                     goal_bounds(stats) if cfg.goal_tokens else None, cfg.goal_frame)
+                                     goal_bounds(stats) if cfg.goal_tokens else None, cfg.goal_frame,
+                                     residual_bounds(stats) if cfg.action_reference == "demo" else None)
         self.n_goal = self.builder.n_goal
         self.n_numbers = self.n_goal + cfg.text.numbers_per_chunk
         self.steps = 0
+
+    @property
+    def retrieves_every_chunk(self) -> bool:
+        """A policy that writes its chunk relative to its nearest demo needs that demo retrieved for the current
+        observation, not for the subtask's first chunk (the closed loop reads this: ``RolloutConfig.retrieve``)."""
+        return self.cfg.action_reference == "demo"
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -125,9 +133,10 @@ class TextActionPolicy:
     def query_window(self, observation: Mapping) -> Window:
         return query_window(observation, self.cfg)
 
-    def prompt_tensors(self, observation: Mapping, demos: Sequence = (), query: Window | None = None):
+    def prompt_tensors(self, observation: Mapping, demos: Sequence = (), query: Window | None = None,
+                       windows: Sequence[Window] | None = None):
         q = query if query is not None else self.query_window(observation)
-        windows = [self.window_from_demo(d) for d in demos]
+        windows = [self.window_from_demo(d) for d in demos] if windows is None else list(windows)
         prompt = self.builder.build(str(observation[OBS_INSTRUCTION]), q, windows, with_target=False)
         ids = torch.from_numpy(prompt.ids)[None].to(self.device)
         images = {c: torch.from_numpy(np.ascontiguousarray(
@@ -141,7 +150,8 @@ class TextActionPolicy:
         where it is told? ``icivla policy diagnose`` reports it)."""
         t0 = time.perf_counter()
         q = self.query_window(observation)
-        ids, images = self.prompt_tensors(observation, demos, q)
+        windows = [self.window_from_demo(d) for d in demos]
+        ids, images = self.prompt_tensors(observation, query=q, windows=windows)
         g = self.n_goal
         if goal is not None:
             if not g:
@@ -157,7 +167,8 @@ class TextActionPolicy:
             goal = self.builder.goal_from_levels(out.levels[:g], q.proprio) if g else None
             if g:  # the chunk (and its confidence) is what follows the goal tokens
                 out = replace(out, levels=out.levels[g:], probs=out.probs[g:], near=out.near[g:])
-        result = chunk_result(self.codec, out, len(demos), int(ids.shape[1]), t0, q.proprio, self.cfg.action_frame)
+        result = chunk_result(self.codec, out, len(demos), int(ids.shape[1]), t0, q.proprio, self.cfg.action_frame,
+                              self.builder.reference(windows), self.builder.residual_bounds)
         if goal is not None:
             result["goal"] = goal
         self.steps += 1
@@ -193,17 +204,24 @@ def fit_goal_bounds(stats: NormStats, goals, margin: float = 0.05, proprio=None)
 
 
 def chunk_result(codec: TextActionCodec, out, n_context: int, prompt_tokens: int, t0: float,
-                 origin=None, frame: str = "absolute") -> dict:
+                 origin=None, frame: str = "absolute", reference=None, residual_bounds=None) -> dict:
     """The ``infer`` answer both backends give: the decoded chunk, its text, confidences and timing.
 
     ``out`` is a ``DecodeOutput`` of the constrained decoder; ``t0`` the ``perf_counter`` at the start of ``infer``;
     ``origin`` the query's proprio, which a chunk written in the "relative" ``frame`` is added to (``actions`` are
-    always absolute joint targets; ``text`` is what the model wrote, in its frame)."""
+    always absolute joint targets; ``text`` is what the model wrote, in its frame). With ``reference`` (k, dims),
+    the text is the residual to it (``action_reference="demo"``), binned over ``residual_bounds``."""
     text = " ".join(map(str, out.levels))
     res = codec.decode_actions(text)
     if not res.exact:  # cannot happen with the constrained decoder; never hand out a silently wrong chunk
         raise RuntimeError(f"constrained decoding produced an inexact chunk: {res}")
-    actions = res.actions if frame == "absolute" else to_robot(res.actions, origin, frame)
+    if reference is not None:
+        levels = np.asarray(out.levels, np.int64).reshape(np.shape(reference))
+        actions = (np.asarray(reference, np.float64)
+                   + residual_values(levels, residual_bounds, codec.config.bins)).astype(np.float32)
+        frame = "demo"
+    else:
+        actions = res.actions if frame == "absolute" else to_robot(res.actions, origin, frame)
     return {"actions": actions, "text": text, "action_frame": frame, "confidence": out.confidence,
             "confidence_min": out.confidence_min, "confidence_near": out.confidence_near,
             "n_context": n_context, "prompt_tokens": prompt_tokens,

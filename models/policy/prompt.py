@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from models.policy.action_frame import check_frame, gripper_positions, rest_action, to_model
+from models.policy.action_reference import residual_levels
 from models.text_actions import ActionVocab, TextActionCodec, TextActionConfig
 
 MARKERS = ("<mask>", "<img>", "<demo>", "<query>", "<task>", "<sub>", "<state>", "<act>", "<last>")
@@ -124,8 +125,13 @@ class PromptBuilder:
 
     def __init__(self, vocab: PromptVocab, codec: TextActionCodec, visual_tokens_per_window: int,
                  block_size: int, max_context: int, action_frame: str = "absolute", relative_to: str = "input",
-                 use_last_action: bool = False, goal_bounds: tuple | None = None, goal_frame: str = "absolute"):
+                 use_last_action: bool = False, goal_bounds: tuple | None = None, goal_frame: str = "absolute",
+                 residual_bounds: tuple | None = None):
         self.vocab, self.codec = vocab, codec
+        # action_reference "demo": (low (dims,), high (dims,)) the residual to the nearest demo is binned over;
+        # None: the chunk is always written in the action frame
+        self.residual_bounds = None if residual_bounds is None else tuple(
+            np.asarray(b, np.float64) for b in residual_bounds)
         self.action_frame = check_frame(action_frame)
         self.relative_to = relative_to  # "input": a window's proprio as the model reads it; "true": Window.anchor
         self.use_last_action = use_last_action
@@ -164,6 +170,22 @@ class PromptBuilder:
             a = to_model(a[: self.k], origin, self.action_frame)
         return self.vocab.number_ids(self.codec.to_bins(a[: self.k]))
 
+    def reference(self, demos) -> np.ndarray | None:
+        """The absolute (k, dims) chunk the query's chunk is written relative to: the last demo's, for a policy with
+        ``action_reference="demo"`` and at least one demo; else None (the chunk is written in the action frame)."""
+        if self.residual_bounds is None or not len(demos):
+            return None
+        return np.asarray(demos[-1].actions, np.float64)[: self.k]
+
+    def target_action_ids(self, actions, origin, reference) -> list[int]:
+        """Token ids of the query's absolute chunk: its residual to ``reference`` (``reference``) or in the frame."""
+        if reference is None:
+            return self.action_ids(actions, origin)
+        a = np.asarray(actions, np.float64)[: self.k]
+        if a.shape != reference.shape:
+            raise ValueError(f"the chunk {a.shape} and its reference {reference.shape} differ in shape")
+        return self.vocab.number_ids(residual_levels(a - reference, self.residual_bounds, self.codec.config.bins))
+
     def goal_ids(self, goal, origin=None) -> list[int]:
         """Token ids of a (2, 3) goal; ``origin`` (14,): the window's proprio, needed in the "gripper" goal frame."""
         lo, hi = self.goal_bounds
@@ -201,7 +223,7 @@ class PromptBuilder:
                 if query.goal is None:
                     raise ValueError("this policy writes goal tokens: the training query needs its goal")
                 ids += self.goal_ids(query.goal, self._origin(query))
-            ids += self.action_ids(query.actions, self._origin(query))
+            ids += self.target_action_ids(query.actions, self._origin(query), self.reference(demos))
             n_targets = self.n_goal + self.k * self.codec.config.dims
         total = len(ids) + (0 if with_target else self.n_goal + self.k * self.codec.config.dims)
         if total > self.block_size:

@@ -35,6 +35,7 @@ import torch
 
 from models.policy import checkpoint as ckpt
 from models.policy.action_frame import fit_frame_stats
+from models.policy.action_reference import fit_residual_bounds
 from models.policy.batching import make_batch
 from models.policy.configuration_policy import PolicyConfig
 from models.policy.contexts import make_provider
@@ -235,6 +236,20 @@ def _pretrain(policy: TextActionPolicy, tc: TrainConfig, train_cache: WindowCach
         steps=tc.vision_pretrain_steps, seed=tc.seed, start_weight=tc.vision_start_weight), progress)
 
 
+def _fit_residuals(stats: NormStats, provider, train_cache: WindowCache, pool: WindowCache | None,
+                   cfg: PolicyConfig, seed: int, n: int = 2048) -> NormStats:
+    """``stats`` with the bounds of ``action_reference="demo"`` residuals: up to ``n`` training windows' chunks
+    minus their nearest context's (the provider's best one, the demo a prompt puts last)."""
+    if provider is None or pool is None:
+        raise ValueError('action_reference="demo" needs a variant with retrieved context (and its pool)')
+    k = cfg.text.chunk_len
+    rng = np.random.default_rng([seed, 7])
+    idx = rng.choice(len(train_cache), size=min(n, len(train_cache)), replace=False)
+    res = [np.asarray(train_cache.actions[qi, :k], np.float64) - np.asarray(pool.actions[provider(qi, 1, None)[-1], :k])
+           for qi in idx]
+    return fit_residual_bounds(stats, np.stack(res))
+
+
 def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: WindowCache | None,
           val_cache: WindowCache | None, stats: NormStats, out_dir, data_meta: dict | None = None,
           progress: bool = True, stop_after: int | None = None) -> Run:
@@ -276,6 +291,9 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
         run.vision_pretrain = state.get("vision_pretrain")
     elif tc.init_from:
         policy, state = warm_start(tc.init_from, cfg, instructions), None
+        if cfg.action_reference == "demo" and not policy.stats.meta.get("residual_bounds"):
+            policy = TextActionPolicy(policy.model, cfg, policy.vocab,
+                                      _fit_residuals(policy.stats, provider, train_cache, pool, cfg, tc.seed))
         if tc.vision_pretrain_steps:  # the checkpoint's tower goes on pretraining on this run's (new) windows
             run.vision_pretrain = _pretrain(policy, tc, train_cache, val_cache, progress)
     else:
@@ -287,6 +305,8 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
                 raise ValueError("goal_tokens needs a training cache with goals (built from episodes)")
             stats = fit_goal_bounds(stats, np.asarray(train_cache.goal), proprio=np.asarray(train_cache.proprio)
                                     if cfg.goal_frame == "gripper" else None)
+        if cfg.action_reference == "demo":
+            stats = _fit_residuals(stats, provider, train_cache, pool, cfg, tc.seed)
         policy = TextActionPolicy.create(cfg, stats, instructions, seed=tc.seed)
         state = None
         if tc.vision_pretrain_steps:

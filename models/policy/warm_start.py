@@ -17,10 +17,12 @@ from models.policy.policy import TextActionPolicy
 
 def warm_start(path, cfg: PolicyConfig, instructions) -> TextActionPolicy:
     """The policy of checkpoint ``path``, to be trained on (``TrainConfig.init_from``). Its PolicyConfig must equal
-    ``cfg`` except for masking (which the variant sets), and its vocabulary must hold every word of
+    ``cfg`` except for masking (which the variant sets) and ``action_reference`` (a fine-tune may start writing
+    residuals to its nearest demo: the training run then fits their bounds), and its vocabulary must hold every word of
     ``instructions`` — a word it lacks would be read as [UNK] for the whole run. Mismatches raise ValueError."""
     policy = TextActionPolicy.from_checkpoint(path)
-    mine, theirs = replace(cfg, mask_targets=True).to_dict(), replace(policy.cfg, mask_targets=True).to_dict()
+    same = {"mask_targets": True, "action_reference": "none"}  # a fine-tune may switch these (the variant's choice)
+    mine, theirs = replace(cfg, **same).to_dict(), replace(policy.cfg, **same).to_dict()
     diff = sorted(k for k in mine if mine[k] != theirs[k])
     if diff:
         raise ValueError(f"init_from {path}: its policy config differs from this run's in {diff} "

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass
 
 EXECUTION_MODES = ("interpolate", "hold")
 TRACKERS = ("oracle", "visual")
+RETRIEVE_WHEN = ("subtask", "chunk")
 CONFIDENCE_THRESHOLD = 0.81  # chosen on validation seeds (the docstring)
 
 
@@ -43,6 +44,11 @@ class RolloutConfig:
         fields (threshold, consecutive, min_dwell, every; one left out takes GateConfig's default). None: the gate
         stored with the checkpoint (tuned at training on recorded episodes). ``icivla policy eval --gate …
         --partition validation`` tries one in closed loop without touching the evaluation seeds.
+    retrieve: when the context is retrieved. "subtask": for the first chunk and when the subtask changes, kept
+        otherwise (and refreshed on low confidence) — the paper's runtime. "chunk": for every chunk's observation,
+        as nearest-neighbour replay does; what a policy writing its chunk relative to its nearest demo
+        (``action_reference="demo"``) needs, since a demo retrieved for an earlier observation is a chunk of an
+        earlier phase. Such a policy says so (``retrieves_every_chunk``) and gets "chunk" whatever this says.
     """
 
     n_context: int = 3
@@ -55,6 +61,7 @@ class RolloutConfig:
     tracker: str = "oracle"
     tracker_checkpoint: str | None = None
     gate: dict | None = None
+    retrieve: str = "subtask"
 
     def __post_init__(self):
         if not 0 <= self.n_context <= 16:
@@ -64,6 +71,8 @@ class RolloutConfig:
         if self.confidence_key not in ("confidence", "confidence_min", "confidence_near"):
             raise ValueError(f"confidence_key must be confidence, confidence_min or confidence_near, "
                              f"got {self.confidence_key!r}")
+        if self.retrieve not in RETRIEVE_WHEN:
+            raise ValueError(f"retrieve must be one of {RETRIEVE_WHEN}, got {self.retrieve!r}")
         if self.execution not in EXECUTION_MODES:
             raise ValueError(f"execution must be one of {EXECUTION_MODES}, got {self.execution!r}")
         if self.execute_steps is not None and self.execute_steps < 1:

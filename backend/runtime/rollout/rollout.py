@@ -13,7 +13,8 @@ controller on a ``SessionWorker`` tick (the UI). The policy is any object with `
 ``observation.policy_observation`` (images, proprio, instructions) and the retrieved demos.
 
 Context: retrieved at the first chunk and whenever the tracker's subtask changed since the last retrieval; kept
-otherwise. A chunk whose confidence is below ``confidence_threshold`` and whose context was retrieved for an earlier
+otherwise (with ``RolloutConfig.retrieve = "chunk"``, or for a policy with ``retrieves_every_chunk``: retrieved
+for every chunk). A chunk whose confidence is below ``confidence_threshold`` and whose context was retrieved for an earlier
 observation is discarded: the context is retrieved for the current observation and the chunk generated again (once).
 A policy with ``uses_context = False`` (nearest-neighbour replay) gets no demos and is never refreshed.
 """
@@ -41,6 +42,7 @@ ORDER_VIOLATION, TIME_LIMIT, STOPPED, DIVERGED, INVALID_ACTION = (
 # Why a context was retrieved: the first chunk, the tracker's subtask changed, a chunk's confidence fell below the
 # threshold with a context retrieved for an earlier observation.
 START, SUBTASK_CHANGED, LOW_CONFIDENCE = "start", "subtask-changed", "low-confidence"
+NEXT_CHUNK = "next-chunk"  # retrieved again for a chunk of the same subtask (retrieve "chunk")
 RETRIEVAL_REASONS = (START, SUBTASK_CHANGED, LOW_CONFIDENCE)
 
 
@@ -95,6 +97,8 @@ class Rollout:
         self.rate = chunk_rate_of(policy)
         self.uses_context = (getattr(policy, "uses_context", True) and context is not None
                              and self.config.n_context > 0)
+        self.every_chunk = self.uses_context and (self.config.retrieve == "chunk"
+                                                  or bool(getattr(policy, "retrieves_every_chunk", False)))
         self.audit = audit if not self.uses_context and self.config.n_context > 0 else None
         self.recorder = None
         self.begin("", [])
@@ -128,6 +132,7 @@ class Rollout:
         """What this rollout is, for results and recordings."""
         return {"policy": getattr(self.policy, "name", type(self.policy).__name__),
                 "context": self.context.name if self.uses_context else None,
+                "retrieve_every_chunk": self.every_chunk,
                 "tracker": self.tracker.name, "oracle_subtask": bool(self.tracker.oracle),
                 "chunk_rate": self.rate, "config": self.config.to_dict()}
 
@@ -188,6 +193,8 @@ class Rollout:
                 self._retrieve(obs, step, START)
             elif self._retrieved_subtask != self.state.index:
                 self._retrieve(obs, step, SUBTASK_CHANGED)
+            elif self.every_chunk:
+                self._retrieve(obs, step, NEXT_CHUNK)
         out = self._infer(obs)
         conf = self._confidence(out)
         refreshed = False

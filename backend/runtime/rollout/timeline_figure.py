@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from backend.runtime.rollout.rollout import LOW_CONFIDENCE, START, SUBTASK_CHANGED
+from backend.runtime.rollout.rollout import LOW_CONFIDENCE, NEXT_CHUNK, START, SUBTASK_CHANGED
 
-REASON_COLOURS = {START: "tab:green", SUBTASK_CHANGED: "tab:blue", LOW_CONFIDENCE: "tab:red"}
+REASON_COLOURS = {START: "tab:green", SUBTASK_CHANGED: "tab:blue", LOW_CONFIDENCE: "tab:red", NEXT_CHUNK: "tab:gray"}
 
 
 def reference_spans(result: dict) -> list[tuple[str, int, int]]:
