@@ -18,7 +18,7 @@ from models.policy.configuration_policy import PolicyConfig
 from models.policy.contexts import make_provider
 from models.policy.policy import TextActionPolicy
 from models.policy.train import TrainConfig, train
-from policy_fixtures import window_caches
+from policy_fixtures import loss_fell, observation, window_caches
 
 torch.set_num_threads(1)
 
@@ -32,12 +32,6 @@ def caches(pytestconfig, tmp_path_factory):
 def _stats(dims=3):
     b = Bounds(np.zeros(dims), np.ones(dims))
     return NormStats(b, b, {})
-
-
-def _obs(cache, i):
-    w = cache.window(i)
-    return {"images": w.images, "proprio": w.proprio, "last_action": w.last_action,
-            "instruction": cache.global_instruction[i], "subtask_instruction": w.subtask_instruction}
 
 
 def test_bounds_span_the_central_residuals_and_levels_round_trip():
@@ -99,16 +93,14 @@ def test_targets_are_residuals_to_the_last_demo_and_plain_without_demos(residual
 
 def test_a_residual_policy_learns_and_executes_demo_plus_residual(residual_run):
     run, q, pool, out = residual_run
-    first = np.mean([l for _, l in run.train_loss[:5]])
-    last = np.mean([l for _, l in run.train_loss[-20:]])
-    assert last < 0.25 * first, (first, last)
+    loss_fell(run)
     pol = TextActionPolicy.from_checkpoint(out / "checkpoint")
     assert pol.stats.meta["residual_bounds"]["n_residual_rows"] > 0
     prov = make_provider("phase-nn", pool, q)
     exact = []
     for i in range(len(q)):
         demos = [pool.window(j) for j in prov(i, 2)]
-        res = pol.infer(_obs(q, i), demos)
+        res = pol.infer(observation(q, i), demos)
         assert res["action_frame"] == "demo"
         levels = np.array(res["text"].split(), int)
         k = pol.cfg.text.chunk_len
@@ -120,7 +112,7 @@ def test_a_residual_policy_learns_and_executes_demo_plus_residual(residual_run):
     # memorised: it writes the recorded chunk's residual to the demo it is shown (training drew the demos among
     # the best 2n, so a few levels may still be off)
     assert np.mean(exact) >= 0.8, exact
-    bare = pol.infer(_obs(q, 0), [])
+    bare = pol.infer(observation(q, 0), [])
     assert bare["action_frame"] == pol.cfg.action_frame
 
 

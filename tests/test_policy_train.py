@@ -22,7 +22,7 @@ from models.policy.configuration_policy import PolicyConfig
 from models.policy.contexts import make_provider
 from models.policy.policy import TextActionPolicy
 from models.policy.train import TrainConfig, lr_at, train
-from policy_fixtures import window_caches
+from policy_fixtures import loss_fell, observation, window_caches
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,12 +51,6 @@ def _spread(cache, n):
     return np.linspace(0, len(cache) - 1, n).round().astype(int)
 
 
-def _obs(cache, i):
-    w = cache.window(i)
-    return {"images": w.images, "proprio": w.proprio, "last_action": w.last_action,
-            "instruction": cache.global_instruction[i], "subtask_instruction": w.subtask_instruction}
-
-
 def test_lr_schedule_warms_up_then_decays():
     tc = TrainConfig(steps=100, warmup=10, lr=1e-3, min_lr_ratio=0.1)
     lrs = [lr_at(s, tc) for s in range(100)]
@@ -74,14 +68,12 @@ def test_variants():
 
 def test_baby_learns_and_reproduces_a_memorised_window(memorised):
     run, q, pool, out = memorised
-    first = np.mean([l for _, l in run.train_loss[:5]])
-    last = np.mean([l for _, l in run.train_loss[-20:]])
-    assert last < 0.25 * first, (first, last)
+    loss_fell(run)
     pol = TextActionPolicy.from_checkpoint(out / "checkpoint")
     prov = make_provider("phase-nn", pool, q)
     exact = []
     for i in range(len(q)):
-        out_ = pol.infer(_obs(q, i), [pool.window(j) for j in prov(i, 2)])
+        out_ = pol.infer(observation(q, i), [pool.window(j) for j in prov(i, 2)])
         pred = np.array(out_["text"].split(), int)
         true = np.array(pol.builder.action_ids(q.actions[i], q.proprio[i])) - pol.vocab.number_offset
         exact.append((pred == true).mean())
@@ -98,7 +90,7 @@ def test_save_load_gives_identical_outputs(memorised, tmp_path):
     a.save(tmp_path / "copy")
     b = TextActionPolicy.from_checkpoint(tmp_path / "copy")
     demos = [pool.window(j) for j in (0, 3)]
-    ra, rb = a.infer(_obs(q, 1), demos), b.infer(_obs(q, 1), demos)
+    ra, rb = a.infer(observation(q, 1), demos), b.infer(observation(q, 1), demos)
     assert ra["text"] == rb["text"] and ra["confidence"] == rb["confidence"]
     np.testing.assert_array_equal(ra["actions"], rb["actions"])
     for (ka, va), (kb, vb) in zip(a.model.state_dict().items(), b.model.state_dict().items()):
@@ -197,8 +189,7 @@ def test_goal_tokens_are_written_before_the_chunk_and_learned(tmp_path_factory, 
     out = tmp_path_factory.mktemp("goal")
     run = train(replace(TrainConfig.baby("no-context"), steps=200, eval_every=200), cfg, q, None, c0, stats, out,
                 progress=False)
-    first, last = np.mean([l for _, l in run.train_loss[:5]]), np.mean([l for _, l in run.train_loss[-20:]])
-    assert last < 0.3 * first, (first, last)
+    loss_fell(run, 0.3)
     pol = TextActionPolicy.from_checkpoint(out / "checkpoint")
     assert pol.n_goal == 6 and pol.n_numbers == 6 + pol.cfg.text.numbers_per_chunk
     p = pol.builder.build(q.global_instruction[0], q.window(0), [], with_target=True)
@@ -206,7 +197,7 @@ def test_goal_tokens_are_written_before_the_chunk_and_learned(tmp_path_factory, 
     lo, hi = (np.asarray(pol.stats.meta["goal_bounds"][k]) for k in ("low", "high"))
     errs = []
     for i in range(len(q)):
-        r = pol.infer(_obs(q, i))
+        r = pol.infer(observation(q, i))
         assert r["actions"].shape == (pol.cfg.text.chunk_len, 14) and r["goal"].shape == (2, 3)
         assert np.all(r["goal"] >= lo - 1e-9) and np.all(r["goal"] <= hi + 1e-9)
         errs.append(np.abs(r["goal"] - q.goal[i]).max())

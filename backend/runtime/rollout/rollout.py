@@ -14,8 +14,9 @@ controller on a ``SessionWorker`` tick (the UI). The policy is any object with `
 
 Context: retrieved at the first chunk and whenever the tracker's subtask changed since the last retrieval; kept
 otherwise (with ``RolloutConfig.retrieve = "chunk"``, or for a policy with ``retrieves_every_chunk``: retrieved
-for every chunk). A chunk whose confidence is below ``confidence_threshold`` and whose context was retrieved for an earlier
-observation is discarded: the context is retrieved for the current observation and the chunk generated again (once).
+for every chunk). A chunk whose confidence is below ``confidence_threshold`` and whose context was retrieved for an
+earlier observation is discarded: the context is retrieved for the current observation and the chunk generated
+again (once).
 A policy with ``uses_context = False`` (nearest-neighbour replay) gets no demos and is never refreshed.
 """
 
