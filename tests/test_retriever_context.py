@@ -292,6 +292,36 @@ def test_re_ranked_contexts_are_the_observation_nearest_of_the_cosine_top_k(run_
         RetrieverNeighbours(pool, queries, emb, plain.pool_vectors, plain.query_vectors, draw=0)
 
 
+def test_an_episode_share_draws_contexts_from_fewer_episodes_as_a_smaller_library_would(run_dir, toy_windows):
+    """``episode_share`` (``--context-episodes``): with an rng, a query's candidates are the windows of a random
+    share of the pool's episodes, so the best context is sometimes farther than the whole pool's best; without an
+    rng (evaluation, diagnostics) nothing changes."""
+    from models.policy.retriever_contexts import RetrieverNeighbours
+
+    pool, queries = toy_windows
+    emb, _ = load_retriever(run_dir)
+    full = RetrieverNeighbours(pool, queries, emb, rerank_top_k=6, draw=1)
+    few = RetrieverNeighbours(pool, queries, emb, full.pool_vectors, full.query_vectors, rerank_top_k=6, draw=1,
+                              episode_share=0.2)
+    assert all(few(qi, 2) == full(qi, 2) for qi in range(len(queries)))
+    rng = np.random.default_rng(0)
+    c = full.candidates(0)
+    subsets = [few.episode_subset(c, rng) for _ in range(200)]
+    sizes = {len(set(np.asarray(pool.episode_id)[s])) for s in subsets}
+    assert min(sizes) == 1 and max(sizes) == len(set(np.asarray(pool.episode_id)[c]))  # 1 .. all episodes
+    assert all(set(s.tolist()) <= set(c.tolist()) for s in subsets)
+    d = full.distance
+    best = d.between(queries, 0, np.asarray(full(0, 1)))[0]
+    drawn = [d.between(queries, 0, np.asarray(few(0, 1, rng=rng)))[0] for _ in range(40)]
+    assert min(drawn) == pytest.approx(best) and max(drawn) > best  # sometimes the best, sometimes farther
+    with pytest.raises(ValueError, match="episode_share"):
+        RetrieverNeighbours(pool, queries, emb, full.pool_vectors, full.query_vectors, episode_share=0.0)
+    from models.policy.train import TrainConfig
+
+    with pytest.raises(ValueError, match="context_episodes"):
+        TrainConfig(context_episodes=1.5)
+
+
 def test_closed_loop_re_ranks_like_training_and_reports_the_distances(run_dir, toy_windows):
     from backend.runtime.rollout.context import ContextQuery
 

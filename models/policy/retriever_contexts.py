@@ -137,17 +137,25 @@ class RetrieverNeighbours(_Grouped):
         pool_vectors / query_vectors: precomputed embeddings (else computed here, once).
         rerank_top_k: K (0: rank by cosine alone).
         draw: with ``rng``, the n demos are drawn from the best ``draw`` × n (1: always the best n).
+        episode_share: with ``rng`` and a value below 1, each query's candidates come from a random share of the
+            pool's episodes, drawn log-uniformly in [episode_share, 1] per query: a 2,400-episode training pool
+            then also shows the neighbours a 60- or 600-episode library would give (farther ones), which a policy
+            that corrects its nearest demo (``action_reference="demo"``) must learn to correct.
     """
 
     name = "retriever"
 
     def __init__(self, pool: WindowCache, queries: WindowCache, embedder, pool_vectors=None, query_vectors=None,
-                 rerank_top_k: int = 0, draw: int = 2):
+                 rerank_top_k: int = 0, draw: int = 2, episode_share: float = 1.0):
         super().__init__(pool, queries)
         self.embedder = embedder
-        self.rerank_top_k, self.draw = int(rerank_top_k), int(draw)
+        self.rerank_top_k, self.draw, self.episode_share = int(rerank_top_k), int(draw), float(episode_share)
         if self.draw < 1:
             raise ValueError(f"draw must be >= 1, got {draw}")
+        if not 0.0 < self.episode_share <= 1.0:
+            raise ValueError(f"episode_share must be in (0, 1], got {episode_share}")
+        _, self.episode_code = np.unique(self.pool_episode, return_inverse=True)
+        self.n_episodes = int(self.episode_code.max()) + 1 if len(self.episode_code) else 0
         self.distance = observation_distance(pool) if self.rerank_top_k else None
         self.pool_vectors = embed_windows(embedder, pool) if pool_vectors is None else np.asarray(pool_vectors)
         if query_vectors is not None:
@@ -166,6 +174,8 @@ class RetrieverNeighbours(_Grouped):
         if n == 0:
             return []
         c = self.candidates(qi)
+        if rng is not None and self.episode_share < 1.0 and len(c):
+            c = self.episode_subset(c, rng)
         chosen: list[int] = []
         if len(c):
             order = c[np.argsort(-self.scores(qi, c), kind="stable")]
@@ -177,6 +187,14 @@ class RetrieverNeighbours(_Grouped):
                 order = top[np.sort(rng.choice(len(top), size=n, replace=False))]
             chosen = order[:n][::-1].tolist()  # farthest first: the best sits right before the query
         return self.fill(chosen, n, self.by_task.get(self.queries.task[qi], np.zeros(0, np.int64)), rng)
+
+    def episode_subset(self, candidates: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """The candidates of a random share of the pool's episodes (``episode_share``); all of them if that share
+        holds none."""
+        share = float(np.exp(rng.uniform(np.log(self.episode_share), 0.0)))
+        keep = rng.random(self.n_episodes) < share
+        sub = candidates[keep[self.episode_code[candidates]]]
+        return sub if len(sub) else candidates
 
 
 def observation_distance(pool: WindowCache):
@@ -191,20 +209,22 @@ def observation_distance(pool: WindowCache):
 
 
 def register_retriever(context: str, path, minilm=None, rerank_top_k: int = 0, draw: int = 2,
-                       cache_dir=None) -> dict:
+                       cache_dir=None, episode_share: float = 1.0) -> dict:
     """Load the retriever at ``path`` once and register provider ``context`` to rank with it (its best
-    ``rerank_top_k`` re-ranked by observation distance, when > 0; training draws from the best ``draw`` × n).
+    ``rerank_top_k`` re-ranked by observation distance, when > 0; training draws from the best ``draw`` × n, among
+    the episodes of a random share of at least ``episode_share`` of the pool).
     ``cache_dir``: keep / reuse the windows' embeddings there (``cached_embeddings``). Returns its info."""
     emb, info = load_retriever(path, context, minilm=minilm)
 
     def provider(pool, queries):
         pool_v = cached_embeddings(emb, info, pool, cache_dir)
         query_v = pool_v if queries is pool else cached_embeddings(emb, info, queries, cache_dir)
-        return RetrieverNeighbours(pool, queries, emb, pool_v, query_v, rerank_top_k=rerank_top_k, draw=draw)
+        return RetrieverNeighbours(pool, queries, emb, pool_v, query_v, rerank_top_k=rerank_top_k, draw=draw,
+                                   episode_share=episode_share)
 
     register_provider(context, provider)
     return info | ({"rerank_top_k": int(rerank_top_k)} if rerank_top_k else {}) | (
-        {"draw": int(draw)} if draw != 2 else {})
+        {"draw": int(draw)} if draw != 2 else {}) | ({"episode_share": episode_share} if episode_share < 1 else {})
 
 
 __all__ = ["EXPECTED_MINING", "RetrieverNeighbours", "cached_embeddings", "embed_windows", "load_retriever",

@@ -49,7 +49,7 @@ from models.normalization import NormStats
 
 CONTEXT_POOLS = ("library", "policy_train")
 # TrainConfig fields that resumable runs may predate, with their defaults (left out of the fingerprint there)
-LATER_FIELDS = {"rerank_top_k": 0, "context_pool": "library", "context_draw": 2}
+LATER_FIELDS = {"rerank_top_k": 0, "context_pool": "library", "context_draw": 2, "context_episodes": 1.0}
 
 
 @dataclass
@@ -84,6 +84,9 @@ class TrainConfig:
         library, so the nearest demo is often nearly the query's own scene and copying it pays).
     context_draw: RD-Encoder contexts: each query's n demos are drawn from its best ``context_draw`` × n
         (2: some variety; 1: always the best n, the nearest one right before the query).
+    context_episodes: RD-Encoder contexts: each query's candidates come from a random share of the pool's
+        episodes, log-uniform in [context_episodes, 1] (1: all of them). With contexts from a 2,400-episode
+        policy_train pool, 0.025 also shows the neighbours of a 60-episode library (``RetrieverNeighbours``).
     """
 
     variant: str = "full"
@@ -108,10 +111,13 @@ class TrainConfig:
     rerank_top_k: int = 0
     context_pool: str = "library"
     context_draw: int = 2
+    context_episodes: float = 1.0
 
     def __post_init__(self):
         if self.context_draw < 1:
             raise ValueError(f"context_draw must be >= 1, got {self.context_draw}")
+        if not 0.0 < self.context_episodes <= 1.0:
+            raise ValueError(f"context_episodes must be in (0, 1], got {self.context_episodes}")
         if self.rerank_top_k < 0 or self.context_pool not in CONTEXT_POOLS:
             raise ValueError(f"rerank_top_k must be >= 0 and context_pool one of {CONTEXT_POOLS}, got "
                              f"{self.rerank_top_k}, {self.context_pool!r}")

@@ -46,7 +46,7 @@ def _retriever_context(tc: TrainConfig, args) -> tuple[TrainConfig, dict | None]
 
     data_dir = Path(args.data_dir or os.environ.get("ICIVLA_DATA_DIR") or "data")
     return tc, register_retriever(name, path, rerank_top_k=tc.rerank_top_k, draw=tc.context_draw,
-                                  cache_dir=data_dir / "cache" / "policy")  # the windows' vectors, reused by reruns
+                                  cache_dir=data_dir / "cache" / "policy", episode_share=tc.context_episodes)  # the windows' vectors, reused by reruns
 
 
 def run_cli(args) -> int:
@@ -60,7 +60,8 @@ def run_cli(args) -> int:
     tc = TrainConfig.named(args.config, args.variant)
     over = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "seed", "threads", "ckpt_every", "context",
                                                 "vision_pretrain_steps", "vision_start_weight", "tower_lr_scale",
-                                                "init_from", "rerank_top_k", "context_pool", "context_draw")
+                                                "init_from", "rerank_top_k", "context_pool", "context_draw",
+                                                "context_episodes")
             if getattr(args, k, None) is not None}
     try:
         tc = replace(tc, **over)

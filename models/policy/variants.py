@@ -64,6 +64,9 @@ def add_arguments(p) -> None:
                         "training windows")
     p.add_argument("--context-draw", type=int, metavar="D",
                    help="RD-Encoder training contexts: n demos drawn from the best D x n (default 2; 1: the best n)")
+    p.add_argument("--context-episodes", type=float, metavar="F",
+                   help="RD-Encoder training contexts: per query from a random share of the pool's episodes, "
+                        "log-uniform in [F, 1] (default 1: all; 0.025 also shows a 60-of-2,400-episode library's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a PolicyConfig field of the preset (repeatable; VALUE is JSON or a string), e.g. "
                         "--set proprio_noise=0.0 --set relative_to=true")
