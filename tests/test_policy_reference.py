@@ -39,14 +39,15 @@ def test_bounds_span_the_central_residuals_and_levels_round_trip():
     r = rng.normal(0.0, [0.01, 0.1, 1.0], size=(4000, 2, 3))
     r[0, 0] = [50.0, -50.0, 50.0]  # one far neighbour must not stretch the bins
     s = fit_residual_bounds(_stats(), r)
-    lo, hi = residual_bounds(s)
+    box = residual_bounds(s)
+    lo, hi = box.low, box.high
     assert np.all(hi < 5 * np.array([0.01, 0.1, 1.0])) and np.all(lo > -5 * np.array([0.01, 0.1, 1.0]))
     assert np.all(hi > 2 * np.array([0.01, 0.1, 1.0]))  # ~2.6 sigma at the 99.5th percentile, widened
     x = rng.uniform(lo, hi, size=(8, 3))
-    lv = residual_levels(x, (lo, hi), 256)
+    lv = residual_levels(x, box, 256)
     assert lv.min() >= 0 and lv.max() <= 255
-    assert np.all(np.abs(residual_values(lv, (lo, hi), 256) - x) <= 0.5 * (hi - lo) / 255 + 1e-12)
-    assert np.all(residual_levels(np.full(3, 1e3), (lo, hi), 256) == 255)  # clipped, not wrapped
+    assert np.all(np.abs(residual_values(lv, box, 256) - x) <= 0.5 * (hi - lo) / 255 + 1e-12)
+    assert np.all(residual_levels(np.full(3, 1e3), box, 256) == 255)  # clipped, not wrapped
     with pytest.raises(ValueError, match="residual_bounds"):
         residual_bounds(_stats())
     with pytest.raises(ValueError, match="action_reference"):
@@ -72,12 +73,12 @@ def test_targets_are_residuals_to_the_last_demo_and_plain_without_demos(residual
     _, q, pool, out = residual_run
     pol = TextActionPolicy.from_checkpoint(out / "checkpoint")
     b, k, bins = pol.builder, pol.cfg.text.chunk_len, pol.cfg.text.bins
-    lo, hi = b.residual_bounds
+    lo, hi = b.residual_bounds.low, b.residual_bounds.high
     demos = [pool.window(j) for j in (0, 5)]
     w = q.window(1)
     p = b.build(q.global_instruction[1], w, demos, with_target=True)
     levels = (p.ids[p.target_start:] - pol.vocab.number_offset).reshape(k, -1)
-    back = demos[-1].actions[:k] + residual_values(levels, (lo, hi), bins)
+    back = demos[-1].actions[:k] + residual_values(levels, b.residual_bounds, bins)
     inside = np.all((w.actions[:k] - demos[-1].actions[:k] >= lo) & (w.actions[:k] - demos[-1].actions[:k] <= hi),
                     axis=0)
     assert np.all(np.abs(back - w.actions[:k])[:, inside] <= 0.5 * (hi - lo)[inside] / (bins - 1) + 1e-6)

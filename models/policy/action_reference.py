@@ -2,8 +2,9 @@
 
     cfg.action_reference = "demo"
     stats = fit_residual_bounds(stats, residuals)           # residuals (N, k, 14): query chunk - nearest demo's chunk
-    levels = residual_levels(chunk - ref, stats, bins)      # (k, 14) ints in 0..bins-1: what the model writes
-    chunk = ref + residual_values(levels, stats, bins)      # what the runtime executes
+    box = residual_bounds(stats)                            # a Bounds
+    levels = residual_levels(chunk - ref, box, bins)        # (k, 14) ints in 0..bins-1: what the model writes
+    chunk = ref + residual_values(levels, box, bins)        # what the runtime executes
 
 With ``"demo"`` and at least one demo in the prompt, the query's chunk is written as its difference from the
 *last* demo's chunk (the nearest: ``RetrieverContext`` and the training contexts put it right before the query),
@@ -24,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.normalization import NormStats
+from models.normalization import Bounds, NormStats
 
 ACTION_REFERENCES = ("none", "demo")
 META_KEY = "residual_bounds"
@@ -50,30 +51,27 @@ def fit_residual_bounds(stats: NormStats, residuals, percentile: float = 0.5, ma
     lo, hi = np.percentile(r, percentile, axis=0), np.percentile(r, 100.0 - percentile, axis=0)
     pad = margin * np.maximum(hi - lo, 1e-4)
     return NormStats(stats.action, stats.proprio, dict(stats.meta) | {
-        META_KEY: {"low": (lo - pad).tolist(), "high": (hi + pad).tolist(), "n_residual_rows": int(len(r))}})
+        META_KEY: Bounds(lo - pad, hi + pad).to_json() | {"n_residual_rows": int(len(r))}})
 
 
-def residual_bounds(stats: NormStats) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high) (dims,) the residual levels span; a policy with ``action_reference="demo"`` keeps them in its
+def residual_bounds(stats: NormStats) -> Bounds:
+    """The (dims,) box the residual levels span; a policy with ``action_reference="demo"`` keeps it in its
     statistics."""
     b = (stats.meta or {}).get(META_KEY)
     if not b:
         raise ValueError('a policy with action_reference="demo" needs residual_bounds in its statistics '
                          "(fit_residual_bounds)")
-    return np.asarray(b["low"], np.float64), np.asarray(b["high"], np.float64)
+    return Bounds.from_json(b)
 
 
-def residual_levels(residual, bounds, bins: int) -> np.ndarray:
-    """(k, dims) residuals → int levels in 0..bins-1 (clipped to the bounds)."""
-    lo, hi = bounds
-    u = np.clip((np.asarray(residual, np.float64) - lo) / (hi - lo), 0.0, 1.0)
-    return np.rint(u * (bins - 1)).astype(np.int64)
+def residual_levels(residual, bounds: Bounds, bins: int) -> np.ndarray:
+    """(k, dims) residuals → int levels in 0..bins-1 (clipped to the bounds), as the codec bins its actions."""
+    return np.rint(bounds.normalize(residual) * (bins - 1)).astype(np.int64)
 
 
-def residual_values(levels, bounds, bins: int) -> np.ndarray:
+def residual_values(levels, bounds: Bounds, bins: int) -> np.ndarray:
     """Inverse of ``residual_levels`` (to within half a level): (k, dims) levels → residuals."""
-    lo, hi = bounds
-    return lo + np.asarray(levels, np.float64) / (bins - 1) * (hi - lo)
+    return bounds.denormalize(np.asarray(levels, np.float64) / (bins - 1))
 
 
 __all__ = ["ACTION_REFERENCES", "check_reference", "fit_residual_bounds", "residual_bounds", "residual_levels",

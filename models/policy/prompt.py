@@ -26,6 +26,7 @@ import numpy as np
 
 from models.policy.action_frame import check_frame, gripper_positions, rest_action, to_model
 from models.policy.action_reference import residual_levels
+from models.normalization import Bounds
 from models.text_actions import ActionVocab, TextActionCodec, TextActionConfig
 
 MARKERS = ("<mask>", "<img>", "<demo>", "<query>", "<task>", "<sub>", "<state>", "<act>", "<last>")
@@ -126,12 +127,11 @@ class PromptBuilder:
     def __init__(self, vocab: PromptVocab, codec: TextActionCodec, visual_tokens_per_window: int,
                  block_size: int, max_context: int, action_frame: str = "absolute", relative_to: str = "input",
                  use_last_action: bool = False, goal_bounds: tuple | None = None, goal_frame: str = "absolute",
-                 residual_bounds: tuple | None = None):
+                 residual_bounds: Bounds | None = None):
         self.vocab, self.codec = vocab, codec
-        # action_reference "demo": (low (dims,), high (dims,)) the residual to the nearest demo is binned over;
-        # None: the chunk is always written in the action frame
-        self.residual_bounds = None if residual_bounds is None else tuple(
-            np.asarray(b, np.float64) for b in residual_bounds)
+        # action_reference "demo": the box the residual to the nearest demo is binned over; None: the chunk is
+        # always written in the action frame
+        self.residual_bounds = residual_bounds
         self.action_frame = check_frame(action_frame)
         self.relative_to = relative_to  # "input": a window's proprio as the model reads it; "true": Window.anchor
         self.use_last_action = use_last_action

@@ -46,7 +46,8 @@ def _retriever_context(tc: TrainConfig, args) -> tuple[TrainConfig, dict | None]
 
     data_dir = Path(args.data_dir or os.environ.get("ICIVLA_DATA_DIR") or "data")
     return tc, register_retriever(name, path, rerank_top_k=tc.rerank_top_k, draw=tc.context_draw,
-                                  cache_dir=data_dir / "cache" / "policy", episode_share=tc.context_episodes)  # the windows' vectors, reused by reruns
+                                  cache_dir=data_dir / "cache" / "policy",  # the windows' vectors, reused by reruns
+                                  episode_share=tc.context_episodes)
 
 
 def run_cli(args) -> int:

@@ -44,7 +44,7 @@ ORDER_VIOLATION, TIME_LIMIT, STOPPED, DIVERGED, INVALID_ACTION = (
 # threshold with a context retrieved for an earlier observation.
 START, SUBTASK_CHANGED, LOW_CONFIDENCE = "start", "subtask-changed", "low-confidence"
 NEXT_CHUNK = "next-chunk"  # retrieved again for a chunk of the same subtask (retrieve "chunk")
-RETRIEVAL_REASONS = (START, SUBTASK_CHANGED, LOW_CONFIDENCE)
+RETRIEVAL_REASONS = (START, SUBTASK_CHANGED, LOW_CONFIDENCE, NEXT_CHUNK)
 
 
 def chunk_rate_of(policy) -> int:
