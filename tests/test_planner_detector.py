@@ -5,6 +5,8 @@ error; a rollout configured with the visual tracker says ``oracle_subtask: false
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -197,3 +199,46 @@ def test_rollout_with_the_visual_tracker_is_not_oracle(trained):
         env.close()
     assert result.success and result.oracle_subtask is False
     assert tracker.advances and tracker.history
+
+
+class _TableDetector:
+    """p(subtask complete) read from a table per evaluation: the gate's logic under test, not a detector."""
+
+    def __init__(self, table: dict[str, list[float]]):
+        self.table, self.calls = table, {k: 0 for k in table}
+
+    def probability(self, observation, instruction):
+        i = self.calls[instruction]
+        self.calls[instruction] += 1
+        return self.table[instruction][min(i, len(self.table[instruction]) - 1)]
+
+
+def test_visual_tracker_falls_back_when_the_previous_subtask_comes_undone():
+    """fall_back > 0: once on subtask 1, the tracker also asks about subtask 0 and goes back to it after
+    ``fall_back_consecutive`` evaluations below ``fall_back`` (and ``min_dwell`` steps); after the last subtask the
+    last one is checked; fall_back = 0 never goes back."""
+    obs = {"images": {"overhead": np.zeros((2, 2, 3), np.uint8)}}
+    gate = GateConfig(threshold=0.5, consecutive=1, min_dwell=10, every=5, fall_back=0.2, fall_back_consecutive=2)
+
+    def run(g, table, steps):
+        tracker = VisualTracker(_TableDetector(table), g)
+        tracker.reset("pick it", ["reach", "grasp"])
+        return [tracker.update(obs, Untouchable()).index for _ in range(steps)], tracker
+
+    # reach completes at the 3rd evaluation (step 10); "reach complete?" then reads high, high, low, low: back at
+    # the second low one (step 30); "reach" reads high again, forward once min_dwell has passed (step 40)
+    table = {"reach": [0.0, 0.0, 0.9, 0.9, 0.9, 0.1, 0.1, 0.9], "grasp": [0.0]}
+    seen, tr = run(gate, table, 45)
+    assert tr.advances == [10, 40] and tr.fallbacks == [30]
+    assert seen[10] == 1 and seen[29] == 1 and seen[30] == 0 and seen[39] == 0 and seen[40] == 1
+    # the same table with fall_back off: it never goes back
+    seen, tr = run(replace(gate, fall_back=0.0), table, 40)
+    assert tr.fallbacks == [] and min(seen[10:]) == 1
+    # one low reading is not enough (fall_back_consecutive = 2)
+    seen, tr = run(gate, {"reach": [0.0, 0.0, 0.9, 0.9, 0.1, 0.9, 0.1, 0.9, 0.9], "grasp": [0.0]}, 45)
+    assert tr.fallbacks == [] and min(seen[10:]) == 1
+    # after the last subtask: "grasp complete?" turns low twice → back on grasp
+    seen, tr = run(gate, {"reach": [0.0, 0.9], "grasp": [0.9, 0.9, 0.9, 0.1, 0.1, 0.0]}, 40)
+    assert tr.advances[:2] == [10, 20] and seen[20] == 2 and 1 in seen[21:] and tr.fallbacks
+    with pytest.raises(ValueError, match="fall_back"):
+        GateConfig(threshold=0.3, fall_back=0.3)

@@ -252,7 +252,7 @@ def test_nn_replay_carries_the_neighbours_motion_over_in_the_relative_and_grippe
                                to_model(demo, origin, "relative"), atol=1e-5)
     np.testing.assert_allclose(to_model(outs["ee"]["actions"], q, "ee"), to_model(demo, origin, "ee"), atol=4e-3)
     assert np.abs(outs["ee"]["actions"] - outs["absolute"]["actions"]).max() > 0.02
-    with pytest.raises(ValueError, match="action_frame"):
+    with pytest.raises(ValueError, match="frame must be one of"):
         replace(nn.cfg, frame="sideways")
 
 

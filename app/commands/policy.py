@@ -54,9 +54,15 @@ def register(groups) -> None:
     e.add_argument("--tracker-checkpoint", metavar="FILE",
                    help="the completion detector for --tracker visual (`icivla planner train`; default "
                         "data/planner/detector.safetensors)")
-    e.add_argument("--replay-frame", choices=["absolute", "relative", "ee"], default="absolute",
+    e.add_argument("--replay-frame", choices=["absolute", "relative", "ee", "goal"], default="absolute",
                    help="nn-replay: how the neighbour's chunk is carried over (recorded joint targets, its joint "
-                        "motion, or its gripper motion by IK)")
+                        "motion, its gripper motion by IK, or its gripper path warped to the subtask goal that "
+                        "the --checkpoint policy's goal tokens estimate)")
+    e.add_argument("--replay-neighbours", type=int, default=1, metavar="N",
+                   help="nn-replay: average the N nearest windows' chunks (VINN weights; default 1: the nearest)")
+    e.add_argument("--distance", metavar="K=V,…",
+                   help="the observation distance's weights for nn-replay and --rerank-top-k, e.g. "
+                        "w_overhead=1,w_wrist=4,w_proprio=1 (default 1 each)")
     e.add_argument("--gate", metavar="K=V,…",
                    help="--tracker visual: the detector's hysteresis instead of the one stored with it, e.g. "
                         "threshold=0.8,consecutive=2 (fields of GateConfig: threshold, consecutive, min_dwell, every)")
@@ -117,9 +123,25 @@ def _gate(text: str | None) -> dict | None:
             raise ValueError(f"--gate: {part!r} is not KEY=VALUE (e.g. threshold=0.8,consecutive=2)")
         key = key.strip()
         try:
-            out[key] = float(value) if key == "threshold" else int(value)
+            out[key] = float(value) if key in ("threshold", "fall_back") else int(value)
         except ValueError:
             raise ValueError(f"--gate: {key}={value!r} is not a number") from None
+    return out
+
+
+def _weights(text: str | None) -> dict | None:
+    """``w_wrist=4,w_proprio=0.5`` → {"w_wrist": 4.0, "w_proprio": 0.5} (ValueError on anything else)."""
+    if not text:
+        return None
+    out = {}
+    for part in text.split(","):
+        key, sep, value = part.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--distance: {part!r} is not KEY=VALUE (e.g. w_wrist=4)")
+        try:
+            out[key.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"--distance: {key.strip()}={value!r} is not a number") from None
     return out
 
 
@@ -144,7 +166,8 @@ def cmd_eval(args) -> int:
                                   if args.tracker == "visual" else None, gate=_gate(args.gate)),
             recordings_dir=None if args.no_record else str(data_dir / RECORDINGS_DIR), seed_offset=args.seed_offset,
             retriever=args.retriever, rerank_top_k=args.rerank_top_k, replay_frame=args.replay_frame,
-            partition=args.partition)
+            partition=args.partition, distance=_weights(args.distance),
+            replay_neighbours=args.replay_neighbours)
         spec.seeds()
         results = evaluate(spec, progress=not args.json)
     except (ValueError, FileNotFoundError, NotImplementedError, LookupError, RetrieverError,

@@ -145,18 +145,27 @@ class GateConfig:
         min_dwell: ... and the subtask must have lasted this many control steps (no advance right after one).
         every: control steps between evaluations. 5 = 10 Hz: the rate the training frames were recorded at (the
             recorded cameras refresh every 5th control step) and the policy's chunk rate.
+        fall_back: > 0: the tracker also asks whether the *previous* subtask is still complete and goes back to it
+            once p(previous complete) is below this at ``fall_back_consecutive`` evaluations in a row, after
+            ``min_dwell`` steps (a cube that slipped out during the lift sends the robot back to the grasp; after
+            the last subtask the last one is checked the same way). 0: off, the subtask only ever advances.
+        fall_back_consecutive: see ``fall_back`` (a step back costs a subtask's work: slower to trigger).
     """
 
     threshold: float = 0.5
     consecutive: int = 2
     min_dwell: int = 10
     every: int = 5
+    fall_back: float = 0.0
+    fall_back_consecutive: int = 3
 
     def __post_init__(self):
         if not 0.0 < self.threshold < 1.0:
             raise ValueError(f"threshold must be in (0, 1), got {self.threshold}")
-        if self.consecutive < 1 or self.min_dwell < 0 or self.every < 1:
-            raise ValueError("consecutive and every must be >= 1, min_dwell >= 0")
+        if not 0.0 <= self.fall_back < self.threshold:
+            raise ValueError(f"fall_back must be in [0, threshold), got {self.fall_back}")
+        if self.consecutive < 1 or self.min_dwell < 0 or self.every < 1 or self.fall_back_consecutive < 1:
+            raise ValueError("consecutive, fall_back_consecutive and every must be >= 1, min_dwell >= 0")
 
     def to_dict(self) -> dict:
         return asdict(self)

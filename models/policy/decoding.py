@@ -47,8 +47,10 @@ class DecodeOutput:
 
 @torch.inference_mode()
 def generate_numbers(model, ids: torch.Tensor, images: dict, n: int, number_offset: int, bins: int,
-                     near: int = 2) -> DecodeOutput:
-    """Greedy-decode ``n`` number tokens after the prompt ``ids`` (1, T) with ``model`` (a ``TextActionVLM``).
+                     near: int = 2, first: int | None = None) -> DecodeOutput:
+    """Greedy-decode ``n`` number tokens after the prompt ``ids`` (1, T) with ``model`` (a ``TextActionVLM``);
+    with ``first``, only the first ``first`` of them (the model still reads the sequence as ``n`` long: its
+    positions count from the sequence's end, so the first tokens are the ones a full decode writes).
 
     One prefill of the prompt into a KV cache, then one token at a time against the cache."""
     import time
@@ -56,13 +58,14 @@ def generate_numbers(model, ids: torch.Tensor, images: dict, n: int, number_offs
     if ids.shape[0] != 1:
         raise ValueError("generate_numbers decodes one prompt at a time (batch 1)")
     net = model.transformer
-    if ids.shape[1] + n > net.block_size:
-        raise ValueError(f"prompt {ids.shape[1]} + chunk {n} tokens exceed block_size {net.block_size}")
+    total, n = n, n if first is None else min(int(first), n)
+    if ids.shape[1] + total > net.block_size:
+        raise ValueError(f"prompt {ids.shape[1]} + chunk {total} tokens exceed block_size {net.block_size}")
     was_training = model.training
     model.eval()
     cache = net.new_cache(batch=1)
     t0 = time.perf_counter()
-    logits, _ = model(ids, images, cache=cache, last_only=True, lengths=[ids.shape[1] + n])
+    logits, _ = model(ids, images, cache=cache, last_only=True, lengths=[ids.shape[1] + total])
     t1 = time.perf_counter()
     levels = np.empty(n, np.int64)
     probs = np.empty(n, np.float32)

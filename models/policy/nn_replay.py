@@ -17,7 +17,9 @@ It takes no retrieved context (``uses_context = False``) and has no confidence (
 replays its joint targets as recorded (the arm goes where the demo's arm went); "relative" adds the demo's joint
 motion to the query's joints; "ee" applies the demo's gripper motion (offset and rotation from the demo's own
 gripper pose) to the query's gripper pose, solved by IK — the question in-context imitation asks of a frame: does a
-demonstration's motion transfer to a scene that is not exactly its own?
+demonstration's motion transfer to a scene that is not exactly its own? "goal" warps the neighbour's gripper path
+to end at the query's subtask goal, which a goal estimator (a policy with goal tokens: ``estimate_goal``) reads
+from the cameras (``models.policy.goal_warp``).
 """
 
 from __future__ import annotations
@@ -28,7 +30,10 @@ import numpy as np
 
 from models.normalization import NormStats
 from models.policy.instruction_match import InstructionIndex
+from models.policy.action_frame import ACTION_FRAMES
 from models.policy.observation_distance import ObservationDistance, ObservationDistanceConfig
+
+REPLAY_FRAMES = ACTION_FRAMES + ("goal",)
 
 
 
@@ -41,7 +46,8 @@ class NNReplayConfig:
     temperature: softmax temperature of the distances when averaging.
     chunk_len: steps of the window's chunk executed (None: all the library's k).
     chunk_rate: control steps between the library chunks' labels (the library's ``TextActionConfig.chunk_rate``).
-    frame: "absolute" | "relative" | "ee" — how a neighbour's chunk is carried over to the query (module docstring).
+    frame: "absolute" | "relative" | "ee" | "goal" — how a neighbour's chunk is carried over to the query (module
+        docstring); "goal" needs a goal estimator.
     """
 
     distance: ObservationDistanceConfig = field(default_factory=ObservationDistanceConfig)
@@ -52,9 +58,8 @@ class NNReplayConfig:
     frame: str = "absolute"
 
     def __post_init__(self):
-        from models.policy.action_frame import check_frame
-
-        check_frame(self.frame)
+        if self.frame not in REPLAY_FRAMES:
+            raise ValueError(f"frame must be one of {REPLAY_FRAMES}, got {self.frame!r}")
         if isinstance(self.distance, dict):
             self.distance = ObservationDistanceConfig(**self.distance)
         if self.neighbours < 1 or self.temperature <= 0 or self.chunk_rate < 1:
@@ -87,8 +92,11 @@ class NNReplayPolicy:
     name = "nn-replay"
     uses_context = False
 
-    def __init__(self, pool, stats: NormStats, cfg: NNReplayConfig | None = None):
+    def __init__(self, pool, stats: NormStats, cfg: NNReplayConfig | None = None, goal_estimator=None):
         self.cfg = cfg or NNReplayConfig()
+        if self.cfg.frame == "goal" and goal_estimator is None:
+            raise ValueError('nn-replay with frame "goal" needs a goal estimator (observation -> (2, 3) [m])')
+        self.goal_estimator = goal_estimator
         self.pool, self.stats = pool, stats
         for cam in self.cfg.cameras:
             if cam not in pool.images:
@@ -102,6 +110,10 @@ class NNReplayPolicy:
         self.chunk_rate = self.cfg.chunk_rate
         self.index = InstructionIndex(pool.task, pool.global_instruction, pool.subtask_instruction)
         self.distance = ObservationDistance(pool, stats.proprio, self.cfg.distance)
+        if self.cfg.frame == "goal":
+            from models.policy.goal_warp import window_goals
+
+            self.goals = window_goals(pool)
 
     def reset(self) -> None:
         """Nothing to reset: every chunk is a fresh look-up."""
@@ -124,20 +136,28 @@ class NNReplayPolicy:
         order = np.argsort(d, kind="stable")[: self.cfg.neighbours]
         chunks = np.asarray(self.pool.actions[idx[order]][:, :k], np.float64)  # (n, k, 14) as recorded
         frame = self.cfg.frame
-        if frame != "absolute":  # each neighbour's motion from its own start, applied from the query's
+        goal = None
+        if frame == "goal":
+            from models.policy.goal_warp import warp_chunk
+
+            goal = np.asarray(self.goal_estimator(observation), np.float64).reshape(2, 3)
+            q = np.asarray(observation["proprio"], np.float64)
+            chunks = np.stack([warp_chunk(c, self.pool.proprio[idx[o]], self.goals[idx[o]], q, goal)
+                               for c, o in zip(chunks, order)]).astype(np.float64)
+        elif frame != "absolute":  # each neighbour's motion from its own start, applied from the query's
             from models.policy.action_frame import to_model, to_robot
 
             chunks = to_model(chunks, np.asarray(self.pool.proprio[idx[order]], np.float64), frame)
         w = np.exp(-(d[order] - d[order[0]]) / self.cfg.temperature)
         actions = np.tensordot(w / w.sum(), chunks, 1)
-        if frame != "absolute":
+        if frame not in ("absolute", "goal"):
             actions = to_robot(actions, np.asarray(observation["proprio"], np.float64), frame)
         actions = np.asarray(actions, np.float32)
         best = int(idx[order[0]])
         return {"actions": actions, "text": "", "confidence": None, "confidence_min": None,
                 "demo_id": self.pool.demo_id[best], "distance": float(d[order[0]]), "n_context": 0,
                 "neighbours": [self.pool.demo_id[int(idx[o])] for o in order],
-                "neighbour_distances": [float(d[o]) for o in order]}
+                "neighbour_distances": [float(d[o]) for o in order]} | ({} if goal is None else {"goal": goal})
 
 
 __all__ = ["NNReplayConfig", "NNReplayPolicy"]

@@ -144,6 +144,18 @@ class TextActionPolicy:
             for c in self.cfg.cameras}
         return ids, images
 
+    def estimate_goal(self, observation: Mapping) -> np.ndarray:
+        """(2, 3) [m, robot base frame] both grippers' positions at the end of the current subtask, as this policy
+        writes them in its goal tokens from the observation alone (no demos; only the goal tokens are generated).
+        What ``models.policy.goal_warp`` warps a replayed demo towards."""
+        if not self.n_goal:
+            raise ValueError("this policy writes no goal tokens: it has no goal estimate")
+        q = self.query_window(observation)
+        ids, images = self.prompt_tensors(observation, query=q, windows=[])
+        out = generate_numbers(self.model, ids, images, self.n_numbers, self.vocab.number_offset, self.cfg.text.bins,
+                               first=self.n_goal)
+        return self.builder.goal_from_levels(out.levels[: self.n_goal], q.proprio)
+
     def infer(self, observation: Mapping, demos: Sequence = (), goal=None) -> dict:
         """The next chunk. ``goal`` (2, 3) [m, robot base frame], for a policy with goal tokens only: write these
         goal tokens instead of generating them and generate the chunk after them (a diagnostic: does the chunk go

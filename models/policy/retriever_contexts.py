@@ -197,15 +197,16 @@ class RetrieverNeighbours(_Grouped):
         return sub if len(sub) else candidates
 
 
-def observation_distance(pool: WindowCache):
-    """The ``ObservationDistance`` that re-ranks ``pool``'s windows, proprio normalised with its statistics."""
+def observation_distance(pool: WindowCache, cfg=None):
+    """The ``ObservationDistance`` that re-ranks ``pool``'s windows, proprio normalised with its statistics
+    (``cfg``: an ``ObservationDistanceConfig``, None: its defaults)."""
     from models.normalization import NormStats
     from models.policy.observation_distance import ObservationDistance
 
     stats = pool.meta.get("norm_stats")
     if stats is None:
         raise ValueError("the pool carries no norm_stats in its meta: re-ranking normalises proprio with them")
-    return ObservationDistance(pool, NormStats.from_json(stats).proprio)
+    return ObservationDistance(pool, NormStats.from_json(stats).proprio, cfg)
 
 
 def register_retriever(context: str, path, minilm=None, rerank_top_k: int = 0, draw: int = 2,

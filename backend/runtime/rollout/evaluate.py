@@ -47,7 +47,12 @@ class EvalSpec:
         the retriever the policy was trained with (its provenance), if any.
     rerank_top_k: the RD-Encoder's K best re-ranked by observation distance (``RetrieverContext``); None: as the
         policy was trained (its provenance; 0 when unrecorded).
-    replay_frame: nn-replay only: how a neighbour's chunk is carried over (``NNReplayConfig.frame``).
+    replay_frame: nn-replay only: how a neighbour's chunk is carried over (``NNReplayConfig.frame``); "goal" warps
+        it to the goal that the policy at ``checkpoint`` (one with goal tokens) estimates from the cameras.
+    distance: the observation distance's weights (``ObservationDistanceConfig`` fields: w_overhead, w_wrist,
+        w_proprio) for nn-replay's "nearest" and the re-ranking of ``rerank_top_k``; None: the defaults.
+    replay_neighbours: nn-replay only: windows averaged, weighted by softmax(-distance / 0.01) (VINN;
+        ``NNReplayConfig.neighbours``).
     partition: whose seeds: "evaluation" (every reported table) or "validation" (choosing settings such as the
         planner's gate, ``icivla policy eval --partition validation --gate …``, without looking at the evaluation
         seeds).
@@ -67,12 +72,19 @@ class EvalSpec:
     rerank_top_k: int | None = None
     replay_frame: str = "absolute"
     partition: str = "evaluation"
+    distance: dict | None = None
+    replay_neighbours: int = 1
 
     def __post_init__(self):
-        from models.policy.action_frame import check_frame
+        from models.policy.nn_replay import REPLAY_FRAMES
         from models.policy.variants import VARIANTS
 
-        check_frame(self.replay_frame)
+        if self.replay_frame not in REPLAY_FRAMES:
+            raise ValueError(f"replay_frame must be one of {REPLAY_FRAMES}, got {self.replay_frame!r}")
+        if self.variant == NN_REPLAY and self.replay_frame == "goal" and not self.checkpoint:
+            raise ValueError('nn-replay with replay_frame "goal" needs --checkpoint: a policy with goal tokens, '
+                             "whose goal estimate the replayed chunk is warped to")
+        self.distance_config()  # bad weights fail here, not in a worker
         if self.partition not in ("evaluation", "validation"):
             raise ValueError(f"partition must be evaluation or validation, got {self.partition!r}")
 
@@ -81,8 +93,8 @@ class EvalSpec:
             raise ValueError(f"variant must be one of {known}, got {self.variant!r}")
         if self.rerank_top_k is not None and self.rerank_top_k < 0:
             raise ValueError(f"rerank_top_k must be >= 0, got {self.rerank_top_k}")
-        if self.episodes < 1 or self.workers < 1 or self.threads < 1:
-            raise ValueError("episodes, workers and threads must be >= 1")
+        if self.episodes < 1 or self.workers < 1 or self.threads < 1 or self.replay_neighbours < 1:
+            raise ValueError("episodes, workers, threads and replay_neighbours must be >= 1")
         if not self.tasks:
             raise ValueError("no tasks to evaluate")
         if isinstance(self.rollout, dict):
@@ -91,9 +103,19 @@ class EvalSpec:
     @property
     def checkpoint_dir(self) -> Path | None:
         if self.variant == NN_REPLAY:
-            return None
+            return Path(self.checkpoint) if self.checkpoint and self.replay_frame == "goal" else None
         return Path(self.checkpoint) if self.checkpoint else Path(self.data_dir) / "runs" / f"policy-{self.variant}" \
             / "checkpoint"
+
+    def distance_config(self):
+        """The ``ObservationDistanceConfig`` of ``distance`` (its defaults where a weight is not given)."""
+        from models.policy.observation_distance import ObservationDistanceConfig
+
+        allowed = {"w_overhead", "w_wrist", "w_proprio"}
+        bad = sorted(set(self.distance or {}) - allowed)
+        if bad:
+            raise ValueError(f"distance: unknown weights {bad} (known: {sorted(allowed)})")
+        return ObservationDistanceConfig(**{k: float(v) for k, v in (self.distance or {}).items()})
 
     def seeds(self) -> list[int]:
         from backend.library.partitions import partition_seeds
@@ -111,9 +133,15 @@ def load_policy(spec: EvalSpec):
     if spec.variant == NN_REPLAY:
         from models.policy.nn_replay import NNReplayConfig, NNReplayPolicy
 
-        cfg = NNReplayConfig(frame=spec.replay_frame)
+        cfg = NNReplayConfig(frame=spec.replay_frame, distance=spec.distance_config(),
+                             neighbours=spec.replay_neighbours)
         stats = NormStats.load(library_root(spec.data_dir) / NORM_STATS_FILE)
-        return NNReplayPolicy(library_pool(spec.data_dir, cfg.window_config()), stats, cfg), None
+        estimator = None
+        if cfg.frame == "goal":
+            from models.policy.policy import TextActionPolicy
+
+            estimator = TextActionPolicy.from_checkpoint(spec.checkpoint_dir).estimate_goal
+        return NNReplayPolicy(library_pool(spec.data_dir, cfg.window_config()), stats, cfg, estimator), None
     from models.policy.policy import TextActionPolicy
     from models.policy.variants import VARIANTS
 
@@ -136,7 +164,8 @@ def load_policy(spec: EvalSpec):
             spec.rerank_top_k = trained_rerank(ck)
         return policy, RetrieverContext.from_checkpoint(pool, spec.retriever, name,
                                                         cache_dir=Path(spec.data_dir) / "cache" / "policy",
-                                                        rerank_top_k=spec.rerank_top_k)
+                                                        rerank_top_k=spec.rerank_top_k,
+                                                        distance=spec.distance_config())
     if ctx != "phase-nn":
         flag = {"retriever-no-dtw": " --no-dtw", "retriever-no-semantic": " --no-semantic-filter"}.get(ctx, "")
         raise FileNotFoundError(f"variant {spec.variant!r} retrieves with {ctx!r}: pass --retriever DIR, a retriever "

@@ -41,18 +41,19 @@ class RetrieverContext(ContextSource):
     rerank_top_k: K > 0: the K best by cosine are re-ranked by observation distance (small camera images +
         proprio, ``ObservationDistance``), as the policy's training contexts were when it was trained with
         ``--rerank-top-k K``; the Retrieval's scores stay the cosines, its info gains the distances.
+    distance: the re-ranking's ``ObservationDistanceConfig`` (None: its defaults, as training used).
     """
 
     name = "retriever"
 
     def __init__(self, pool, embedder, vectors=None, name: str = "retriever", info: dict | None = None,
-                 rerank_top_k: int = 0):
+                 rerank_top_k: int = 0, distance=None):
         from models.policy.retriever_contexts import embed_windows, observation_distance
 
         self.pool, self.embedder, self.name = pool, embedder, name
         self.info = dict(info or {})
         self.rerank_top_k = int(rerank_top_k)
-        self.distance = observation_distance(pool) if self.rerank_top_k else None
+        self.distance = observation_distance(pool, distance) if self.rerank_top_k else None
         self.index = InstructionIndex(pool.task, pool.global_instruction, pool.subtask_instruction)
         self.vectors = embed_windows(embedder, pool) if vectors is None else np.asarray(vectors, np.float32)
         if self.vectors.shape != (len(pool), embedder.dim):
@@ -60,14 +61,14 @@ class RetrieverContext(ContextSource):
 
     @classmethod
     def from_checkpoint(cls, pool, path, context: str = "retriever", cache_dir=None,
-                        rerank_top_k: int = 0) -> "RetrieverContext":
+                        rerank_top_k: int = 0, distance=None) -> "RetrieverContext":
         """Load the retriever at ``path`` (a checkpoint or a run dir: its last cycle) for provider name ``context``
         and embed ``pool`` with it; ``cache_dir``: keep / reuse the pool's vectors there."""
         from models.policy.retriever_contexts import cached_embeddings, load_retriever
 
         emb, info = load_retriever(path, context)
         vectors = cached_embeddings(emb, info, pool, cache_dir) if cache_dir is not None else None
-        return cls(pool, emb, vectors, name=context, info=info, rerank_top_k=rerank_top_k)
+        return cls(pool, emb, vectors, name=context, info=info, rerank_top_k=rerank_top_k, distance=distance)
 
     def retrieve(self, query: ContextQuery, n: int) -> Retrieval:
         if n == 0:

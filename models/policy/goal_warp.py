@@ -1,0 +1,88 @@
+"""Carry a demo's chunk over to a scene whose goal is elsewhere: warp the demo's gripper path so that it ends where
+the *query's* subtask ends instead of where the demo's did.
+
+    goals = window_goals(pool)                                    # (N, 2, 3) each window's subtask-end grippers [m]
+    actions = warp_chunk(chunk, demo_proprio, goals[i], proprio, goal)   # (k, 14) joint targets for the query
+
+Why (results/residual/): replaying the nearest library window's joint targets solves SingleArmGrasp from a
+600-episode library (41/50) and fails from a 60-episode one (8/50): the nearest of 60 scenes has its cube a few
+centimetres from the query's, and a recorded path goes to *its* cube. The gripper frame ("ee", the demo's motion
+from the demo's own gripper pose applied from the query's) moves the start, not the end. What differs between two
+scenes of one subtask is mostly where the subtask ends — the cube, the bin, the lifted height — and that is what a
+policy with goal tokens estimates from its cameras (``TextActionPolicy.estimate_goal``, the hindsight goal its
+image tower was pretrained on).
+
+The warp, per arm, in the robot base frame. Let ``d0`` be the demo's gripper at the window start, ``gd`` its
+subtask end, ``p(t)`` the demo's chunk targets (forward kinematics of its joint targets); ``q0`` and ``gq`` the
+query's. The demo's path from ``d0`` is applied from ``q0`` (the "ee" frame) and shifted by the share ``a(t)`` of
+the demo's remaining way it has covered at ``t`` times what the demo's remaining way misses the query's by:
+
+    q(t) = q0 + (p(t) - d0) + a(t) * ((gq - q0) - (gd - d0)),     a(t) = clip((p(t) - d0)·(gd - d0) / |gd - d0|², 0, 1)
+
+so a chunk that reaches the demo's goal reaches the query's goal, and a chunk that has barely started moves as the
+demo moved. When the demo is already within ``settle`` of its goal (a grasp closing in place, the end of a lift)
+``a = 1``: the query holds the same offset from its own goal as the demo from its. The correction is capped at
+``max_shift`` per arm (a goal estimate farther off than that is not trusted). Orientations follow the demo's
+relative rotation and the grippers its commands, as in the "ee" frame; the joint targets come from the experts' IK.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from models.policy.action_frame import gripper_positions, to_model, to_robot
+from sim.constants import ARM_OFFSET, ARMS
+
+
+def window_goals(pool) -> np.ndarray:
+    """(N, 2, 3) [m] both grippers' positions at the end of each pool window's subtask, from the pool alone (a
+    library pool carries no goal column): the gripper position of the first window of the episode's next subtask,
+    or for its last subtask the position its last window's chunk ends at. A pool with a ``goal`` column (built
+    from episodes) returns that."""
+    if getattr(pool, "goal", None) is not None and np.all(np.isfinite(pool.goal)):
+        return np.asarray(pool.goal, np.float64)
+    episodes = np.asarray(pool.episode_id)
+    sub = np.asarray(pool.subtask_index)
+    phase = np.asarray(pool.phase)
+    start_pos = gripper_positions(np.asarray(pool.proprio, np.float64))  # (N, 2, 3)
+    end_pos = gripper_positions(np.asarray(pool.actions[:, -1], np.float64))
+    goals = np.full((len(sub), 2, 3), np.nan)
+    for ep in np.unique(episodes):
+        rows = np.where(episodes == ep)[0]
+        subs = np.unique(sub[rows])
+        for j, s in enumerate(subs):
+            mine = rows[sub[rows] == s]
+            if j + 1 < len(subs):
+                nxt = rows[sub[rows] == subs[j + 1]]
+                goals[mine] = start_pos[nxt[np.argmin(phase[nxt])]]
+            else:
+                goals[mine] = end_pos[mine[np.argmax(phase[mine])]]
+    return goals
+
+
+def warp_chunk(chunk, demo_proprio, demo_goal, query_proprio, query_goal, settle: float = 0.02,
+               max_shift: float = 0.15) -> np.ndarray:
+    """(k, 14) demo joint targets → (k, 14) joint targets for the query (module docstring); goals (2, 3) [m]."""
+    demo_proprio = np.asarray(demo_proprio, np.float64)
+    query_proprio = np.asarray(query_proprio, np.float64)
+    ee = to_model(np.asarray(chunk, np.float64)[None], demo_proprio[None], "ee")[0]
+    d0, q0 = gripper_positions(demo_proprio), gripper_positions(query_proprio)
+    gd, gq = np.asarray(demo_goal, np.float64).reshape(2, 3), np.asarray(query_goal, np.float64).reshape(2, 3)
+    miss = (gq - q0) - (gd - d0)
+    for i, arm in enumerate(ARMS):
+        off = ARM_OFFSET[arm]
+        shift = miss[i]
+        n = np.linalg.norm(shift)
+        if n > max_shift:
+            shift = shift * (max_shift / n)
+        way = gd[i] - d0[i]
+        dp = ee[:, off:off + 3]
+        if np.linalg.norm(way) < settle:
+            a = np.ones(len(dp))
+        else:
+            a = np.clip(dp @ way / (way @ way), 0.0, 1.0)
+        ee[:, off:off + 3] = dp + a[:, None] * shift
+    return to_robot(ee, query_proprio, "ee")
+
+
+__all__ = ["warp_chunk", "window_goals"]

@@ -1,0 +1,151 @@
+"""Goal-warped replay: a demo's chunk warped to its own goal is the demo's chunk; warped to a goal elsewhere it
+ends there; a library pool's windows get their subtask-end positions; a goal-token policy's goal estimate is the
+goal its full decode writes; nn-replay with frame "goal" hands out the warped chunk."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from models.normalization import NormStats
+from models.policy.action_frame import fit_frame_stats, gripper_positions
+from models.policy.goal_warp import warp_chunk, window_goals
+from sim.constants import ARM_OFFSET, GRIPPER_DIMS
+from sim.env import AlohaEnv, EnvConfig
+from sim.experts.runner import run_expert
+from sim.tasks import make_task
+
+
+@pytest.fixture(scope="module")
+def rec():
+    env = AlohaEnv(make_task("SingleArmGrasp"), EnvConfig(render=False))
+    return run_expert(env, 0)
+
+
+def _arm(rec) -> int:
+    moved = np.linalg.norm(rec.gripper_pos[-1] - rec.gripper_pos[0], axis=-1)  # (2,) the arm that did the task
+    return int(np.argmax(moved))
+
+
+def test_a_chunk_warped_to_its_own_goal_is_the_chunk(rec):
+    s = 20
+    chunk = rec.actions[s:s + 40:5].astype(np.float64)
+    goal = rec.gripper_pos[60].astype(np.float64)
+    out = warp_chunk(chunk, rec.proprio[s], goal, rec.proprio[s], goal)
+    np.testing.assert_allclose(gripper_positions(out), gripper_positions(chunk), atol=0.004)
+    np.testing.assert_array_equal(out[:, list(GRIPPER_DIMS)], chunk[:, list(GRIPPER_DIMS)])
+
+
+def test_a_chunk_that_reaches_its_goal_reaches_a_moved_goal_and_starts_as_the_demo(rec):
+    a = _arm(rec)
+    s, e = 0, 35  # a chunk of the reach: the goal is where it ends
+    chunk = rec.actions[s:s + 40:5].astype(np.float64)
+    demo_goal = gripper_positions(chunk[-1])
+    shift = np.zeros((2, 3))
+    shift[a] = [0.03, -0.02, 0.0]
+    out = warp_chunk(chunk, rec.proprio[s], demo_goal, rec.proprio[s], demo_goal + shift)
+    p_out, p_demo = gripper_positions(out), gripper_positions(chunk)
+    np.testing.assert_allclose(p_out[-1, a], demo_goal[a] + shift[a], atol=0.005)  # ends at the query's goal
+    moved = np.linalg.norm(p_demo[:, a] - p_demo[0, a], axis=-1) / np.linalg.norm(demo_goal[a] - p_demo[0, a])
+    early = np.argmax(moved > 0)  # the first target that has moved: shifted by about its share of the way
+    assert np.linalg.norm(p_out[early, a] - p_demo[early, a]) < np.linalg.norm(shift[a]) * (moved[early] + 0.2)
+    np.testing.assert_allclose(p_out[:, 1 - a], p_demo[:, 1 - a], atol=0.004)  # the idle arm is untouched
+    far = warp_chunk(chunk, rec.proprio[s], demo_goal, rec.proprio[s], demo_goal + 10 * shift, max_shift=0.05)
+    assert np.linalg.norm(gripper_positions(far)[-1, a] - demo_goal[a]) == pytest.approx(0.05, abs=0.006)
+
+
+def test_window_goals_are_the_subtask_end_positions_of_a_library_pool(rec):
+    """Windows of two subtasks of one episode (and one of another): the first subtask's goal is where the next
+    subtask's first window starts; the last subtask's is where its last window's chunk ends."""
+    starts = [0, 10, 20, 30, 40, 50]
+    sub = np.array([0, 0, 0, 1, 1, 0])
+    pool = SimpleNamespace(
+        goal=None, episode_id=["e1"] * 5 + ["e2"], subtask_index=sub,
+        phase=np.array([0.0, 0.4, 0.8, 0.1, 0.6, 0.0], np.float32),
+        proprio=rec.proprio[starts].astype(np.float32),
+        actions=np.stack([rec.actions[s:s + 40:5] for s in starts]).astype(np.float32))
+    g = window_goals(pool)
+    here = gripper_positions(pool.proprio.astype(np.float64))
+    ends = gripper_positions(pool.actions[:, -1].astype(np.float64))
+    for i in range(3):
+        np.testing.assert_allclose(g[i], here[3], atol=1e-6)  # e1 subtask 0 → e1 subtask 1's first window
+    for i in (3, 4):
+        np.testing.assert_allclose(g[i], ends[4], atol=1e-6)  # e1's last subtask → its last window's chunk end
+    np.testing.assert_allclose(g[5], ends[5], atol=1e-6)
+    with_goal = SimpleNamespace(**vars(pool) | {"goal": np.zeros((6, 2, 3))})
+    np.testing.assert_array_equal(window_goals(with_goal), 0.0)
+
+
+def test_goal_estimate_is_the_goal_a_full_decode_writes(rec):
+    from models.policy.configuration_policy import PolicyConfig
+    from models.policy.policy import TextActionPolicy, fit_goal_bounds
+
+    cfg = replace(PolicyConfig.baby(), action_frame="ee", goal_tokens=True, goal_frame="gripper")
+    starts = range(0, len(rec.actions) - 40, 10)
+    origins = rec.proprio[list(starts)].astype(np.float64)
+    chunks = np.stack([rec.actions[s:s + 40:5] for s in starts]).astype(np.float64)
+    goals = np.repeat(rec.gripper_pos[-1][None].astype(np.float64), len(origins), 0)
+    stats = fit_goal_bounds(fit_frame_stats(NormStats.fit([rec.actions], [rec.proprio]), chunks, origins, "ee"),
+                            goals, proprio=origins)
+    pol = TextActionPolicy.create(cfg, stats, ["pick up the red cube", "grasp the red cube"], seed=3)
+    rng = np.random.default_rng(0)
+    for i in (0, len(origins) // 2):
+        imgs = {c: rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for c, (w, h) in cfg.image_sizes.items()}
+        obs = {"images": imgs, "proprio": origins[i], "instruction": "pick up the red cube",
+               "subtask_instruction": "grasp the red cube"}
+        np.testing.assert_array_equal(pol.estimate_goal(obs), pol.infer(obs)["goal"])
+    plain = TextActionPolicy.create(PolicyConfig.baby(), NormStats.fit([rec.actions], [rec.proprio]), ["a"])
+    with pytest.raises(ValueError, match="no goal tokens"):
+        plain.estimate_goal(obs)
+
+
+def test_nn_replay_in_the_goal_frame_replays_the_warped_neighbour(rec):
+    from models.policy.nn_replay import NNReplayConfig, NNReplayPolicy
+    from models.policy.observation_distance import ObservationDistanceConfig
+
+    sizes = {"overhead": (8, 6)}
+    starts = [0, 40, 80]
+    rng = np.random.default_rng(1)
+    n = len(starts)
+    pool = SimpleNamespace(
+        goal=None, episode_id=["e1"] * n, subtask_index=np.zeros(n, np.int32), phase=np.linspace(0, 1, n),
+        proprio=rec.proprio[starts].astype(np.float32),
+        actions=np.stack([rec.actions[s:s + 40:5] for s in starts]).astype(np.float32),
+        images={"overhead": rng.integers(0, 256, (n, 6, 8, 3), dtype=np.uint8)},
+        task=["SingleArmGrasp"] * n, global_instruction=["pick it"] * n, subtask_instruction=["reach"] * n,
+        demo_id=[f"d{i}" for i in range(n)])
+    stats = NormStats.fit([rec.actions], [rec.proprio])
+    cfg = NNReplayConfig(distance=ObservationDistanceConfig(cameras=("overhead",), image_sizes=sizes), frame="goal")
+    with pytest.raises(ValueError, match="goal estimator"):
+        NNReplayPolicy(pool, stats, cfg)
+    target = gripper_positions(pool.actions[1, -1].astype(np.float64)) + [[0.0, 0.0, 0.0], [0.02, 0.01, 0.0]]
+    policy = NNReplayPolicy(pool, stats, cfg, goal_estimator=lambda obs: target)
+    obs = {"images": {"overhead": pool.images["overhead"][1]}, "proprio": pool.proprio[1],
+           "instruction": "pick it", "subtask_instruction": "reach"}
+    out = policy.infer(obs)
+    assert out["demo_id"] == "d1"
+    want = warp_chunk(pool.actions[1], pool.proprio[1], window_goals(pool)[1], pool.proprio[1], target)
+    np.testing.assert_allclose(out["actions"], want, atol=1e-5)
+    np.testing.assert_array_equal(out["goal"], target)
+    with pytest.raises(ValueError, match="frame"):
+        NNReplayConfig(frame="sideways")
+
+
+def test_eval_spec_checks_the_distance_weights_and_the_goal_frames_estimator():
+    from backend.runtime.rollout.evaluate import EvalSpec
+
+    spec = EvalSpec(variant="nn-replay", tasks=["SingleArmGrasp"], episodes=1, distance={"w_wrist": 4})
+    d = spec.distance_config()
+    assert (d.w_overhead, d.w_wrist, d.w_proprio) == (1.0, 4.0, 1.0)
+    with pytest.raises(ValueError, match="unknown weights"):
+        EvalSpec(variant="nn-replay", tasks=["SingleArmGrasp"], episodes=1, distance={"w_sideways": 1})
+    with pytest.raises(ValueError, match=">= 0"):
+        EvalSpec(variant="nn-replay", tasks=["SingleArmGrasp"], episodes=1, distance={"w_wrist": -1})
+    with pytest.raises(ValueError, match="needs --checkpoint"):
+        EvalSpec(variant="nn-replay", tasks=["SingleArmGrasp"], episodes=1, replay_frame="goal")
+    spec = EvalSpec(variant="nn-replay", tasks=["SingleArmGrasp"], episodes=1, replay_frame="goal", checkpoint="ck")
+    assert str(spec.checkpoint_dir) == "ck"
+    assert EvalSpec(variant="nn-replay", tasks=["SingleArmGrasp"], episodes=1, checkpoint="ck").checkpoint_dir is None
