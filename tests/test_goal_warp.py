@@ -149,3 +149,55 @@ def test_eval_spec_checks_the_distance_weights_and_the_goal_frames_estimator():
     spec = EvalSpec(variant="nn-replay", tasks=["SingleArmGrasp"], episodes=1, replay_frame="goal", checkpoint="ck")
     assert str(spec.checkpoint_dir) == "ck"
     assert EvalSpec(variant="nn-replay", tasks=["SingleArmGrasp"], episodes=1, checkpoint="ck").checkpoint_dir is None
+
+
+def test_shared_subtasks_draw_an_instruction_from_every_task_that_recorded_it():
+    from models.policy.instruction_match import InstructionIndex
+
+    tasks = ["Grasp", "Grasp", "Grasp", "High", "High", "Other"]
+    glob = ["pick up the red cube"] * 3 + ["lift the red cube high"] * 2 + ["sort the cubes"]
+    subs = ["reach red", "reach red", "lift red", "reach red", "lift red high", "reach red"]
+    own = InstructionIndex(tasks, glob, subs)
+    shared = InstructionIndex(tasks, glob, subs, share_subtasks=True)
+    # the variant's own task only, by default; with sharing every task's windows of that exact instruction, its own first
+    assert own.candidates("lift the red cube high", "reach red").tolist() == [3]
+    assert shared.candidates("lift the red cube high", "reach red").tolist() == [3, 0, 1, 5]
+    # a subtask only the variant recorded comes from it alone either way
+    assert shared.candidates("lift the red cube high", "lift red high").tolist() == [4]
+    # an instruction recorded nowhere falls back to the most similar one within the task, as before
+    assert shared.candidates("lift the red cube high", "lift red very high").tolist() == [4]
+    assert own.candidates("pick up the red cube", "lift red").tolist() == [2]
+
+
+def test_in_hand_replays_an_open_arm_as_recorded_and_a_closed_one_as_gripper_motion(rec):
+    from models.policy.action_frame import to_model, to_robot
+    from models.policy.nn_replay import closed_arms, in_hand
+    from sim.constants import ARM_OFFSET as OFF
+
+    a = _arm(rec)
+    arm, other = ("left", "right") if a == 0 else ("right", "left")
+    s = 20
+    chunk = rec.actions[s:s + 40:5].astype(np.float64)
+    q = rec.proprio[s].astype(np.float64).copy()
+    q[OFF[arm]:OFF[arm] + 6] += 0.05  # the query's arm is elsewhere
+    last = np.ones(14)
+    obs = {"proprio": q, "last_action": last}
+    assert closed_arms(obs) == []
+    np.testing.assert_array_equal(in_hand(chunk, rec.proprio[s], obs), chunk)  # both open: as recorded
+    last[OFF[arm] + 6] = 0.0  # the acting arm was told to close
+    assert closed_arms(obs) == [arm]
+    out = in_hand(chunk, rec.proprio[s], obs)
+    moved = to_robot(to_model(chunk, rec.proprio[s], "ee"), q, "ee")
+    np.testing.assert_allclose(out[:, OFF[arm]:OFF[arm] + 7], moved[:, OFF[arm]:OFF[arm] + 7])
+    np.testing.assert_array_equal(out[:, OFF[other]:OFF[other] + 7], chunk[:, OFF[other]:OFF[other] + 7])
+    assert closed_arms({"proprio": np.zeros(14)}) == ["left", "right"]  # no last action: the measured grippers
+
+
+def test_the_adaptation_spec_hands_its_retrieval_options_to_each_cell():
+    from backend.runtime.rollout.adapt import AdaptSpec
+
+    spec = AdaptSpec(variants=["LiftCubeHigh"], policy_variant="nn-replay", replay_frame="in-hand",
+                     share_subtasks=True)
+    cell = spec.eval_spec("LiftCubeHigh")
+    assert cell.share_subtasks and cell.replay_frame == "in-hand" and cell.tasks == ["LiftCubeHigh"]
+    assert not AdaptSpec(variants=["LiftCubeHigh"]).eval_spec("LiftCubeHigh").share_subtasks

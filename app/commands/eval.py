@@ -48,6 +48,10 @@ def register(groups) -> None:
                         "product's path; without demos an unknown variant is 'unplanned') or the scene's own "
                         "subtasks in both cells (the demos' effect on the policy alone)")
     a.add_argument("--variant", default="full", help="the fixed policy's trained variant (or nn-replay)")
+    a.add_argument("--replay-frame", choices=["absolute", "relative", "ee", "goal", "in-hand"], default="absolute",
+                   help="nn-replay: how the neighbour's chunk is carried over (`icivla policy eval --help`)")
+    a.add_argument("--share-subtasks", action="store_true",
+                   help="a subtask's windows from every task that recorded its exact instruction")
     a.add_argument("--checkpoint", help="the policy checkpoint (default: <checkpoint root>/policy-<variant>/checkpoint)")
     _common(a, tasks=False)
     a.set_defaults(func=cmd_adapt)
@@ -133,7 +137,8 @@ def cmd_adapt(args) -> int:
                      "tracker_checkpoint": args.tracker_checkpoint if args.tracker == "visual" else None}
             | ({"max_steps": args.max_steps} if args.max_steps else {}),
             recordings_dir=None if args.no_record else str(data_dir / RECORDINGS_DIR),
-            teleop_speed=args.teleop_speed or None, plan=args.plan)
+            teleop_speed=args.teleop_speed or None, plan=args.plan, replay_frame=args.replay_frame,
+            share_subtasks=args.share_subtasks)
         doc = run_adapt(spec, args.out_dir, progress=not args.json, provenance=provenance())
     except (ValueError, FileNotFoundError, LookupError, RetrieverError, DetectorCheckpointError,
             AdaptationError) as e:

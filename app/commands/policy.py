@@ -54,12 +54,16 @@ def register(groups) -> None:
     e.add_argument("--tracker-checkpoint", metavar="FILE",
                    help="the completion detector for --tracker visual (`icivla planner train`; default "
                         "data/planner/detector.safetensors)")
-    e.add_argument("--replay-frame", choices=["absolute", "relative", "ee", "goal"], default="absolute",
+    e.add_argument("--replay-frame", choices=["absolute", "relative", "ee", "goal", "in-hand"], default="absolute",
                    help="nn-replay: how the neighbour's chunk is carried over (recorded joint targets, its joint "
                         "motion, its gripper motion by IK, or its gripper path warped to the subtask goal that "
-                        "the --checkpoint policy's goal tokens estimate)")
+                        "the --checkpoint policy's goal tokens estimate, or as recorded while a gripper is open and "
+                        "as its gripper motion once closed)")
     e.add_argument("--replay-neighbours", type=int, default=1, metavar="N",
                    help="nn-replay: average the N nearest windows' chunks (VINN weights; default 1: the nearest)")
+    e.add_argument("--share-subtasks", action="store_true",
+                   help="nn-replay / the retriever's context: a subtask's windows from every task that recorded its "
+                        "exact instruction, not only the query's task")
     e.add_argument("--distance", metavar="K=V,…",
                    help="the observation distance's weights for nn-replay and --rerank-top-k, e.g. "
                         "w_overhead=1,w_wrist=4,w_proprio=1 (default 1 each)")
@@ -167,7 +171,7 @@ def cmd_eval(args) -> int:
             recordings_dir=None if args.no_record else str(data_dir / RECORDINGS_DIR), seed_offset=args.seed_offset,
             retriever=args.retriever, rerank_top_k=args.rerank_top_k, replay_frame=args.replay_frame,
             partition=args.partition, distance=_weights(args.distance),
-            replay_neighbours=args.replay_neighbours)
+            replay_neighbours=args.replay_neighbours, share_subtasks=args.share_subtasks)
         spec.seeds()
         results = evaluate(spec, progress=not args.json)
     except (ValueError, FileNotFoundError, NotImplementedError, LookupError, RetrieverError,

@@ -7,6 +7,11 @@
    sharing the most words with it (task instructions are templates, so a new phrasing still lands in its family).
 2. Within that task, windows with exactly this subtask instruction; else those whose subtask instruction shares the
    most words with it (e.g. the same motion with a cube colour the library never saw). Ties are all kept.
+
+With ``share_subtasks`` a subtask instruction found *exactly* in the library is matched in every task that
+recorded it, the query's own first: a micro-demonstration is a subtask's, wherever it was cut from. A variant
+taught by five demos ("lift the red cube high") then draws its reach and grasp from the hundreds of episodes that
+share those subtasks' instructions and only its new subtask from its own five.
 """
 
 from __future__ import annotations
@@ -25,7 +30,8 @@ def _jaccard(a: frozenset, b: frozenset) -> float:
 
 
 class InstructionIndex:
-    def __init__(self, tasks, global_instructions, subtask_instructions):
+    def __init__(self, tasks, global_instructions, subtask_instructions, share_subtasks: bool = False):
+        self.share_subtasks = bool(share_subtasks)
         self.task_of: dict[str, str] = {}
         self.groups: dict[str, dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
         for i, (t, g, s) in enumerate(zip(tasks, global_instructions, subtask_instructions)):
@@ -45,8 +51,12 @@ class InstructionIndex:
     def candidates(self, instruction: str, subtask_instruction: str) -> np.ndarray:
         key = (instruction, subtask_instruction)
         if key not in self._cache:
-            groups = self.groups[self.task(instruction)]
-            if subtask_instruction in groups:
+            task = self.task(instruction)
+            groups = self.groups[task]
+            if self.share_subtasks and any(subtask_instruction in g for g in self.groups.values()):
+                idx = [i for t in [task] + sorted(set(self.groups) - {task})
+                       for i in self.groups[t].get(subtask_instruction, [])]
+            elif subtask_instruction in groups:
                 idx = groups[subtask_instruction]
             else:
                 w = _words(subtask_instruction)

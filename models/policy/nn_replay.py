@@ -19,7 +19,11 @@ motion to the query's joints; "ee" applies the demo's gripper motion (offset and
 gripper pose) to the query's gripper pose, solved by IK — the question in-context imitation asks of a frame: does a
 demonstration's motion transfer to a scene that is not exactly its own? "goal" warps the neighbour's gripper path
 to end at the query's subtask goal, which a goal estimator (a policy with goal tokens: ``estimate_goal``) reads
-from the cameras (``models.policy.goal_warp``).
+from the cameras (``models.policy.goal_warp``). "in-hand" carries each arm over as recorded ("absolute") while its
+gripper is open and as gripper motion ("ee") once it has been commanded closed: before the grasp the demo's arm
+goes where *its* object was, which a dense library puts near the query's; once the object is in the hand it moves
+with the hand, so the demo's motion from its own grip is what transfers — a lift goes straight up from wherever
+the query's gripper closed, instead of dragging the object to where the demo's was.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from models.policy.instruction_match import InstructionIndex
 from models.policy.action_frame import ACTION_FRAMES
 from models.policy.observation_distance import ObservationDistance, ObservationDistanceConfig
 
-REPLAY_FRAMES = ACTION_FRAMES + ("goal",)
+REPLAY_FRAMES = ACTION_FRAMES + ("goal", "in-hand")
 
 
 
@@ -46,8 +50,10 @@ class NNReplayConfig:
     temperature: softmax temperature of the distances when averaging.
     chunk_len: steps of the window's chunk executed (None: all the library's k).
     chunk_rate: control steps between the library chunks' labels (the library's ``TextActionConfig.chunk_rate``).
-    frame: "absolute" | "relative" | "ee" | "goal" — how a neighbour's chunk is carried over to the query (module
-        docstring); "goal" needs a goal estimator.
+    frame: "absolute" | "relative" | "ee" | "goal" | "in-hand" — how a neighbour's chunk is carried over to the
+        query (module docstring); "goal" needs a goal estimator.
+    share_subtasks: candidates with the query's exact subtask instruction from every task, not only the query's
+        (``InstructionIndex``).
     """
 
     distance: ObservationDistanceConfig = field(default_factory=ObservationDistanceConfig)
@@ -56,6 +62,7 @@ class NNReplayConfig:
     chunk_len: int | None = None
     chunk_rate: int = 5
     frame: str = "absolute"
+    share_subtasks: bool = False
 
     def __post_init__(self):
         if self.frame not in REPLAY_FRAMES:
@@ -108,7 +115,8 @@ class NNReplayPolicy:
         if self.cfg.chunk_len is not None and pool.actions.shape[1] < self.cfg.chunk_len:
             raise ValueError(f"the pool's chunks have {pool.actions.shape[1]} steps, chunk_len is {self.cfg.chunk_len}")
         self.chunk_rate = self.cfg.chunk_rate
-        self.index = InstructionIndex(pool.task, pool.global_instruction, pool.subtask_instruction)
+        self.index = InstructionIndex(pool.task, pool.global_instruction, pool.subtask_instruction,
+                                      self.cfg.share_subtasks)
         self.distance = ObservationDistance(pool, stats.proprio, self.cfg.distance)
         if self.cfg.frame == "goal":
             from models.policy.goal_warp import window_goals
@@ -144,13 +152,15 @@ class NNReplayPolicy:
             q = np.asarray(observation["proprio"], np.float64)
             chunks = np.stack([warp_chunk(c, self.pool.proprio[idx[o]], self.goals[idx[o]], q, goal)
                                for c, o in zip(chunks, order)]).astype(np.float64)
+        elif frame == "in-hand":
+            chunks = np.stack([in_hand(c, self.pool.proprio[idx[o]], observation) for c, o in zip(chunks, order)])
         elif frame != "absolute":  # each neighbour's motion from its own start, applied from the query's
             from models.policy.action_frame import to_model, to_robot
 
             chunks = to_model(chunks, np.asarray(self.pool.proprio[idx[order]], np.float64), frame)
         w = np.exp(-(d[order] - d[order[0]]) / self.cfg.temperature)
         actions = np.tensordot(w / w.sum(), chunks, 1)
-        if frame not in ("absolute", "goal"):
+        if frame not in ("absolute", "goal", "in-hand"):
             actions = to_robot(actions, np.asarray(observation["proprio"], np.float64), frame)
         actions = np.asarray(actions, np.float32)
         best = int(idx[order[0]])
@@ -160,4 +170,29 @@ class NNReplayPolicy:
                 "neighbour_distances": [float(d[o]) for o in order]} | ({} if goal is None else {"goal": goal})
 
 
-__all__ = ["NNReplayConfig", "NNReplayPolicy"]
+def closed_arms(observation) -> list[str]:
+    """The arms whose gripper was last commanded closed (below 0.5; without a last action: measured below 0.5)."""
+    from sim.constants import ARMS, GRIPPER_DIM
+
+    last = observation.get("last_action")
+    src = np.asarray(observation["proprio"] if last is None else last, np.float64)
+    return [arm for arm in ARMS if src[GRIPPER_DIM[arm]] < 0.5]
+
+
+def in_hand(chunk, demo_proprio, observation) -> np.ndarray:
+    """One neighbour's (k, 14) chunk carried over in the "in-hand" frame (module docstring)."""
+    from models.policy.action_frame import to_model, to_robot
+    from sim.constants import ARM_OFFSET
+
+    out = np.array(chunk, np.float64)
+    arms = closed_arms(observation)
+    if arms:
+        q = np.asarray(observation["proprio"], np.float64)
+        moved = to_robot(to_model(out, np.asarray(demo_proprio, np.float64), "ee"), q, "ee")
+        for arm in arms:
+            off = ARM_OFFSET[arm]
+            out[:, off:off + 7] = moved[:, off:off + 7]
+    return out
+
+
+__all__ = ["NNReplayConfig", "NNReplayPolicy", "closed_arms", "in_hand"]

@@ -56,6 +56,8 @@ class AdaptSpec:
         cell's library — without the demos a known family's subtasks or none ("unplanned": the workbench would
         refuse the instruction), with them the nearest demo's. "scene": the scene's own subtasks in both cells, so
         the gap is the retrieved demos' effect on the policy alone.
+    replay_frame / share_subtasks: as ``EvalSpec``'s (how nn-replay carries a window over; whether a subtask's
+        windows come from every task that recorded its instruction).
     """
 
     variants: list[str]
@@ -74,6 +76,8 @@ class AdaptSpec:
     camera_sizes: dict | None = None
     teleop_speed: float | None = 1.0
     plan: str = "planner"
+    replay_frame: str = "absolute"
+    share_subtasks: bool = False
 
     def __post_init__(self):
         from sim.tasks import REGISTRY, list_tasks, list_variants
@@ -96,7 +100,8 @@ class AdaptSpec:
     def eval_spec(self, variant: str) -> EvalSpec:
         return EvalSpec(variant=self.policy_variant, tasks=[variant], episodes=self.episodes, workers=self.workers,
                         checkpoint=self.checkpoint, data_dir=self.data_dir, rollout=self.rollout,
-                        recordings_dir=self.recordings_dir, threads=self.threads, retriever=self.retriever)
+                        recordings_dir=self.recordings_dir, threads=self.threads, retriever=self.retriever,
+                        replay_frame=self.replay_frame, share_subtasks=self.share_subtasks)
 
     def env_config(self):
         from sim import EnvConfig

@@ -53,6 +53,8 @@ class EvalSpec:
         w_proprio) for nn-replay's "nearest" and the re-ranking of ``rerank_top_k``; None: the defaults.
     replay_neighbours: nn-replay only: windows averaged, weighted by softmax(-distance / 0.01) (VINN;
         ``NNReplayConfig.neighbours``).
+    share_subtasks: nn-replay and the retriever's context draw a subtask's windows from every task that recorded
+        its exact instruction (``InstructionIndex``), not only the query's task.
     partition: whose seeds: "evaluation" (every reported table) or "validation" (choosing settings such as the
         planner's gate, ``icivla policy eval --partition validation --gate …``, without looking at the evaluation
         seeds).
@@ -74,6 +76,7 @@ class EvalSpec:
     partition: str = "evaluation"
     distance: dict | None = None
     replay_neighbours: int = 1
+    share_subtasks: bool = False
 
     def __post_init__(self):
         from models.policy.nn_replay import REPLAY_FRAMES
@@ -134,7 +137,7 @@ def load_policy(spec: EvalSpec):
         from models.policy.nn_replay import NNReplayConfig, NNReplayPolicy
 
         cfg = NNReplayConfig(frame=spec.replay_frame, distance=spec.distance_config(),
-                             neighbours=spec.replay_neighbours)
+                             neighbours=spec.replay_neighbours, share_subtasks=spec.share_subtasks)
         stats = NormStats.load(library_root(spec.data_dir) / NORM_STATS_FILE)
         estimator = None
         if cfg.frame == "goal":
@@ -165,7 +168,8 @@ def load_policy(spec: EvalSpec):
         return policy, RetrieverContext.from_checkpoint(pool, spec.retriever, name,
                                                         cache_dir=Path(spec.data_dir) / "cache" / "policy",
                                                         rerank_top_k=spec.rerank_top_k,
-                                                        distance=spec.distance_config())
+                                                        distance=spec.distance_config(),
+                                                        share_subtasks=spec.share_subtasks)
     if ctx != "phase-nn":
         flag = {"retriever-no-dtw": " --no-dtw", "retriever-no-semantic": " --no-semantic-filter"}.get(ctx, "")
         raise FileNotFoundError(f"variant {spec.variant!r} retrieves with {ctx!r}: pass --retriever DIR, a retriever "

@@ -42,33 +42,35 @@ class RetrieverContext(ContextSource):
         proprio, ``ObservationDistance``), as the policy's training contexts were when it was trained with
         ``--rerank-top-k K``; the Retrieval's scores stay the cosines, its info gains the distances.
     distance: the re-ranking's ``ObservationDistanceConfig`` (None: its defaults, as training used).
+    share_subtasks: candidates with the query's exact subtask instruction from every task (``InstructionIndex``).
     """
 
     name = "retriever"
 
     def __init__(self, pool, embedder, vectors=None, name: str = "retriever", info: dict | None = None,
-                 rerank_top_k: int = 0, distance=None):
+                 rerank_top_k: int = 0, distance=None, share_subtasks: bool = False):
         from models.policy.retriever_contexts import embed_windows, observation_distance
 
         self.pool, self.embedder, self.name = pool, embedder, name
         self.info = dict(info or {})
         self.rerank_top_k = int(rerank_top_k)
         self.distance = observation_distance(pool, distance) if self.rerank_top_k else None
-        self.index = InstructionIndex(pool.task, pool.global_instruction, pool.subtask_instruction)
+        self.index = InstructionIndex(pool.task, pool.global_instruction, pool.subtask_instruction, share_subtasks)
         self.vectors = embed_windows(embedder, pool) if vectors is None else np.asarray(vectors, np.float32)
         if self.vectors.shape != (len(pool), embedder.dim):
             raise ValueError(f"pool vectors have shape {self.vectors.shape}, expected ({len(pool)}, {embedder.dim})")
 
     @classmethod
     def from_checkpoint(cls, pool, path, context: str = "retriever", cache_dir=None,
-                        rerank_top_k: int = 0, distance=None) -> "RetrieverContext":
+                        rerank_top_k: int = 0, distance=None, share_subtasks: bool = False) -> "RetrieverContext":
         """Load the retriever at ``path`` (a checkpoint or a run dir: its last cycle) for provider name ``context``
         and embed ``pool`` with it; ``cache_dir``: keep / reuse the pool's vectors there."""
         from models.policy.retriever_contexts import cached_embeddings, load_retriever
 
         emb, info = load_retriever(path, context)
         vectors = cached_embeddings(emb, info, pool, cache_dir) if cache_dir is not None else None
-        return cls(pool, emb, vectors, name=context, info=info, rerank_top_k=rerank_top_k, distance=distance)
+        return cls(pool, emb, vectors, name=context, info=info, rerank_top_k=rerank_top_k, distance=distance,
+                   share_subtasks=share_subtasks)
 
     def retrieve(self, query: ContextQuery, n: int) -> Retrieval:
         if n == 0:
