@@ -197,7 +197,7 @@ def test_the_adaptation_spec_hands_its_retrieval_options_to_each_cell():
     from backend.runtime.rollout.adapt import AdaptSpec
 
     spec = AdaptSpec(variants=["LiftCubeHigh"], policy_variant="nn-replay", replay_frame="in-hand",
-                     share_subtasks=True)
+                     share_subtasks=False)
     cell = spec.eval_spec("LiftCubeHigh")
-    assert cell.share_subtasks and cell.replay_frame == "in-hand" and cell.tasks == ["LiftCubeHigh"]
-    assert not AdaptSpec(variants=["LiftCubeHigh"]).eval_spec("LiftCubeHigh").share_subtasks
+    assert not cell.share_subtasks and cell.replay_frame == "in-hand" and cell.tasks == ["LiftCubeHigh"]
+    assert AdaptSpec(variants=["LiftCubeHigh"]).eval_spec("LiftCubeHigh").share_subtasks  # the default

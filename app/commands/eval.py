@@ -4,6 +4,8 @@ the test-time adaptation experiment, on evaluation seeds, each reproducible by o
 
 from __future__ import annotations
 
+import argparse
+
 import json
 import sys
 from pathlib import Path
@@ -50,8 +52,9 @@ def register(groups) -> None:
     a.add_argument("--variant", default="full", help="the fixed policy's trained variant (or nn-replay)")
     a.add_argument("--replay-frame", choices=["absolute", "relative", "ee", "goal", "in-hand"], default="absolute",
                    help="nn-replay: how the neighbour's chunk is carried over (`icivla policy eval --help`)")
-    a.add_argument("--share-subtasks", action="store_true",
-                   help="a subtask's windows from every task that recorded its exact instruction")
+    a.add_argument("--share-subtasks", action=argparse.BooleanOptionalAction, default=True,
+                   help="a subtask's windows from every task that recorded its exact instruction (default; "
+                        "--no-share-subtasks: the variant's own demos only, as before the thirteenth session)")
     a.add_argument("--checkpoint", help="the policy checkpoint (default: <checkpoint root>/policy-<variant>/checkpoint)")
     _common(a, tasks=False)
     a.set_defaults(func=cmd_adapt)

@@ -3,6 +3,8 @@ and measure it offline on validation windows (torch is imported only when a verb
 
 from __future__ import annotations
 
+import argparse
+
 import json
 import os
 import sys
@@ -61,9 +63,10 @@ def register(groups) -> None:
                         "as its gripper motion once closed)")
     e.add_argument("--replay-neighbours", type=int, default=1, metavar="N",
                    help="nn-replay: average the N nearest windows' chunks (VINN weights; default 1: the nearest)")
-    e.add_argument("--share-subtasks", action="store_true",
+    e.add_argument("--share-subtasks", action=argparse.BooleanOptionalAction, default=True,
                    help="nn-replay / the retriever's context: a subtask's windows from every task that recorded its "
-                        "exact instruction, not only the query's task")
+                        "exact instruction, not only the query's task (default; --no-share-subtasks: the query's "
+                        "task only, as before the thirteenth session)")
     e.add_argument("--distance", metavar="K=V,…",
                    help="the observation distance's weights for nn-replay and --rerank-top-k, e.g. "
                         "w_overhead=1,w_wrist=4,w_proprio=1 (default 1 each)")

@@ -11,7 +11,8 @@
 With ``share_subtasks`` a subtask instruction found *exactly* in the library is matched in every task that
 recorded it, the query's own first: a micro-demonstration is a subtask's, wherever it was cut from. A variant
 taught by five demos ("lift the red cube high") then draws its reach and grasp from the hundreds of episodes that
-share those subtasks' instructions and only its new subtask from its own five.
+share those subtasks' instructions and only its new subtask from its own five. The runtime's and the
+evaluations' default (``NNReplayConfig``, ``RetrieverContext``, ``EvalSpec``); the class's own default is off.
 """
 
 from __future__ import annotations

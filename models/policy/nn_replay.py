@@ -62,7 +62,7 @@ class NNReplayConfig:
     chunk_len: int | None = None
     chunk_rate: int = 5
     frame: str = "absolute"
-    share_subtasks: bool = False
+    share_subtasks: bool = True
 
     def __post_init__(self):
         if self.frame not in REPLAY_FRAMES:

@@ -77,7 +77,7 @@ class AdaptSpec:
     teleop_speed: float | None = 1.0
     plan: str = "planner"
     replay_frame: str = "absolute"
-    share_subtasks: bool = False
+    share_subtasks: bool = True
 
     def __post_init__(self):
         from sim.tasks import REGISTRY, list_tasks, list_variants

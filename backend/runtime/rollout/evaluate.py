@@ -54,7 +54,9 @@ class EvalSpec:
     replay_neighbours: nn-replay only: windows averaged, weighted by softmax(-distance / 0.01) (VINN;
         ``NNReplayConfig.neighbours``).
     share_subtasks: nn-replay and the retriever's context draw a subtask's windows from every task that recorded
-        its exact instruction (``InstructionIndex``), not only the query's task.
+        its exact instruction (``InstructionIndex``), not only the query's task (the default since the thirteenth
+        session: on the seven tasks it changes no seed's outcome, and it is what lets five demos of a variant
+        teach only its new subtask, results/adapt_shared/).
     partition: whose seeds: "evaluation" (every reported table) or "validation" (choosing settings such as the
         planner's gate, ``icivla policy eval --partition validation --gate …``, without looking at the evaluation
         seeds).
@@ -76,7 +78,7 @@ class EvalSpec:
     partition: str = "evaluation"
     distance: dict | None = None
     replay_neighbours: int = 1
-    share_subtasks: bool = False
+    share_subtasks: bool = True
 
     def __post_init__(self):
         from models.policy.nn_replay import REPLAY_FRAMES

@@ -48,7 +48,7 @@ class RetrieverContext(ContextSource):
     name = "retriever"
 
     def __init__(self, pool, embedder, vectors=None, name: str = "retriever", info: dict | None = None,
-                 rerank_top_k: int = 0, distance=None, share_subtasks: bool = False):
+                 rerank_top_k: int = 0, distance=None, share_subtasks: bool = True):
         from models.policy.retriever_contexts import embed_windows, observation_distance
 
         self.pool, self.embedder, self.name = pool, embedder, name
@@ -62,7 +62,7 @@ class RetrieverContext(ContextSource):
 
     @classmethod
     def from_checkpoint(cls, pool, path, context: str = "retriever", cache_dir=None,
-                        rerank_top_k: int = 0, distance=None, share_subtasks: bool = False) -> "RetrieverContext":
+                        rerank_top_k: int = 0, distance=None, share_subtasks: bool = True) -> "RetrieverContext":
         """Load the retriever at ``path`` (a checkpoint or a run dir: its last cycle) for provider name ``context``
         and embed ``pool`` with it; ``cache_dir``: keep / reuse the pool's vectors there."""
         from models.policy.retriever_contexts import cached_embeddings, load_retriever
