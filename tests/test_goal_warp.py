@@ -201,3 +201,18 @@ def test_the_adaptation_spec_hands_its_retrieval_options_to_each_cell():
     cell = spec.eval_spec("LiftCubeHigh")
     assert not cell.share_subtasks and cell.replay_frame == "in-hand" and cell.tasks == ["LiftCubeHigh"]
     assert AdaptSpec(variants=["LiftCubeHigh"]).eval_spec("LiftCubeHigh").share_subtasks  # the default
+
+
+def test_bad_replay_options_on_the_command_line_are_clear_errors(tmp_path, capsys):
+    from app.cli import main
+
+    base = ["policy", "eval", "--variant", "nn-replay", "--task", "SingleArmGrasp", "--episodes", "1",
+            "--data-dir", str(tmp_path), "--out", str(tmp_path / "out.json")]
+    for extra, said in [(["--distance", "w_wrist=x"], "--distance: w_wrist='x' is not a number"),
+                        (["--distance", "w_sideways=1"], "unknown weights ['w_sideways']"),
+                        (["--gate", "fall_back"], "--gate: 'fall_back' is not KEY=VALUE"),
+                        (["--replay-frame", "goal"], "needs --checkpoint"),
+                        (["--replay-neighbours", "0"], "replay_neighbours must be >= 1")]:
+        assert main(base + extra) == 2
+        assert said in capsys.readouterr().err
+    assert not (tmp_path / "out.json").exists()

@@ -119,37 +119,32 @@ def _tasks(names: list[str]) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def _gate(text: str | None) -> dict | None:
-    """``threshold=0.8,consecutive=2`` → {"threshold": 0.8, "consecutive": 2} (ValueError on anything else)."""
+def _key_values(text: str | None, flag: str, example: str, number) -> dict | None:
+    """``a=1,b=2`` → {"a": number("a", "1"), ...}; ValueError naming ``flag`` on anything else."""
     if not text:
         return None
     out = {}
     for part in text.split(","):
         key, sep, value = part.partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"--gate: {part!r} is not KEY=VALUE (e.g. threshold=0.8,consecutive=2)")
+            raise ValueError(f"{flag}: {part!r} is not KEY=VALUE (e.g. {example})")
         key = key.strip()
         try:
-            out[key] = float(value) if key in ("threshold", "fall_back") else int(value)
+            out[key] = number(key, value)
         except ValueError:
-            raise ValueError(f"--gate: {key}={value!r} is not a number") from None
+            raise ValueError(f"{flag}: {key}={value!r} is not a number") from None
     return out
+
+
+def _gate(text: str | None) -> dict | None:
+    """``threshold=0.8,consecutive=2`` → {"threshold": 0.8, "consecutive": 2} (ValueError on anything else)."""
+    return _key_values(text, "--gate", "threshold=0.8,consecutive=2",
+                       lambda k, v: float(v) if k in ("threshold", "fall_back") else int(v))
 
 
 def _weights(text: str | None) -> dict | None:
     """``w_wrist=4,w_proprio=0.5`` → {"w_wrist": 4.0, "w_proprio": 0.5} (ValueError on anything else)."""
-    if not text:
-        return None
-    out = {}
-    for part in text.split(","):
-        key, sep, value = part.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--distance: {part!r} is not KEY=VALUE (e.g. w_wrist=4)")
-        try:
-            out[key.strip()] = float(value)
-        except ValueError:
-            raise ValueError(f"--distance: {key.strip()}={value!r} is not a number") from None
-    return out
+    return _key_values(text, "--distance", "w_wrist=4", lambda k, v: float(v))
 
 
 def cmd_eval(args) -> int:
