@@ -5,10 +5,11 @@ the test-time adaptation experiment, on evaluation seeds, each reproducible by o
 from __future__ import annotations
 
 import argparse
-
 import json
 import sys
 from pathlib import Path
+
+from models.policy.frame_names import REPLAY_FRAMES
 
 
 def register(groups) -> None:
@@ -50,7 +51,7 @@ def register(groups) -> None:
                         "product's path; without demos an unknown variant is 'unplanned') or the scene's own "
                         "subtasks in both cells (the demos' effect on the policy alone)")
     a.add_argument("--variant", default="full", help="the fixed policy's trained variant (or nn-replay)")
-    a.add_argument("--replay-frame", choices=["absolute", "relative", "ee", "goal", "in-hand"], default="absolute",
+    a.add_argument("--replay-frame", choices=REPLAY_FRAMES, default="absolute",
                    help="nn-replay: how the neighbour's chunk is carried over (`icivla policy eval --help`)")
     a.add_argument("--share-subtasks", action=argparse.BooleanOptionalAction, default=True,
                    help="a subtask's windows from every task that recorded its exact instruction (default; "

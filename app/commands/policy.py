@@ -10,6 +10,8 @@ import os
 import sys
 from pathlib import Path
 
+from models.policy.frame_names import REPLAY_FRAMES
+
 EVAL_VARIANTS = ("full", "naive-icl", "no-context", "no-dtw", "no-semantic", "nn-replay")
 
 
@@ -56,7 +58,7 @@ def register(groups) -> None:
     e.add_argument("--tracker-checkpoint", metavar="FILE",
                    help="the completion detector for --tracker visual (`icivla planner train`; default "
                         "data/planner/detector.safetensors)")
-    e.add_argument("--replay-frame", choices=["absolute", "relative", "ee", "goal", "in-hand"], default="absolute",
+    e.add_argument("--replay-frame", choices=REPLAY_FRAMES, default="absolute",
                    help="nn-replay: how the neighbour's chunk is carried over (recorded joint targets, its joint "
                         "motion, its gripper motion by IK, or its gripper path warped to the subtask goal that "
                         "the --checkpoint policy's goal tokens estimate, or as recorded while a gripper is open and "

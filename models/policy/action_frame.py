@@ -33,10 +33,10 @@ import threading
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from models.policy.frame_names import ACTION_FRAMES
 from models.normalization import Bounds, NormStats
 from sim.constants import ARM_OFFSET, ARMS, GRIPPER_DIMS, JOINT_DIMS
 
-ACTION_FRAMES = ("absolute", "relative", "ee")
 _JOINTS = list(JOINT_DIMS)
 _KIN = None
 _KIN_LOCK = threading.Lock()  # one kinematics model per process; its MjData is scratch space
@@ -158,5 +158,5 @@ def fit_frame_stats(stats: NormStats, chunks, proprio, frame: str, margin: float
     return NormStats(Bounds(low, high), stats.proprio, meta)
 
 
-__all__ = ["ACTION_FRAMES", "check_frame", "fit_frame_stats", "gripper_positions", "rest_action", "to_model",
+__all__ = ["check_frame", "fit_frame_stats", "gripper_positions", "rest_action", "to_model",
            "to_robot"]

@@ -47,8 +47,9 @@ def window_goals(pool) -> np.ndarray:
     start_pos = gripper_positions(np.asarray(pool.proprio, np.float64))  # (N, 2, 3)
     end_pos = gripper_positions(np.asarray(pool.actions[:, -1], np.float64))
     goals = np.full((len(sub), 2, 3), np.nan)
-    for ep in np.unique(episodes):
-        rows = np.where(episodes == ep)[0]
+    _, which = np.unique(episodes, return_inverse=True)
+    by_episode = np.argsort(which, kind="stable")
+    for rows in np.split(by_episode, np.flatnonzero(np.diff(which[by_episode])) + 1):  # one pass, not one per episode
         subs = np.unique(sub[rows])
         for j, s in enumerate(subs):
             mine = rows[sub[rows] == s]

@@ -34,10 +34,8 @@ import numpy as np
 
 from models.normalization import NormStats
 from models.policy.instruction_match import InstructionIndex
-from models.policy.action_frame import ACTION_FRAMES
+from models.policy.frame_names import REPLAY_FRAMES
 from models.policy.observation_distance import ObservationDistance, ObservationDistanceConfig
-
-REPLAY_FRAMES = ACTION_FRAMES + ("goal", "in-hand")
 
 
 
@@ -154,13 +152,14 @@ class NNReplayPolicy:
                                for c, o in zip(chunks, order)]).astype(np.float64)
         elif frame == "in-hand":
             chunks = np.stack([in_hand(c, self.pool.proprio[idx[o]], observation) for c, o in zip(chunks, order)])
-        elif frame != "absolute":  # each neighbour's motion from its own start, applied from the query's
+        model_frame = frame in ("relative", "ee")  # averaged as motions, then applied from the query's start
+        if model_frame:
             from models.policy.action_frame import to_model, to_robot
 
             chunks = to_model(chunks, np.asarray(self.pool.proprio[idx[order]], np.float64), frame)
         w = np.exp(-(d[order] - d[order[0]]) / self.cfg.temperature)
         actions = np.tensordot(w / w.sum(), chunks, 1)
-        if frame not in ("absolute", "goal", "in-hand"):
+        if model_frame:
             actions = to_robot(actions, np.asarray(observation["proprio"], np.float64), frame)
         actions = np.asarray(actions, np.float32)
         best = int(idx[order[0]])

@@ -81,7 +81,7 @@ class EvalSpec:
     share_subtasks: bool = True
 
     def __post_init__(self):
-        from models.policy.nn_replay import REPLAY_FRAMES
+        from models.policy.frame_names import REPLAY_FRAMES
         from models.policy.variants import VARIANTS
 
         if self.replay_frame not in REPLAY_FRAMES:
@@ -114,9 +114,11 @@ class EvalSpec:
 
     def distance_config(self):
         """The ``ObservationDistanceConfig`` of ``distance`` (its defaults where a weight is not given)."""
+        from dataclasses import fields
+
         from models.policy.observation_distance import ObservationDistanceConfig
 
-        allowed = {"w_overhead", "w_wrist", "w_proprio"}
+        allowed = {f.name for f in fields(ObservationDistanceConfig) if f.name.startswith("w_")}
         bad = sorted(set(self.distance or {}) - allowed)
         if bad:
             raise ValueError(f"distance: unknown weights {bad} (known: {sorted(allowed)})")
