@@ -144,7 +144,7 @@ def test_eval_spec_checks_the_distance_weights_and_the_goal_frames_estimator():
         EvalSpec(variant="nn-replay", tasks=["SingleArmGrasp"], episodes=1, distance={"w_sideways": 1})
     with pytest.raises(ValueError, match=">= 0"):
         EvalSpec(variant="nn-replay", tasks=["SingleArmGrasp"], episodes=1, distance={"w_wrist": -1})
-    with pytest.raises(ValueError, match="needs --checkpoint"):
+    with pytest.raises(ValueError, match="or --checkpoint"):
         EvalSpec(variant="nn-replay", tasks=["SingleArmGrasp"], episodes=1, replay_frame="goal")
     spec = EvalSpec(variant="nn-replay", tasks=["SingleArmGrasp"], episodes=1, replay_frame="goal", checkpoint="ck")
     assert str(spec.checkpoint_dir) == "ck"
@@ -211,7 +211,9 @@ def test_bad_replay_options_on_the_command_line_are_clear_errors(tmp_path, capsy
     for extra, said in [(["--distance", "w_wrist=x"], "--distance: w_wrist='x' is not a number"),
                         (["--distance", "w_sideways=1"], "unknown weights ['w_sideways']"),
                         (["--gate", "fall_back"], "--gate: 'fall_back' is not KEY=VALUE"),
-                        (["--replay-frame", "goal"], "needs --checkpoint"),
+                        (["--replay-frame", "goal"], "or --checkpoint"),
+                        (["--goal-localizer", str(tmp_path)], "with --replay-frame goal"),
+                        (["--replay-frame", "goal", "--goal-localizer", str(tmp_path / "none")], "--goal-localizer: "),
                         (["--replay-neighbours", "0"], "replay_neighbours must be >= 1")]:
         assert main(base + extra) == 2
         assert said in capsys.readouterr().err

@@ -61,8 +61,11 @@ def register(groups) -> None:
     e.add_argument("--replay-frame", choices=REPLAY_FRAMES, default="absolute",
                    help="nn-replay: how the neighbour's chunk is carried over (recorded joint targets, its joint "
                         "motion, its gripper motion by IK, or its gripper path warped to the subtask goal that "
-                        "the --checkpoint policy's goal tokens estimate, or as recorded while a gripper is open and "
+                        "--goal-localizer or the --checkpoint policy's goal tokens estimate, or as recorded while a gripper is open and "
                         "as its gripper motion once closed)")
+    e.add_argument("--goal-localizer", metavar="DIR",
+                   help="nn-replay --replay-frame goal: the goal localiser (`icivla policy localizer`) whose goal the "
+                        "replayed path is warped to, instead of a --checkpoint policy's goal tokens")
     e.add_argument("--replay-neighbours", type=int, default=1, metavar="N",
                    help="nn-replay: average the N nearest windows' chunks (VINN weights; default 1: the nearest)")
     e.add_argument("--share-subtasks", action=argparse.BooleanOptionalAction, default=True,
@@ -97,6 +100,19 @@ def register(groups) -> None:
     d.add_argument("--out", default="results/policy_offline.json")
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=cmd_diagnose)
+
+    g = verbs.add_parser("localizer", help="train the goal localiser that --replay-frame goal warps to: cameras + "
+                                           "proprio + subtask → where the grippers end the subtask")
+    from models.policy.localizer_cli import add_arguments as localizer_arguments  # torch-free
+
+    localizer_arguments(g)
+    g.set_defaults(func=cmd_localizer)
+
+
+def cmd_localizer(args) -> int:
+    from models.policy.localizer_cli import run_cli
+
+    return run_cli(args)
 
 
 def cmd_train(args) -> int:
@@ -171,7 +187,8 @@ def cmd_eval(args) -> int:
             recordings_dir=None if args.no_record else str(data_dir / RECORDINGS_DIR), seed_offset=args.seed_offset,
             retriever=args.retriever, rerank_top_k=args.rerank_top_k, replay_frame=args.replay_frame,
             partition=args.partition, distance=_weights(args.distance),
-            replay_neighbours=args.replay_neighbours, share_subtasks=args.share_subtasks)
+            replay_neighbours=args.replay_neighbours, share_subtasks=args.share_subtasks,
+            goal_localizer=args.goal_localizer)
         spec.seeds()
         results = evaluate(spec, progress=not args.json)
     except (ValueError, FileNotFoundError, NotImplementedError, LookupError, RetrieverError,

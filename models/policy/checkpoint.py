@@ -61,8 +61,10 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def save(path, model: torch.nn.Module, config: dict, prov: dict, train_state: dict | None = None) -> Path:
-    """Write a checkpoint directory atomically. ``config``: JSON-able (policy config, vocab words, stats)."""
+def save(path, model: torch.nn.Module, config: dict, prov: dict, train_state: dict | None = None,
+         fmt: str = FORMAT) -> Path:
+    """Write a checkpoint directory atomically. ``config``: JSON-able (policy config, vocab words, stats); ``fmt``:
+    what kind of model it holds (the policy's by default; the goal localiser writes its own)."""
     from safetensors.torch import save_file
 
     path = Path(path)
@@ -71,7 +73,7 @@ def save(path, model: torch.nn.Module, config: dict, prov: dict, train_state: di
     tmp.mkdir(parents=True)
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items() if k != _TIED}
     save_file(state, str(tmp / WEIGHTS))
-    meta = {"format": FORMAT, "version": VERSION, **config, "weights_sha256": _sha256(tmp / WEIGHTS),
+    meta = {"format": fmt, "version": VERSION, **config, "weights_sha256": _sha256(tmp / WEIGHTS),
             "n_params": int(sum(v.numel() for v in state.values()))}
     (tmp / CONFIG).write_text(json.dumps(meta, indent=1) + "\n")
     (tmp / PROVENANCE).write_text(json.dumps(prov, indent=1, default=float) + "\n")
@@ -85,20 +87,20 @@ def save(path, model: torch.nn.Module, config: dict, prov: dict, train_state: di
     return path
 
 
-def read_config(path) -> dict:
-    """The checkpoint's config.json, checked for format and version."""
+def read_config(path, fmt: str = FORMAT) -> dict:
+    """The checkpoint's config.json, checked for format (``fmt``) and version."""
     path = Path(path)
     f = path / CONFIG
     if not path.is_dir():
         raise CheckpointError(f"{path}: no checkpoint directory")
     if not f.is_file():
-        raise CheckpointError(f"{f}: missing (not a policy checkpoint)")
+        raise CheckpointError(f"{f}: missing (not a {fmt} checkpoint)")
     try:
         meta = json.loads(f.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise CheckpointError(f"{f}: corrupt JSON ({e})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise CheckpointError(f"{f}: not a {FORMAT} checkpoint (format={meta.get('format') if isinstance(meta, dict) else None!r})")
+    if not isinstance(meta, dict) or meta.get("format") != fmt:
+        raise CheckpointError(f"{f}: not a {fmt} checkpoint (format={meta.get('format') if isinstance(meta, dict) else None!r})")
     if meta.get("version") != VERSION:
         raise CheckpointError(f"{f}: version {meta.get('version')!r}, this code reads version {VERSION}")
     return meta

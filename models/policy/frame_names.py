@@ -8,5 +8,6 @@ frames, plus "goal" (warped to an estimated subtask goal, ``goal_warp``) and "in
 
 ACTION_FRAMES = ("absolute", "relative", "ee")
 REPLAY_FRAMES = ACTION_FRAMES + ("goal", "in-hand")
+GOAL_KINDS = ("subtask", "keyframe")
 
-__all__ = ["ACTION_FRAMES", "REPLAY_FRAMES"]
+__all__ = ["ACTION_FRAMES", "GOAL_KINDS", "REPLAY_FRAMES"]

@@ -31,14 +31,19 @@ from __future__ import annotations
 import numpy as np
 
 from models.policy.action_frame import gripper_positions, to_model, to_robot
+from models.policy.frame_names import GOAL_KINDS
 from sim.constants import ARM_OFFSET, ARMS
 
 
-def window_goals(pool) -> np.ndarray:
-    """(N, 2, 3) [m] both grippers' positions at the end of each pool window's subtask, from the pool alone (a
-    library pool carries no goal column): the gripper position of the first window of the episode's next subtask,
-    or for its last subtask the position its last window's chunk ends at. A pool with a ``goal`` column (built
-    from episodes) returns that."""
+def window_goals(pool, kind: str = "subtask") -> np.ndarray:
+    """(N, 2, 3) [m] each pool window's goal for both grippers, from the pool alone (a library pool carries no goal
+    column). ``kind`` "subtask": the positions at the end of the window's subtask — the gripper position of the
+    first window of the episode's next subtask, or for its last subtask the position its last window's chunk ends
+    at (a pool with a ``goal`` column, built from episodes, returns that). "keyframe": ``keyframe_goals``."""
+    if kind not in GOAL_KINDS:
+        raise ValueError(f"goal kind must be one of {GOAL_KINDS}, got {kind!r}")
+    if kind == "keyframe":
+        return keyframe_goals(pool, window_goals(pool, "subtask"))
     if getattr(pool, "goal", None) is not None and np.all(np.isfinite(pool.goal)):
         return np.asarray(pool.goal, np.float64)
     episodes = np.asarray(pool.episode_id)
@@ -59,6 +64,54 @@ def window_goals(pool) -> np.ndarray:
             else:
                 goals[mine] = end_pos[mine[np.argmax(phase[mine])]]
     return goals
+
+
+def keyframe_goals(pool, subtask_goals: np.ndarray, threshold: float = 0.5) -> np.ndarray:
+    """(N, 2, 3) [m] per window and arm: where that arm's gripper is commanded when its gripper next changes state
+    (a close or an open) within the window's subtask, else ``subtask_goals`` (the subtask's end).
+
+    Why: one subtask of the bin and drawer tasks ("put the red cube in the red bin") is a reach, a grasp, a carry and
+    a release, so its end is the bin, and a path warped only to the end still grasps at the demo's cube. The next
+    gripper event is the subtask's next keyframe (the grasp, then the release; the "next best pose" of keyframe
+    policies): before the grasp the goal is the query's cube, after it the query's bin. The events are read from
+    the windows' own chunks (recorded commands; the grippers' 0..1 openings crossing ``threshold``), in time order
+    within each episode's subtask (windows sorted by phase; a window's chunk overlaps the next windows', so the
+    first change in the first chunk that has one is the earliest). The same function labels the goal localiser's
+    training windows and the library's windows, so what is estimated and what is warped from mean the same."""
+    from sim.constants import GRIPPER_DIM
+
+    out = np.array(subtask_goals, np.float64, copy=True)
+    episodes, sub, phase = np.asarray(pool.episode_id), np.asarray(pool.subtask_index), np.asarray(pool.phase)
+    actions = pool.actions
+    dims = [GRIPPER_DIM[arm] for arm in ARMS]
+    key = np.unique(np.stack([np.unique(episodes, return_inverse=True)[1], sub]), axis=1, return_inverse=True)[1]
+    key = np.asarray(key).reshape(-1)
+    by_group = np.lexsort((phase, key))
+    events = []  # (window row, arm, chunk row, chunk step) for the FK pass
+    for rows in np.split(by_group, np.flatnonzero(np.diff(key[by_group])) + 1):
+        grip = np.asarray(actions[rows][:, :, dims], np.float64) >= threshold  # (n, k, 2) open?
+        n = len(rows)
+        for a in range(len(ARMS)):
+            g = grip[:, :, a]
+            # nxt[s][j]: the first window >= j whose chunk holds a command of state s (n: none)
+            nxt = {}
+            for state in (False, True):
+                has = (g == state).any(1)
+                idx = np.where(has, np.arange(n), n)
+                nxt[state] = np.minimum.accumulate(idx[::-1])[::-1]
+            for i in range(n):
+                want = not g[i, 0]  # the other state
+                own = np.flatnonzero(g[i] == want)
+                if len(own):
+                    events.append((rows[i], a, rows[i], int(own[0])))
+                elif i + 1 < n and nxt[want][i + 1] < n:
+                    j = int(nxt[want][i + 1])
+                    events.append((rows[i], a, rows[j], int(np.flatnonzero(g[j] == want)[0])))
+    if events:
+        ev = np.asarray(events)
+        pos = gripper_positions(np.asarray(actions[ev[:, 2], ev[:, 3]], np.float64))  # (E, 2, 3)
+        out[ev[:, 0], ev[:, 1]] = pos[np.arange(len(ev)), ev[:, 1]]
+    return out
 
 
 def warp_chunk(chunk, demo_proprio, demo_goal, query_proprio, query_goal, settle: float = 0.02,
@@ -86,4 +139,4 @@ def warp_chunk(chunk, demo_proprio, demo_goal, query_proprio, query_goal, settle
     return to_robot(ee, query_proprio, "ee")
 
 
-__all__ = ["warp_chunk", "window_goals"]
+__all__ = ["GOAL_KINDS", "keyframe_goals", "warp_chunk", "window_goals"]

@@ -52,6 +52,9 @@ class NNReplayConfig:
         query (module docstring); "goal" needs a goal estimator.
     share_subtasks: candidates with the query's exact subtask instruction from every task, not only the query's
         (``InstructionIndex``).
+    goal_kind: frame "goal": what a library window's goal is, which must be what the estimator estimates —
+        "subtask" (where the subtask ends: a policy's goal tokens) or "keyframe" (the next gripper event, else the
+        subtask's end: a goal localiser trained so; ``goal_warp.keyframe_goals``).
     """
 
     distance: ObservationDistanceConfig = field(default_factory=ObservationDistanceConfig)
@@ -61,8 +64,13 @@ class NNReplayConfig:
     chunk_rate: int = 5
     frame: str = "absolute"
     share_subtasks: bool = True
+    goal_kind: str = "subtask"
 
     def __post_init__(self):
+        from models.policy.frame_names import GOAL_KINDS
+
+        if self.goal_kind not in GOAL_KINDS:
+            raise ValueError(f"goal_kind must be one of {GOAL_KINDS}, got {self.goal_kind!r}")
         if self.frame not in REPLAY_FRAMES:
             raise ValueError(f"frame must be one of {REPLAY_FRAMES}, got {self.frame!r}")
         if isinstance(self.distance, dict):
@@ -119,7 +127,7 @@ class NNReplayPolicy:
         if self.cfg.frame == "goal":
             from models.policy.goal_warp import window_goals
 
-            self.goals = window_goals(pool)
+            self.goals = window_goals(pool, self.cfg.goal_kind)
 
     def reset(self) -> None:
         """Nothing to reset: every chunk is a fresh look-up."""

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from models.policy.action_frame import gripper_positions
 from models.policy.data import WindowCache
 from models.policy.modeling_vision import ImageTower
 
@@ -61,15 +62,67 @@ class VisionPretrainConfig:
 
 
 class GoalHead(nn.Module):
-    """Visual tokens (B, T, C) + a subtask id → both grippers' normalised goal (B, 6). Throw-away."""
+    """Visual tokens (B, T, C) + a subtask id [+ the proprio (B, 14)] → both grippers' normalised goal (B, 6).
+    Throw-away in policy pretraining; kept by the goal localiser (``goal_localizer.py``), which also reads the proprio
+    (``proprio_dim`` > 0) and regresses the goal relative to where the grippers are."""
 
-    def __init__(self, n_tokens: int, n_embd: int, n_subtasks: int, hidden: int = 256):
+    def __init__(self, n_tokens: int, n_embd: int, n_subtasks: int, hidden: int = 256, proprio_dim: int = 0):
         super().__init__()
         self.subtask = nn.Embedding(n_subtasks + 1, n_tokens * n_embd)  # last row: a subtask not seen in training
+        self.proprio = nn.Linear(proprio_dim, n_tokens * n_embd) if proprio_dim else None
         self.mlp = nn.Sequential(nn.GELU(), nn.Linear(n_tokens * n_embd, hidden), nn.GELU(), nn.Linear(hidden, 6))
 
-    def forward(self, tokens: torch.Tensor, subtask: torch.Tensor) -> torch.Tensor:
-        return self.mlp(tokens.flatten(1) + self.subtask(subtask))
+    def forward(self, tokens: torch.Tensor, subtask: torch.Tensor, proprio: torch.Tensor | None = None) -> torch.Tensor:
+        x = tokens.flatten(1) + self.subtask(subtask)
+        if self.proprio is not None:
+            if proprio is None:
+                raise ValueError("this goal head reads the proprio: pass it")
+            x = x + self.proprio(proprio)
+        return self.mlp(x)
+
+
+@dataclass
+class GoalTargets:
+    """How a goal head's outputs map to goals [m]: ``goal = out * std + mean (+ the grippers' current positions if
+    relative)``, per window (2, 3) per arm, and which subtask instruction is which head row."""
+
+    subtasks: list[str]
+    mean: np.ndarray  # (6,)
+    std: np.ndarray  # (6,)
+    relative: bool = False
+
+    def ids(self, instructions) -> np.ndarray:
+        index = {n: i for i, n in enumerate(self.subtasks)}
+        return np.array([index.get(str(s), len(self.subtasks)) for s in instructions], np.int64)
+
+    def encode(self, goals: np.ndarray, proprio: np.ndarray) -> np.ndarray:
+        """(N, 2, 3) goals [m] → (N, 6) normalised targets."""
+        g = np.asarray(goals, np.float64).reshape(-1, 2, 3)
+        if self.relative:
+            g = g - gripper_positions(np.asarray(proprio, np.float64))
+        return ((g.reshape(-1, 6) - self.mean) / self.std).astype(np.float32)
+
+    def decode(self, out: np.ndarray, proprio: np.ndarray) -> np.ndarray:
+        """(N, 6) head outputs → (N, 2, 3) goals [m] in the robot base frame."""
+        g = (np.asarray(out, np.float64) * self.std + self.mean).reshape(-1, 2, 3)
+        return g + gripper_positions(np.asarray(proprio, np.float64)) if self.relative else g
+
+    @classmethod
+    def fit(cls, goals: np.ndarray, proprio: np.ndarray, subtasks, relative: bool) -> "GoalTargets":
+        g = np.asarray(goals, np.float64).reshape(-1, 2, 3)
+        if relative:
+            g = g - gripper_positions(np.asarray(proprio, np.float64))
+        g = g.reshape(-1, 6)
+        return cls(sorted(set(map(str, subtasks))), g.mean(0), g.std(0) + 1e-3, relative)
+
+    def to_dict(self) -> dict:
+        return {"subtasks": list(self.subtasks), "mean": self.mean.tolist(), "std": self.std.tolist(),
+                "relative": self.relative}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GoalTargets":
+        return cls(list(d["subtasks"]), np.asarray(d["mean"], np.float64), np.asarray(d["std"], np.float64),
+                   bool(d["relative"]))
 
 
 def _goal_rows(cache: WindowCache) -> np.ndarray:
@@ -97,50 +150,65 @@ def _lr(step: int, cfg: VisionPretrainConfig) -> float:
 
 
 @torch.no_grad()
-def goal_errors(tower: ImageTower, head: GoalHead, cache: WindowCache, rows: np.ndarray, sub_ids: np.ndarray,
-                mean: np.ndarray, std: np.ndarray, batch: int = 128) -> np.ndarray:
-    """(len(rows),) per window: the larger of the two grippers' goal errors [m]."""
+def predict_goals(tower: ImageTower, head: GoalHead, cache: WindowCache, rows: np.ndarray, targets: GoalTargets,
+                  batch: int = 128) -> np.ndarray:
+    """(len(rows), 2, 3) [m] the head's goals for these windows of ``cache``."""
     was = tower.training
     tower.eval(), head.eval()
     pred = []
     for i in range(0, len(rows), batch):
         r = rows[i:i + batch]
-        out = head(tower(_images(tower, cache, r)), torch.from_numpy(sub_ids[i:i + batch]))
-        pred.append(out.numpy() * std + mean)
+        proprio = np.asarray(cache.proprio)[r]
+        out = head(tower(_images(tower, cache, r)), torch.from_numpy(targets.ids([cache.subtask_instruction[j]
+                                                                                   for j in r])),
+                   torch.from_numpy(proprio.astype(np.float32)) if head.proprio is not None else None)
+        pred.append(targets.decode(out.numpy(), proprio))
     tower.train(was), head.train(was)
-    true = np.asarray(cache.goal)[rows].reshape(len(rows), 6)
-    d = (np.concatenate(pred) - true).reshape(len(rows), 2, 3)
-    return np.linalg.norm(d, axis=-1).max(-1)
+    return np.concatenate(pred) if pred else np.zeros((0, 2, 3))
+
+
+def goal_errors(tower: ImageTower, head: GoalHead, cache: WindowCache, rows: np.ndarray, targets: GoalTargets,
+                batch: int = 128) -> np.ndarray:
+    """(len(rows),) per window: the larger of the two grippers' goal errors [m]."""
+    true = np.asarray(cache.goal)[rows].reshape(len(rows), 2, 3)
+    return np.linalg.norm(predict_goals(tower, head, cache, rows, targets, batch) - true, axis=-1).max(-1)
 
 
 def pretrain_tower(tower: ImageTower, train: WindowCache, val: WindowCache | None, cfg: VisionPretrainConfig,
                    progress: bool = True) -> dict:
     """Train ``tower`` in place on the hindsight-goal regression; returns what it measured (JSON-able)."""
+    return fit_goal_head(tower, train, val, cfg, progress=progress)[0]
+
+
+def fit_goal_head(tower: ImageTower, train: WindowCache, val: WindowCache | None, cfg: VisionPretrainConfig,
+                  relative: bool = False, use_proprio: bool = False, progress: bool = True, head: GoalHead | None = None,
+                  targets: GoalTargets | None = None):
+    """Train ``tower`` and a goal head in place on the hindsight-goal regression → (report, head, targets).
+    ``relative``: regress each gripper's goal minus its current position; ``use_proprio``: the head reads the proprio
+    too (the goal localiser; policy pretraining uses neither, so that only the images lead to the answer).
+    ``head`` / ``targets``: go on training these (a resumed or fine-tuned localiser) instead of new ones."""
     from tqdm import tqdm
 
     if cfg.steps == 0:
-        return {"steps": 0}
+        return {"steps": 0}, head, targets
     rows = _goal_rows(train)
     if not len(rows):
         raise ValueError("the training cache has no window with a finite goal")
-    names = sorted(set(train.subtask_instruction[i] for i in rows))
-    index = {n: i for i, n in enumerate(names)}
-
-    def ids(cache, r):
-        return np.array([index.get(cache.subtask_instruction[i], len(names)) for i in r], np.int64)
-
-    goals = np.asarray(train.goal)[rows].reshape(len(rows), 6).astype(np.float64)
-    mean, std = goals.mean(0), goals.std(0) + 1e-3
-    target = ((goals - mean) / std).astype(np.float32)
-    train_ids = ids(train, rows)
-    with torch.random.fork_rng():  # a seeded head that leaves the caller's RNG stream alone
-        torch.manual_seed(cfg.seed)
-        head = GoalHead(len(tower.cameras) * tower.encoders[tower.cameras[0]].tokens, tower.camera_emb.shape[1],
-                        len(names))
+    proprio = np.asarray(train.proprio)[rows]
+    goals = np.asarray(train.goal)[rows]
+    if targets is None:
+        targets = GoalTargets.fit(goals, proprio, [train.subtask_instruction[i] for i in rows], relative)
+    target = targets.encode(goals, proprio)
+    train_ids = targets.ids([train.subtask_instruction[i] for i in rows])
+    if head is None:
+        with torch.random.fork_rng():  # a seeded head that leaves the caller's RNG stream alone
+            torch.manual_seed(cfg.seed)
+            head = GoalHead(len(tower.cameras) * tower.encoders[tower.cameras[0]].tokens, tower.camera_emb.shape[1],
+                            len(targets.subtasks), proprio_dim=proprio.shape[1] if use_proprio else 0)
+    proprio_t = torch.from_numpy(proprio.astype(np.float32))
     params = list(tower.parameters()) + list(head.parameters())
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     val_rows = _goal_rows(val) if val is not None else np.zeros(0, np.int64)
-    val_ids = ids(val, val_rows) if len(val_rows) else None
     rng = np.random.default_rng([cfg.seed, 7])
     p = np.where(start_windows(train, rows, cfg.start_phase), cfg.start_weight, 1.0)
     p = p / p.sum()
@@ -153,7 +221,8 @@ def pretrain_tower(tower: ImageTower, train: WindowCache, val: WindowCache | Non
             grp["lr"] = _lr(step, cfg)
         b = rng.integers(0, len(rows), cfg.batch_size) if cfg.start_weight == 1.0 else \
             rng.choice(len(rows), cfg.batch_size, p=p)
-        out = head(tower(_images(tower, train, rows[b])), torch.from_numpy(train_ids[b]))
+        out = head(tower(_images(tower, train, rows[b])), torch.from_numpy(train_ids[b]),
+                   proprio_t[b] if head.proprio is not None else None)
         loss = ((out - torch.from_numpy(target[b])) ** 2).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -161,8 +230,8 @@ def pretrain_tower(tower: ImageTower, train: WindowCache, val: WindowCache | Non
         opt.step()
         bar.set_postfix(loss=f"{loss.item():.3f}")
         done = step + 1
-        if val_ids is not None and (done % cfg.eval_every == 0 or done == cfg.steps):
-            e = goal_errors(tower, head, val, val_rows, val_ids, mean, std)
+        if len(val_rows) and (done % cfg.eval_every == 0 or done == cfg.steps):
+            e = goal_errors(tower, head, val, val_rows, targets)
             point = {"step": done, "train_loss": loss.item(), "val_goal_error_cm": float(np.median(e) * 100)}
             if val_start.any():
                 point["val_start_goal_error_cm"] = float(np.median(e[val_start]) * 100)
@@ -172,16 +241,18 @@ def pretrain_tower(tower: ImageTower, train: WindowCache, val: WindowCache | Non
                       + (f", episode starts {point['val_start_goal_error_cm']:.2f} cm" if val_start.any() else ""))
     report = {"config": asdict(cfg), "steps": cfg.steps, "wall_s": time.perf_counter() - t0,
               "n_windows": int(len(rows)), "final_train_loss": loss.item(), "history": history}
-    if val_ids is not None:
-        baseline = np.linalg.norm((np.asarray(val.goal)[val_rows].reshape(-1, 2, 3) - mean.reshape(2, 3)),
-                                  axis=-1).max(-1)
+    if len(val_rows):
+        mean = targets.mean.reshape(2, 3) if not targets.relative else np.asarray(train.goal)[rows].reshape(
+            -1, 2, 3).mean(0)
+        baseline = np.linalg.norm((np.asarray(val.goal)[val_rows].reshape(-1, 2, 3) - mean), axis=-1).max(-1)
         report |= {"val_goal_error_cm": history[-1]["val_goal_error_cm"],
                    "val_mean_goal_error_cm": float(np.median(baseline) * 100)}
         if val_start.any():
             report |= {"val_start_goal_error_cm": history[-1]["val_start_goal_error_cm"],
                        "val_start_mean_goal_error_cm": float(np.median(baseline[val_start]) * 100),
                        "n_val_start": int(val_start.sum())}
-    return report
+    return report, head, targets
 
 
-__all__ = ["GoalHead", "VisionPretrainConfig", "goal_errors", "pretrain_tower", "start_windows"]
+__all__ = ["GoalHead", "GoalTargets", "VisionPretrainConfig", "fit_goal_head", "goal_errors", "predict_goals",
+           "pretrain_tower", "start_windows"]

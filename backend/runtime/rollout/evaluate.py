@@ -48,7 +48,10 @@ class EvalSpec:
     rerank_top_k: the RD-Encoder's K best re-ranked by observation distance (``RetrieverContext``); None: as the
         policy was trained (its provenance; 0 when unrecorded).
     replay_frame: nn-replay only: how a neighbour's chunk is carried over (``NNReplayConfig.frame``); "goal" warps
-        it to the goal that the policy at ``checkpoint`` (one with goal tokens) estimates from the cameras.
+        it to the goal that ``goal_localizer`` (a ``GoalLocalizer`` checkpoint) or else the policy at ``checkpoint``
+        (one with goal tokens) estimates from the cameras.
+    goal_localizer: the goal estimator of replay_frame "goal" (``icivla policy localizer``); None: the goal tokens
+        of the policy at ``checkpoint``.
     distance: the observation distance's weights (``ObservationDistanceConfig`` fields: w_overhead, w_wrist,
         w_proprio) for nn-replay's "nearest" and the re-ranking of ``rerank_top_k``; None: the defaults.
     replay_neighbours: nn-replay only: windows averaged, weighted by softmax(-distance / 0.01) (VINN;
@@ -79,6 +82,7 @@ class EvalSpec:
     distance: dict | None = None
     replay_neighbours: int = 1
     share_subtasks: bool = True
+    goal_localizer: str | None = None
 
     def __post_init__(self):
         from models.policy.frame_names import REPLAY_FRAMES
@@ -86,9 +90,20 @@ class EvalSpec:
 
         if self.replay_frame not in REPLAY_FRAMES:
             raise ValueError(f"replay_frame must be one of {REPLAY_FRAMES}, got {self.replay_frame!r}")
-        if self.variant == NN_REPLAY and self.replay_frame == "goal" and not self.checkpoint:
-            raise ValueError('nn-replay with replay_frame "goal" needs --checkpoint: a policy with goal tokens, '
-                             "whose goal estimate the replayed chunk is warped to")
+        if self.variant == NN_REPLAY and self.replay_frame == "goal" and not (self.checkpoint or self.goal_localizer):
+            raise ValueError('nn-replay with replay_frame "goal" needs --goal-localizer (a goal localiser checkpoint) '
+                             "or --checkpoint (a policy with goal tokens): the goal the replayed chunk is warped to")
+        if self.goal_localizer and not (self.variant == NN_REPLAY and self.replay_frame == "goal"):
+            raise ValueError('--goal-localizer is the goal estimator of nn-replay with --replay-frame goal; '
+                             f"variant {self.variant!r} with frame {self.replay_frame!r} does not use it")
+        if self.goal_localizer:
+            from models.policy.checkpoint import CheckpointError, read_config
+            from models.policy.goal_localizer import FORMAT
+
+            try:  # a wrong path fails here, not in every worker
+                read_config(self.goal_localizer, fmt=FORMAT)
+            except CheckpointError as e:
+                raise ValueError(f"--goal-localizer: {e}") from None
         self.distance_config()  # bad weights fail here, not in a worker
         if self.partition not in ("evaluation", "validation"):
             raise ValueError(f"partition must be evaluation or validation, got {self.partition!r}")
@@ -108,7 +123,8 @@ class EvalSpec:
     @property
     def checkpoint_dir(self) -> Path | None:
         if self.variant == NN_REPLAY:
-            return Path(self.checkpoint) if self.checkpoint and self.replay_frame == "goal" else None
+            return Path(self.checkpoint) if self.checkpoint and self.replay_frame == "goal" and \
+                not self.goal_localizer else None
         return Path(self.checkpoint) if self.checkpoint else Path(self.data_dir) / "runs" / f"policy-{self.variant}" \
             / "checkpoint"
 
@@ -144,7 +160,14 @@ def load_policy(spec: EvalSpec):
                              neighbours=spec.replay_neighbours, share_subtasks=spec.share_subtasks)
         stats = NormStats.load(library_root(spec.data_dir) / NORM_STATS_FILE)
         estimator = None
-        if cfg.frame == "goal":
+        if cfg.frame == "goal" and spec.goal_localizer:
+            from dataclasses import replace
+
+            from models.policy.goal_localizer import GoalLocalizer
+
+            localizer = GoalLocalizer.from_checkpoint(spec.goal_localizer)
+            estimator, cfg = localizer.estimate, replace(cfg, goal_kind=localizer.goal_kind)
+        elif cfg.frame == "goal":
             from models.policy.policy import TextActionPolicy
 
             estimator = TextActionPolicy.from_checkpoint(spec.checkpoint_dir).estimate_goal
@@ -324,6 +347,9 @@ def write_results(summary: dict, results: list[dict], spec: EvalSpec, path: str 
                  tracker=spec.rollout.tracker, tracker_checkpoint=spec.rollout.tracker_checkpoint,
                  checkpoint=str(spec.checkpoint_dir) if spec.checkpoint_dir else None, retriever=spec.retriever,
                  rerank_top_k=spec.rerank_top_k, rollout_config=spec.rollout.to_dict(), data_dir=str(spec.data_dir),
+                 replay={"frame": spec.replay_frame, "goal_localizer": spec.goal_localizer,
+                         "neighbours": spec.replay_neighbours, "share_subtasks": spec.share_subtasks,
+                         "distance": spec.distance} if spec.variant == NN_REPLAY else None,
                  seeds={"partition": spec.partition, "offset": spec.seed_offset, "per_task": spec.episodes},
                  provenance=provenance or {}, date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
     variants[spec.variant] = entry
