@@ -1,10 +1,11 @@
 """Where does each way of carrying a demo over think the cube is, from the first view of a SingleArmGrasp scene?
 
-    python bench/goal_localization.py --data-dir D --library D600 --library D60 --checkpoint CK --out results/goal_warp/localization.json
+    python bench/goal_localization.py --library D600 --library D60 --checkpoint CK [--localizer LOC] --out results/goal_warp/localization.json
 
 For each seed (the validation partition: nothing here is tuned on evaluation seeds), at the episode's first frame:
 - **estimate**: the goal the policy at ``--checkpoint`` writes in its goal tokens for the first subtask (move above
   the cube; ``TextActionPolicy.estimate_goal``) — what goal-warped replay (``--replay-frame goal``) warps to;
+- **localiser**: the same goal as a goal localiser (``--localizer``, ``icivla policy localizer``) estimates it;
 - **nearest window**: the subtask-end position of the library window nearest by observation distance
   (``NNReplayPolicy``'s ranking; ``goal_warp.window_goals``) — where replaying it as recorded goes, per library.
 Each is compared in the horizontal plane with the cube's position, read from the simulator for this measurement
@@ -27,10 +28,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--library", action="append", required=True, help="a data dir whose library to rank (repeat)")
-    ap.add_argument("--checkpoint", required=True, help="a policy with goal tokens")
+    ap.add_argument("--checkpoint", help="a policy with goal tokens")
+    ap.add_argument("--localizer", help="a goal localiser checkpoint")
     ap.add_argument("--seeds", type=int, default=50)
     ap.add_argument("--out", default="results/goal_warp/localization.json")
     args = ap.parse_args(argv)
+    if not (args.checkpoint or args.localizer):
+        ap.error("give --checkpoint (a policy with goal tokens) and/or --localizer")
 
     import torch
 
@@ -46,7 +50,10 @@ def main(argv=None) -> int:
     from sim.constants import ROBOT_BASE_ORIGIN
 
     torch.set_num_threads(2)
-    policy = TextActionPolicy.from_checkpoint(args.checkpoint)
+    from models.policy.goal_localizer import GoalLocalizer
+
+    policy = TextActionPolicy.from_checkpoint(args.checkpoint) if args.checkpoint else None
+    localizer = GoalLocalizer.from_checkpoint(args.localizer) if args.localizer else None
     cfg = NNReplayConfig()
     replays = {}
     for lib in args.library:
@@ -61,8 +68,12 @@ def main(argv=None) -> int:
         cube = env.state.body_pos("cube") - np.asarray(ROBOT_BASE_ORIGIN)
         o = policy_observation(obs, env.instruction, env.episode.subtasks[0].instruction)
         row = {"seed": seed, "arm": env.episode.params["arm"], "cube_xy": cube[:2].round(4).tolist()}
-        est = policy.estimate_goal(o)[arm]
-        row["estimate_xy_error_m"] = float(np.linalg.norm(est[:2] - cube[:2]))
+        if policy is not None:
+            est = policy.estimate_goal(o)[arm]
+            row["estimate_xy_error_m"] = float(np.linalg.norm(est[:2] - cube[:2]))
+        if localizer is not None:
+            est = localizer.estimate(o)[arm]
+            row["localizer_xy_error_m"] = float(np.linalg.norm(est[:2] - cube[:2]))
         for lib, (nn, goals) in replays.items():
             idx = nn.index.candidates(o["instruction"], o["subtask_instruction"])
             best = int(idx[np.argmin(nn.distances(o, idx))])
@@ -75,8 +86,10 @@ def main(argv=None) -> int:
         return {"median_cm": float(np.median(e)), "p90_cm": float(np.percentile(e, 90)),
                 "within_2.5cm": float(np.mean(e < 2.5))}
 
-    report = {"what": __doc__.split("\n\n")[2].strip(), "checkpoint": args.checkpoint, "seeds": len(rows),
-              "partition": "validation", "estimate": summary("estimate_xy_error_m"),
+    report = {"what": __doc__.split("\n\n")[2].strip(), "checkpoint": args.checkpoint, "localizer": args.localizer,
+              "seeds": len(rows), "partition": "validation",
+              **({"estimate": summary("estimate_xy_error_m")} if policy is not None else {}),
+              **({"localizer_estimate": summary("localizer_xy_error_m")} if localizer is not None else {}),
               "nearest_window": {lib: summary(f"nearest_xy_error_m:{lib}") for lib in replays}, "rows": rows}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -109,6 +109,16 @@ def test_grasp_fault_makes_the_expert_regrasp(envs):
     assert rec.actions[faulted[-1], g] == 1.0, "by the fault's end the expert's label reopens the gripper"
 
 
+def test_a_hover_fault_in_a_pick_and_place_task_is_corrected_too(envs):
+    """Experts that do not regrasp still re-centre before descending: SortCubes with the fault held for its steps
+    still sorts both cubes (data generation gives these tasks hover faults for the goal localiser's windows)."""
+    env = envs("SortCubes")
+    clean, _ = _phases(env, 3, NoiseConfig())
+    rec, _ = _phases(env, 3, NoiseConfig(hover_shift=0.04, hover_shift_steps=25))
+    assert clean.success and rec.success, rec.failure
+    assert rec.hover_faults == 25 and rec.steps > clean.steps
+
+
 def test_hover_fault_makes_the_expert_steer_back_before_descending(envs):
     """A hover fault holds the executed gripper off centre as the expert starts its descent: for exactly its
     steps the executed arm differs from the labels, the fingers follow the labels, and the expert, which descends

@@ -236,7 +236,7 @@ def test_cli_refuses_another_config_into_an_unfinished_dir(tmp_path, capsys):
     assert WorkDir(out).matches(fake_config(1).to_dict())  # untouched
 
 
-def test_grasp_and_hover_faults_split_the_training_seeds_of_regrasping_tasks_only():
+def test_grasp_faults_split_the_training_seeds_of_regrasping_tasks_and_hover_faults_go_everywhere_else():
     from backend.library.partitions import POLICY_TRAIN
 
     cfg = GenerateConfig(grasp_shift=0.04, hover_shift=0.03)
@@ -244,7 +244,9 @@ def test_grasp_and_hover_faults_split_the_training_seeds_of_regrasping_tasks_onl
     assert [cfg.fault("SingleArmGrasp", POLICY_TRAIN, first + i) for i in range(4)] == ["grasp", "hover"] * 2
     assert cfg.fault_shifts("SingleArmGrasp", POLICY_TRAIN, first + 1) == {"grasp_shift": 0.0, "hover_shift": 0.03}
     assert GenerateConfig(grasp_shift=0.04).fault("SingleArmGrasp", POLICY_TRAIN, first + 1) is None
-    assert cfg.fault("DualArmLift", POLICY_TRAIN, first) is None, "its expert does not regrasp"
+    assert cfg.fault("SortCubes", POLICY_TRAIN, first) == "hover", "no grasp fault: its expert does not regrasp"
+    assert [GenerateConfig(grasp_shift=0.04).fault("SortCubes", POLICY_TRAIN, first + i) for i in range(2)] == \
+        [None, None]
     assert cfg.fault("SingleArmGrasp", "evaluation", SEED_RANGES["evaluation"].start) is None
     assert cfg.fault("SingleArmGrasp", "library", SEED_RANGES["library"].start) is None
     assert GenerateConfig().fault("SingleArmGrasp", POLICY_TRAIN, first) is None, "off by default"

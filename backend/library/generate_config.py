@@ -27,8 +27,10 @@ class GenerateConfig:
             injected into a ``grasp_fault_fraction`` of the seeds of the noisy partitions, for the tasks whose
             experts regrasp (``sim.experts.REGRASPING``). 0: none.
         hover_shift: largest offset [m] of a *hover fault* (``sim.experts.runner.hover_fault``: the gripper held
-            off centre as the expert starts to descend, which it corrects) for the other seeds of those partitions
-            and tasks (the ones without a grasp fault). 0: none.
+            off centre as the expert first starts to descend onto an object, which it corrects) for the other seeds
+            of those partitions (the ones without a grasp fault) of the regrasping tasks, and for every seed of those
+            partitions of the other tasks (their experts' picks re-centre before descending too; a task whose expert
+            never descends onto an object is left as it is). 0: none.
         seed_offset: skip the first this many seeds of every partition's range: new scenes, disjoint from those of
             a run without it (the partitions stay the ranges').
         max_tries_per_episode: seeds tried per wanted episode before a (task, partition) gives up.
@@ -117,9 +119,9 @@ class GenerateConfig:
         """The fault the episode of ``seed`` gets: "grasp", "hover" or None (see ``grasp_shift``, ``hover_shift``)."""
         from sim.experts import REGRASPING
 
-        if partition not in self.noisy_partitions or task not in REGRASPING:
+        if partition not in self.noisy_partitions:
             return None
-        if is_noisy(seed, self.grasp_fault_fraction):
+        if task in REGRASPING and is_noisy(seed, self.grasp_fault_fraction):
             return "grasp" if self.grasp_shift > 0 else None
         return "hover" if self.hover_shift > 0 else None
 

@@ -135,8 +135,18 @@ def train_localizer(train_cache, val_cache, cfg: LocalizerConfig, progress: bool
                     init: GoalLocalizer | None = None) -> tuple[GoalLocalizer, dict]:
     """Fit a localiser on ``train_cache``'s hindsight goals (a ``WindowCache`` with a goal column, the subtasks'
     ends; with ``cfg.goal_kind`` "keyframe" relabelled by ``keyframe_goals``); ``val_cache`` (optional) is what the
-    report's errors are measured on, labelled the same way. ``init``: go on from this localiser's weights."""
-    train_cache, val_cache = (relabel(c, cfg.goal_kind) for c in (train_cache, val_cache))
+    report's errors are measured on, labelled the same way. Either may be a list of caches (several generated
+    dirs): each is relabelled on its own — episode ids repeat across dirs — and then joined. ``init``: go on from
+    this localiser's weights."""
+    from models.policy.data import WindowCache
+
+    def labelled(c):
+        if c is None or not isinstance(c, (list, tuple)):
+            return relabel(c, cfg.goal_kind)
+        parts = [relabel(x, cfg.goal_kind) for x in c]
+        return parts[0] if len(parts) == 1 else WindowCache.concat(parts)
+
+    train_cache, val_cache = labelled(train_cache), labelled(val_cache)
     torch.manual_seed(cfg.train.seed)
     tower = init.tower if init is not None else ImageTower(cfg.tower)
     report, head, targets = fit_goal_head(tower, train_cache, val_cache, cfg.train, relative=True, use_proprio=True,

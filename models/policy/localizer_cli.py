@@ -18,8 +18,9 @@ from pathlib import Path
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--episodes", required=True, help="a generated dir (`icivla data generate`): its policy_train "
-                                                     "partition trains, its validation partition measures")
+    p.add_argument("--episodes", required=True, nargs="+",
+                   help="generated dirs (`icivla data generate`): their policy_train partitions train, their "
+                        "validation partitions measure (joined in memory)")
     p.add_argument("--data-dir", help="library data dir whose statistics cut the windows (default: $ICIVLA_DATA_DIR "
                                       "or ./data)")
     p.add_argument("--out", help="checkpoint dir (default: <data dir>/runs/goal-localizer)")
@@ -53,10 +54,14 @@ def run_cli(args) -> int:
         cfg = LocalizerConfig() if init is None else init.cfg
         cfg = replace(cfg, train=VisionPretrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                                                       start_weight=args.start_weight, seed=args.seed))
-        caches = argparse.Namespace(train_cache=None, episodes=args.episodes, window_stride=None,
-                                    cache_workers=args.cache_workers, json=args.json)
-        train_c, _, val_c, _, data = load_caches(caches, PolicyConfig.from_dict(cfg.tower.to_dict()), data_dir,
-                                                 need_pool=False)
+        train_c, val_c, data = [], [], {"episodes": [], "library": None}
+        for episodes in args.episodes:
+            caches = argparse.Namespace(train_cache=None, episodes=episodes, window_stride=None,
+                                        cache_workers=args.cache_workers, json=args.json)
+            t, _, v, _, d = load_caches(caches, PolicyConfig.from_dict(cfg.tower.to_dict()), data_dir,
+                                        need_pool=False)
+            train_c.append(t), val_c.append(v)
+            data = d | {"episodes": data["episodes"] + [episodes]}
         loc, report = train_localizer(train_c, val_c, cfg, progress=not args.json, init=init)
     except (ValueError, FileNotFoundError, ckpt.CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
