@@ -57,6 +57,26 @@ def test_a_chunk_that_reaches_its_goal_reaches_a_moved_goal_and_starts_as_the_de
     assert np.linalg.norm(gripper_positions(far)[-1, a] - demo_goal[a]) == pytest.approx(0.05, abs=0.006)
 
 
+def test_an_arm_whose_correction_is_under_min_shift_is_replayed_as_recorded(rec):
+    """min_shift: a 1 cm correction of the moving arm is below a 2 cm dead band, so that arm's joint targets are the
+    recorded ones exactly (no IK round trip); a 3 cm one is above it and is warped as without the band."""
+    a = _arm(rec)
+    s = 0
+    chunk = rec.actions[s:s + 40:5].astype(np.float64)
+    demo_goal = gripper_positions(chunk[-1])
+    off = ARM_OFFSET["left" if a == 0 else "right"]
+    for size, warped in ((0.01, False), (0.03, True)):
+        shift = np.zeros((2, 3))
+        shift[a] = [size, 0.0, 0.0]
+        out = warp_chunk(chunk, rec.proprio[s], demo_goal, rec.proprio[s], demo_goal + shift, min_shift=0.02)
+        plain = warp_chunk(chunk, rec.proprio[s], demo_goal, rec.proprio[s], demo_goal + shift)
+        if warped:  # the moving arm as without the band (the idle one, with no correction, is under it either way)
+            np.testing.assert_allclose(out[:, off:off + 7], plain[:, off:off + 7])
+        else:
+            np.testing.assert_allclose(out[:, off:off + 7], chunk[:, off:off + 7], atol=1e-6)  # float32 out
+            assert np.abs(plain[:, off:off + 6] - chunk[:, off:off + 6]).max() > 1e-3  # the band is what kept it
+
+
 def test_window_goals_are_the_subtask_end_positions_of_a_library_pool(rec):
     """Windows of two subtasks of one episode (and one of another): the first subtask's goal is where the next
     subtask's first window starts; the last subtask's is where its last window's chunk ends."""

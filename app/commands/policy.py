@@ -66,6 +66,9 @@ def register(groups) -> None:
     e.add_argument("--goal-localizer", metavar="DIR",
                    help="nn-replay --replay-frame goal: the goal localiser (`icivla policy localizer`) whose goal the "
                         "replayed path is warped to, instead of a --checkpoint policy's goal tokens")
+    e.add_argument("--warp-min-shift", type=float, default=0.0, metavar="M",
+                   help="nn-replay --replay-frame goal: an arm whose correction is under M metres is replayed as "
+                        "recorded (default 0: every arm is warped)")
     e.add_argument("--replay-neighbours", type=int, default=1, metavar="N",
                    help="nn-replay: average the N nearest windows' chunks (VINN weights; default 1: the nearest)")
     e.add_argument("--share-subtasks", action=argparse.BooleanOptionalAction, default=True,
@@ -188,7 +191,7 @@ def cmd_eval(args) -> int:
             retriever=args.retriever, rerank_top_k=args.rerank_top_k, replay_frame=args.replay_frame,
             partition=args.partition, distance=_weights(args.distance),
             replay_neighbours=args.replay_neighbours, share_subtasks=args.share_subtasks,
-            goal_localizer=args.goal_localizer)
+            goal_localizer=args.goal_localizer, warp_min_shift=args.warp_min_shift)
         spec.seeds()
         results = evaluate(spec, progress=not args.json)
     except (ValueError, FileNotFoundError, NotImplementedError, LookupError, RetrieverError,

@@ -115,14 +115,18 @@ def keyframe_goals(pool, subtask_goals: np.ndarray, threshold: float = 0.5) -> n
 
 
 def warp_chunk(chunk, demo_proprio, demo_goal, query_proprio, query_goal, settle: float = 0.02,
-               max_shift: float = 0.15) -> np.ndarray:
-    """(k, 14) demo joint targets → (k, 14) joint targets for the query (module docstring); goals (2, 3) [m]."""
+               max_shift: float = 0.15, min_shift: float = 0.0) -> np.ndarray:
+    """(k, 14) demo joint targets → (k, 14) joint targets for the query (module docstring); goals (2, 3) [m].
+    ``min_shift`` [m]: an arm whose correction is smaller than this is replayed as recorded (its joint targets
+    unchanged, not carried over by IK): a goal estimate is itself a centimetre or so off, and where the nearest
+    demo's goal is already closer than that, bending its path only adds that error."""
     demo_proprio = np.asarray(demo_proprio, np.float64)
     query_proprio = np.asarray(query_proprio, np.float64)
     ee = to_model(np.asarray(chunk, np.float64)[None], demo_proprio[None], "ee")[0]
     d0, q0 = gripper_positions(demo_proprio), gripper_positions(query_proprio)
     gd, gq = np.asarray(demo_goal, np.float64).reshape(2, 3), np.asarray(query_goal, np.float64).reshape(2, 3)
     miss = (gq - q0) - (gd - d0)
+    recorded = [arm for i, arm in enumerate(ARMS) if np.linalg.norm(miss[i]) < min_shift]
     for i, arm in enumerate(ARMS):
         off = ARM_OFFSET[arm]
         shift = miss[i]
@@ -136,7 +140,11 @@ def warp_chunk(chunk, demo_proprio, demo_goal, query_proprio, query_goal, settle
         else:
             a = np.clip(dp @ way / (way @ way), 0.0, 1.0)
         ee[:, off:off + 3] = dp + a[:, None] * shift
-    return to_robot(ee, query_proprio, "ee")
+    out = to_robot(ee, query_proprio, "ee")
+    for arm in recorded:
+        off = ARM_OFFSET[arm]
+        out[:, off:off + 7] = np.asarray(chunk, np.float64)[:, off:off + 7]
+    return out
 
 
 __all__ = ["GOAL_KINDS", "keyframe_goals", "warp_chunk", "window_goals"]

@@ -52,6 +52,8 @@ class NNReplayConfig:
         query (module docstring); "goal" needs a goal estimator.
     share_subtasks: candidates with the query's exact subtask instruction from every task, not only the query's
         (``InstructionIndex``).
+    min_shift: frame "goal": [m] an arm whose warp correction is smaller is replayed as recorded
+        (``goal_warp.warp_chunk``; 0: every arm is warped).
     goal_kind: frame "goal": what a library window's goal is, which must be what the estimator estimates —
         "subtask" (where the subtask ends: a policy's goal tokens) or "keyframe" (the next gripper event, else the
         subtask's end: a goal localiser trained so; ``goal_warp.keyframe_goals``).
@@ -65,6 +67,7 @@ class NNReplayConfig:
     frame: str = "absolute"
     share_subtasks: bool = True
     goal_kind: str = "subtask"
+    min_shift: float = 0.0
 
     def __post_init__(self):
         from models.policy.frame_names import GOAL_KINDS
@@ -75,6 +78,8 @@ class NNReplayConfig:
             raise ValueError(f"frame must be one of {REPLAY_FRAMES}, got {self.frame!r}")
         if isinstance(self.distance, dict):
             self.distance = ObservationDistanceConfig(**self.distance)
+        if self.min_shift < 0:
+            raise ValueError(f"min_shift must be >= 0, got {self.min_shift}")
         if self.neighbours < 1 or self.temperature <= 0 or self.chunk_rate < 1:
             raise ValueError("neighbours and chunk_rate must be >= 1 and temperature > 0")
         if self.chunk_len is not None and self.chunk_len < 1:
@@ -156,7 +161,8 @@ class NNReplayPolicy:
 
             goal = np.asarray(self.goal_estimator(observation), np.float64).reshape(2, 3)
             q = np.asarray(observation["proprio"], np.float64)
-            chunks = np.stack([warp_chunk(c, self.pool.proprio[idx[o]], self.goals[idx[o]], q, goal)
+            chunks = np.stack([warp_chunk(c, self.pool.proprio[idx[o]], self.goals[idx[o]], q, goal,
+                                          min_shift=self.cfg.min_shift)
                                for c, o in zip(chunks, order)]).astype(np.float64)
         elif frame == "in-hand":
             chunks = np.stack([in_hand(c, self.pool.proprio[idx[o]], observation) for c, o in zip(chunks, order)])

@@ -52,6 +52,8 @@ class EvalSpec:
         (one with goal tokens) estimates from the cameras.
     goal_localizer: the goal estimator of replay_frame "goal" (``icivla policy localizer``); None: the goal tokens
         of the policy at ``checkpoint``.
+    warp_min_shift: replay_frame "goal": [m] an arm whose correction is smaller is replayed as recorded
+        (``NNReplayConfig.min_shift``).
     distance: the observation distance's weights (``ObservationDistanceConfig`` fields: w_overhead, w_wrist,
         w_proprio) for nn-replay's "nearest" and the re-ranking of ``rerank_top_k``; None: the defaults.
     replay_neighbours: nn-replay only: windows averaged, weighted by softmax(-distance / 0.01) (VINN;
@@ -83,6 +85,7 @@ class EvalSpec:
     replay_neighbours: int = 1
     share_subtasks: bool = True
     goal_localizer: str | None = None
+    warp_min_shift: float = 0.0
 
     def __post_init__(self):
         from models.policy.frame_names import REPLAY_FRAMES
@@ -96,6 +99,8 @@ class EvalSpec:
         if self.goal_localizer and not (self.variant == NN_REPLAY and self.replay_frame == "goal"):
             raise ValueError('--goal-localizer is the goal estimator of nn-replay with --replay-frame goal; '
                              f"variant {self.variant!r} with frame {self.replay_frame!r} does not use it")
+        if self.warp_min_shift and not (self.variant == NN_REPLAY and self.replay_frame == "goal"):
+            raise ValueError("--warp-min-shift sets goal-warped replay (nn-replay --replay-frame goal) only")
         if self.goal_localizer:
             from models.policy.checkpoint import CheckpointError, read_config
             from models.policy.goal_localizer import FORMAT
@@ -157,7 +162,8 @@ def load_policy(spec: EvalSpec):
         from models.policy.nn_replay import NNReplayConfig, NNReplayPolicy
 
         cfg = NNReplayConfig(frame=spec.replay_frame, distance=spec.distance_config(),
-                             neighbours=spec.replay_neighbours, share_subtasks=spec.share_subtasks)
+                             neighbours=spec.replay_neighbours, share_subtasks=spec.share_subtasks,
+                             min_shift=spec.warp_min_shift)
         stats = NormStats.load(library_root(spec.data_dir) / NORM_STATS_FILE)
         estimator = None
         if cfg.frame == "goal" and spec.goal_localizer:
@@ -348,6 +354,7 @@ def write_results(summary: dict, results: list[dict], spec: EvalSpec, path: str 
                  checkpoint=str(spec.checkpoint_dir) if spec.checkpoint_dir else None, retriever=spec.retriever,
                  rerank_top_k=spec.rerank_top_k, rollout_config=spec.rollout.to_dict(), data_dir=str(spec.data_dir),
                  replay={"frame": spec.replay_frame, "goal_localizer": spec.goal_localizer,
+                         "warp_min_shift": spec.warp_min_shift,
                          "neighbours": spec.replay_neighbours, "share_subtasks": spec.share_subtasks,
                          "distance": spec.distance} if spec.variant == NN_REPLAY else None,
                  seeds={"partition": spec.partition, "offset": spec.seed_offset, "per_task": spec.episodes},
