@@ -77,6 +77,19 @@ def test_an_arm_whose_correction_is_under_min_shift_is_replayed_as_recorded(rec)
             assert np.abs(plain[:, off:off + 6] - chunk[:, off:off + 6]).max() > 1e-3  # the band is what kept it
 
 
+def test_a_two_handed_hold_is_replayed_as_recorded_unless_told_to_warp(rec):
+    s = 0
+    chunk = rec.actions[s:s + 40:5].astype(np.float64)
+    chunk[:, list(GRIPPER_DIMS)] = 0.0  # both grippers commanded closed: both hands hold something
+    demo_goal = gripper_positions(chunk[-1])
+    goal = demo_goal + [[0.03, 0.0, 0.0], [0.0, 0.03, 0.0]]
+    np.testing.assert_array_equal(warp_chunk(chunk, rec.proprio[s], demo_goal, rec.proprio[s], goal), chunk)
+    warped = warp_chunk(chunk, rec.proprio[s], demo_goal, rec.proprio[s], goal, two_handed="warp")
+    assert np.abs(gripper_positions(warped)[-1] - gripper_positions(chunk)[-1]).max() > 0.02
+    with pytest.raises(ValueError, match="two_handed"):
+        warp_chunk(chunk, rec.proprio[s], demo_goal, rec.proprio[s], goal, two_handed="sometimes")
+
+
 def test_window_goals_are_the_subtask_end_positions_of_a_library_pool(rec):
     """Windows of two subtasks of one episode (and one of another): the first subtask's goal is where the next
     subtask's first window starts; the last subtask's is where its last window's chunk ends."""

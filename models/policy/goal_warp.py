@@ -32,7 +32,7 @@ import numpy as np
 
 from models.policy.action_frame import gripper_positions, to_model, to_robot
 from models.policy.frame_names import GOAL_KINDS
-from sim.constants import ARM_OFFSET, ARMS
+from sim.constants import ARM_OFFSET, ARMS, GRIPPER_DIM
 
 
 def window_goals(pool, kind: str = "subtask") -> np.ndarray:
@@ -78,7 +78,6 @@ def keyframe_goals(pool, subtask_goals: np.ndarray, threshold: float = 0.5) -> n
     within each episode's subtask (windows sorted by phase; a window's chunk overlaps the next windows', so the
     first change in the first chunk that has one is the earliest). The same function labels the goal localiser's
     training windows and the library's windows, so what is estimated and what is warped from mean the same."""
-    from sim.constants import GRIPPER_DIM
 
     out = np.array(subtask_goals, np.float64, copy=True)
     episodes, sub, phase = np.asarray(pool.episode_id), np.asarray(pool.subtask_index), np.asarray(pool.phase)
@@ -115,13 +114,22 @@ def keyframe_goals(pool, subtask_goals: np.ndarray, threshold: float = 0.5) -> n
 
 
 def warp_chunk(chunk, demo_proprio, demo_goal, query_proprio, query_goal, settle: float = 0.02,
-               max_shift: float = 0.15, min_shift: float = 0.0) -> np.ndarray:
+               max_shift: float = 0.15, min_shift: float = 0.0, two_handed: str = "recorded") -> np.ndarray:
     """(k, 14) demo joint targets → (k, 14) joint targets for the query (module docstring); goals (2, 3) [m].
     ``min_shift`` [m]: an arm whose correction is smaller than this is replayed as recorded (its joint targets
     unchanged, not carried over by IK): a goal estimate is itself a centimetre or so off, and where the nearest
-    demo's goal is already closer than that, bending its path only adds that error."""
+    demo's goal is already closer than that, bending its path only adds that error. ``two_handed``: "recorded"
+    replays a window whose chunk starts with both grippers commanded closed (a bar lifted with both arms) as recorded:
+    each arm's goal is estimated on its own, and two independent centimetre errors tilt what both hands hold, which
+    the lift's "level" check fails (DualArmLift 44/50 replayed as recorded, 24/50 warped per arm,
+    results/goal_localizer/); "warp" warps each arm all the same."""
+    if two_handed not in ("recorded", "warp"):
+        raise ValueError(f"two_handed must be 'recorded' or 'warp', got {two_handed!r}")
     demo_proprio = np.asarray(demo_proprio, np.float64)
     query_proprio = np.asarray(query_proprio, np.float64)
+    first = np.asarray(chunk, np.float64)[0]  # commanded: a held object keeps the measured fingers half open
+    if two_handed == "recorded" and all(first[GRIPPER_DIM[arm]] < 0.5 for arm in ARMS):
+        return np.array(chunk, np.float64)
     ee = to_model(np.asarray(chunk, np.float64)[None], demo_proprio[None], "ee")[0]
     d0, q0 = gripper_positions(demo_proprio), gripper_positions(query_proprio)
     gd, gq = np.asarray(demo_goal, np.float64).reshape(2, 3), np.asarray(query_goal, np.float64).reshape(2, 3)
