@@ -73,7 +73,8 @@ class GoalLocalizer(nn.Module):
 
     @torch.no_grad()
     def estimate(self, observation: Mapping) -> np.ndarray:
-        """(2, 3) [m, robot base frame]: both grippers' positions at the end of the observation's subtask."""
+        """(2, 3) [m, robot base frame]: both grippers' goals in the observation's subtask — where each is next
+        commanded to close or open, else where the subtask ends ("keyframe"), or the end only ("subtask")."""
         missing = [k for k in (OBS_IMAGES, OBS_PROPRIO, OBS_SUBTASK) if k not in observation]
         if missing:
             raise ValueError(f"observation lacks {missing}")
