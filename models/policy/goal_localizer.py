@@ -27,8 +27,7 @@ import torch
 import torch.nn as nn
 
 from models.policy.configuration_policy import PolicyConfig
-from models.policy.modeling_vision import ImageTower, prepare_image
-from models.policy.observation_keys import OBS_IMAGES, OBS_PROPRIO, OBS_SUBTASK
+from models.policy.modeling_vision import ImageTower
 from models.policy.vision_pretrain import GoalHead, GoalTargets, VisionPretrainConfig, fit_goal_head
 
 FORMAT = "icivla-goal-localizer"
@@ -75,19 +74,12 @@ class GoalLocalizer(nn.Module):
     def estimate(self, observation: Mapping) -> np.ndarray:
         """(2, 3) [m, robot base frame]: both grippers' goals in the observation's subtask — where each is next
         commanded to close or open, else where the subtask ends ("keyframe"), or the end only ("subtask")."""
-        missing = [k for k in (OBS_IMAGES, OBS_PROPRIO, OBS_SUBTASK) if k not in observation]
-        if missing:
-            raise ValueError(f"observation lacks {missing}")
-        imgs = observation[OBS_IMAGES]
-        absent = [c for c in self.tower.cameras if c not in imgs]
-        if absent:
-            raise ValueError(f"observation images lack cameras {absent} (has {sorted(imgs)})")
-        proprio = np.asarray(observation[OBS_PROPRIO], np.float64).reshape(1, -1)
-        if proprio.shape[1] != self.cfg.tower.text.dims or not np.all(np.isfinite(proprio)):
-            raise ValueError(f"proprio must be {self.cfg.tower.text.dims} finite numbers, got {proprio.shape[1]}")
-        images = {c: torch.from_numpy(prepare_image(imgs[c], self.cfg.tower.image_sizes[c]).transpose(2, 0, 1).copy())
-                  [None, None] for c in self.tower.cameras}
-        out = self.head(self.tower(images), torch.from_numpy(self.targets.ids([observation[OBS_SUBTASK]])),
+        from models.policy.policy import query_window
+
+        q = query_window(observation, self.cfg.tower)  # the policy's checks and image preparation
+        images = {c: torch.from_numpy(q.images[c].transpose(2, 0, 1).copy())[None, None] for c in self.tower.cameras}
+        proprio = q.proprio.reshape(1, -1)
+        out = self.head(self.tower(images), torch.from_numpy(self.targets.ids([q.subtask_instruction])),
                         torch.from_numpy(proprio.astype(np.float32)))
         return self.targets.decode(out.numpy(), proprio)[0]
 

@@ -35,6 +35,15 @@ from models.policy.frame_names import GOAL_KINDS
 from sim.constants import ARM_OFFSET, ARMS, GRIPPER_DIM
 
 
+def _groups(ids, order=None) -> list[np.ndarray]:
+    """The rows of each distinct value of ``ids`` (one pass, not a scan per value), each group in increasing
+    ``order`` (None: row order)."""
+    _, which = np.unique(np.asarray(ids), return_inverse=True)
+    which = np.asarray(which).reshape(-1)
+    rows = np.argsort(which, kind="stable") if order is None else np.lexsort((np.asarray(order), which))
+    return np.split(rows, np.flatnonzero(np.diff(which[rows])) + 1)
+
+
 def window_goals(pool, kind: str = "subtask") -> np.ndarray:
     """(N, 2, 3) [m] each pool window's goal for both grippers, from the pool alone (a library pool carries no goal
     column). ``kind`` "subtask": the positions at the end of the window's subtask — the gripper position of the
@@ -52,9 +61,7 @@ def window_goals(pool, kind: str = "subtask") -> np.ndarray:
     start_pos = gripper_positions(np.asarray(pool.proprio, np.float64))  # (N, 2, 3)
     end_pos = gripper_positions(np.asarray(pool.actions[:, -1], np.float64))
     goals = np.full((len(sub), 2, 3), np.nan)
-    _, which = np.unique(episodes, return_inverse=True)
-    by_episode = np.argsort(which, kind="stable")
-    for rows in np.split(by_episode, np.flatnonzero(np.diff(which[by_episode])) + 1):  # one pass, not one per episode
+    for rows in _groups(episodes):
         subs = np.unique(sub[rows])
         for j, s in enumerate(subs):
             mine = rows[sub[rows] == s]
@@ -80,31 +87,25 @@ def keyframe_goals(pool, subtask_goals: np.ndarray, threshold: float = 0.5) -> n
     training windows and the library's windows, so what is estimated and what is warped from mean the same."""
 
     out = np.array(subtask_goals, np.float64, copy=True)
-    episodes, sub, phase = np.asarray(pool.episode_id), np.asarray(pool.subtask_index), np.asarray(pool.phase)
+    if not len(out):
+        return out
+    episode = np.unique(np.asarray(pool.episode_id), return_inverse=True)[1].reshape(-1)
+    sub = np.asarray(pool.subtask_index).astype(np.int64)
     actions = pool.actions
     dims = [GRIPPER_DIM[arm] for arm in ARMS]
-    key = np.unique(np.stack([np.unique(episodes, return_inverse=True)[1], sub]), axis=1, return_inverse=True)[1]
-    key = np.asarray(key).reshape(-1)
-    by_group = np.lexsort((phase, key))
     events = []  # (window row, arm, chunk row, chunk step) for the FK pass
-    for rows in np.split(by_group, np.flatnonzero(np.diff(key[by_group])) + 1):
+    for rows in _groups(episode * (sub.max() + 1) + sub, order=pool.phase):  # one episode's subtask, in time order
         grip = np.asarray(actions[rows][:, :, dims], np.float64) >= threshold  # (n, k, 2) open?
         n = len(rows)
         for a in range(len(ARMS)):
             g = grip[:, :, a]
-            # nxt[s][j]: the first window >= j whose chunk holds a command of state s (n: none)
-            nxt = {}
-            for state in (False, True):
-                has = (g == state).any(1)
-                idx = np.where(has, np.arange(n), n)
-                nxt[state] = np.minimum.accumulate(idx[::-1])[::-1]
+            # first[s][i]: the first window >= i whose chunk holds a command of state s (n: none)
+            first = {state: np.minimum.accumulate(np.where((g == state).any(1), np.arange(n), n)[::-1])[::-1]
+                     for state in (False, True)}
             for i in range(n):
-                want = not g[i, 0]  # the other state
-                own = np.flatnonzero(g[i] == want)
-                if len(own):
-                    events.append((rows[i], a, rows[i], int(own[0])))
-                elif i + 1 < n and nxt[want][i + 1] < n:
-                    j = int(nxt[want][i + 1])
+                want = not g[i, 0]  # the other state than the window's first command
+                j = int(first[want][i])
+                if j < n:
                     events.append((rows[i], a, rows[j], int(np.flatnonzero(g[j] == want)[0])))
     if events:
         ev = np.asarray(events)
@@ -125,16 +126,19 @@ def warp_chunk(chunk, demo_proprio, demo_goal, query_proprio, query_goal, settle
     results/goal_localizer/); "warp" warps each arm all the same."""
     if two_handed not in ("recorded", "warp"):
         raise ValueError(f"two_handed must be 'recorded' or 'warp', got {two_handed!r}")
+    chunk = np.array(chunk, np.float64)
     demo_proprio = np.asarray(demo_proprio, np.float64)
     query_proprio = np.asarray(query_proprio, np.float64)
-    first = np.asarray(chunk, np.float64)[0]  # commanded: a held object keeps the measured fingers half open
-    if two_handed == "recorded" and all(first[GRIPPER_DIM[arm]] < 0.5 for arm in ARMS):
-        return np.array(chunk, np.float64)
-    ee = to_model(np.asarray(chunk, np.float64)[None], demo_proprio[None], "ee")[0]
+    # commanded, not measured: a held object keeps the measured fingers half open
+    if two_handed == "recorded" and all(chunk[0, GRIPPER_DIM[arm]] < 0.5 for arm in ARMS):
+        return chunk
     d0, q0 = gripper_positions(demo_proprio), gripper_positions(query_proprio)
     gd, gq = np.asarray(demo_goal, np.float64).reshape(2, 3), np.asarray(query_goal, np.float64).reshape(2, 3)
     miss = (gq - q0) - (gd - d0)
     recorded = [arm for i, arm in enumerate(ARMS) if np.linalg.norm(miss[i]) < min_shift]
+    if len(recorded) == len(ARMS):  # nothing to warp: no IK round trip
+        return chunk
+    ee = to_model(chunk[None], demo_proprio[None], "ee")[0]
     for i, arm in enumerate(ARMS):
         off = ARM_OFFSET[arm]
         shift = miss[i]
@@ -151,7 +155,7 @@ def warp_chunk(chunk, demo_proprio, demo_goal, query_proprio, query_goal, settle
     out = to_robot(ee, query_proprio, "ee")
     for arm in recorded:
         off = ARM_OFFSET[arm]
-        out[:, off:off + 7] = np.asarray(chunk, np.float64)[:, off:off + 7]
+        out[:, off:off + 7] = chunk[:, off:off + 7]
     return out
 
 

@@ -41,7 +41,6 @@ def run_cli(args) -> int:
     import torch
 
     from models.policy import checkpoint as ckpt
-    from models.policy.configuration_policy import PolicyConfig
     from models.policy.goal_localizer import GoalLocalizer, LocalizerConfig, train_localizer
     from models.policy.train_data import load_caches
     from models.policy.vision_pretrain import VisionPretrainConfig
@@ -58,8 +57,7 @@ def run_cli(args) -> int:
         for episodes in args.episodes:
             caches = argparse.Namespace(train_cache=None, episodes=episodes, window_stride=None,
                                         cache_workers=args.cache_workers, json=args.json)
-            t, _, v, _, d = load_caches(caches, PolicyConfig.from_dict(cfg.tower.to_dict()), data_dir,
-                                        need_pool=False)
+            t, _, v, _, d = load_caches(caches, cfg.tower, data_dir, need_pool=False)
             train_c.append(t), val_c.append(v)
             data = d | {"episodes": data["episodes"] + [episodes]}
         loc, report = train_localizer(train_c, val_c, cfg, progress=not args.json, init=init)

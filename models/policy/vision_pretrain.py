@@ -81,6 +81,14 @@ class GoalHead(nn.Module):
         return self.mlp(x)
 
 
+def _regressed(goals, proprio, relative: bool) -> np.ndarray:
+    """(N, 6) what a goal head regresses before scaling: the goals [m], or minus the grippers' positions."""
+    g = np.asarray(goals, np.float64).reshape(-1, 2, 3)
+    if relative:
+        g = g - gripper_positions(np.asarray(proprio, np.float64))
+    return g.reshape(-1, 6)
+
+
 @dataclass
 class GoalTargets:
     """How a goal head's outputs map to goals [m]: ``goal = out * std + mean (+ the grippers' current positions if
@@ -97,10 +105,7 @@ class GoalTargets:
 
     def encode(self, goals: np.ndarray, proprio: np.ndarray) -> np.ndarray:
         """(N, 2, 3) goals [m] → (N, 6) normalised targets."""
-        g = np.asarray(goals, np.float64).reshape(-1, 2, 3)
-        if self.relative:
-            g = g - gripper_positions(np.asarray(proprio, np.float64))
-        return ((g.reshape(-1, 6) - self.mean) / self.std).astype(np.float32)
+        return ((_regressed(goals, proprio, self.relative) - self.mean) / self.std).astype(np.float32)
 
     def decode(self, out: np.ndarray, proprio: np.ndarray) -> np.ndarray:
         """(N, 6) head outputs → (N, 2, 3) goals [m] in the robot base frame."""
@@ -109,10 +114,7 @@ class GoalTargets:
 
     @classmethod
     def fit(cls, goals: np.ndarray, proprio: np.ndarray, subtasks, relative: bool) -> "GoalTargets":
-        g = np.asarray(goals, np.float64).reshape(-1, 2, 3)
-        if relative:
-            g = g - gripper_positions(np.asarray(proprio, np.float64))
-        g = g.reshape(-1, 6)
+        g = _regressed(goals, proprio, relative)
         return cls(sorted(set(map(str, subtasks))), g.mean(0), g.std(0) + 1e-3, relative)
 
     def to_dict(self) -> dict:
@@ -242,8 +244,7 @@ def fit_goal_head(tower: ImageTower, train: WindowCache, val: WindowCache | None
     report = {"config": asdict(cfg), "steps": cfg.steps, "wall_s": time.perf_counter() - t0,
               "n_windows": int(len(rows)), "final_train_loss": loss.item(), "history": history}
     if len(val_rows):
-        mean = targets.mean.reshape(2, 3) if not targets.relative else np.asarray(train.goal)[rows].reshape(
-            -1, 2, 3).mean(0)
+        mean = np.asarray(goals, np.float64).reshape(-1, 2, 3).mean(0)  # guessing the training windows' mean goal
         baseline = np.linalg.norm((np.asarray(val.goal)[val_rows].reshape(-1, 2, 3) - mean), axis=-1).max(-1)
         report |= {"val_goal_error_cm": history[-1]["val_goal_error_cm"],
                    "val_mean_goal_error_cm": float(np.median(baseline) * 100)}

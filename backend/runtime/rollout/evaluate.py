@@ -93,13 +93,14 @@ class EvalSpec:
 
         if self.replay_frame not in REPLAY_FRAMES:
             raise ValueError(f"replay_frame must be one of {REPLAY_FRAMES}, got {self.replay_frame!r}")
-        if self.variant == NN_REPLAY and self.replay_frame == "goal" and not (self.checkpoint or self.goal_localizer):
+        goal_replay = self.variant == NN_REPLAY and self.replay_frame == "goal"
+        if goal_replay and not (self.checkpoint or self.goal_localizer):
             raise ValueError('nn-replay with replay_frame "goal" needs --goal-localizer (a goal localiser checkpoint) '
                              "or --checkpoint (a policy with goal tokens): the goal the replayed chunk is warped to")
-        if self.goal_localizer and not (self.variant == NN_REPLAY and self.replay_frame == "goal"):
+        if self.goal_localizer and not goal_replay:
             raise ValueError('--goal-localizer is the goal estimator of nn-replay with --replay-frame goal; '
                              f"variant {self.variant!r} with frame {self.replay_frame!r} does not use it")
-        if self.warp_min_shift and not (self.variant == NN_REPLAY and self.replay_frame == "goal"):
+        if self.warp_min_shift and not goal_replay:
             raise ValueError("--warp-min-shift sets goal-warped replay (nn-replay --replay-frame goal) only")
         if self.goal_localizer:
             from models.policy.checkpoint import CheckpointError, read_config
