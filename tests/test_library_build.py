@@ -106,3 +106,39 @@ def test_cli_exports_the_library_as_lerobot_v3(episodes, tmp_path, capsys):
     assert main(["data", "export", "--data-dir", str(tmp_path), "--out", str(dest)]) == 2, "no silent overwrite"
     assert main(["data", "export", "--data-dir", str(tmp_path), "--source", "teleop", "--out",
                  str(tmp_path / "none")]) == 2, "nothing to export is an error"
+
+
+def test_cli_build_grows_a_library_from_a_library_only_generation_and_embeds_on_insert(episodes, tmp_path, capsys):
+    """More library episodes for a library that has its statistics need no policy_train run; `--retriever` gives
+    the added micro-demos their vectors as they go in, and the statistics stay the ones the library was cut with."""
+    import shutil
+
+    import numpy as np
+
+    from models.retriever.checkpoint import save_checkpoint
+    from models.retriever.configuration_retriever import RetrieverConfig
+    from models.retriever.embedder import Embedder
+
+    out, manifest = episodes
+    more = tmp_path / "library-only"
+    shutil.copytree(out / "library", more / "library")
+    data = tmp_path / "data"
+    # a library without statistics cannot be cut from a library-only run: a clear error, nothing written
+    assert main(["library", "build", "--episodes", str(more), "--data-dir", str(data)]) == 2
+    assert "no policy_train dataset" in capsys.readouterr().err
+    assert Library(LibraryConfig(data_dir=data)).counts() == (0, 0)
+    install_stats(data, *fit_training_stats(out))
+    before = (data / "library" / NORM_STATS_FILE).read_text()
+    emb = Embedder.create(RetrieverConfig.baby(dim=LibraryConfig().vector_dim), np.zeros(14), np.ones(14))
+    ck = save_checkpoint(emb, tmp_path / "retriever", {"command": "tests/test_library_build.py"})
+    assert main(["library", "build", "--episodes", str(more), "--data-dir", str(data), "--retriever",
+                 str(tmp_path / "missing"), "--json"]) == 2, "a retriever that does not load is refused up front"
+    assert "does not load" in capsys.readouterr().err
+    assert Library(LibraryConfig(data_dir=data)).counts() == (0, 0)
+    assert main(["library", "build", "--episodes", str(more), "--data-dir", str(data), "--retriever", str(ck),
+                 "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["episodes_added"] == 1 and not res["stats_fitted"] and res["embedded_with"] == str(ck)
+    assert (data / "library" / NORM_STATS_FILE).read_text() == before
+    vecs = Library(LibraryConfig(data_dir=data)).vectors()
+    assert len(vecs) == res["counts"]["micro_demos"] > 0 and all(v is not None for v in vecs.values())

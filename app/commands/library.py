@@ -15,6 +15,9 @@ def register(groups) -> None:
     b.add_argument("--episodes", required=True, help="a generated dir (`icivla data generate` output)")
     b.add_argument("--data-dir", help="library data dir (default: $ICIVLA_DATA_DIR or ./data)")
     b.add_argument("--refit", action="store_true", help="replace existing statistics (only for an empty library)")
+    b.add_argument("--retriever", metavar="DIR",
+                   help="embed the added micro-demos with this retriever checkpoint as they go in (default: none; "
+                        "`icivla retriever index --only-missing` adds vectors later)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_build)
 
@@ -61,23 +64,40 @@ def cmd_build(args) -> int:
 
     from app.commands.output import emit
     from backend.library.build import build_library, fit_training_stats, install_stats
+    from backend.library.config import NORM_STATS_FILE, WORKSPACE_FILE, library_root
     from backend.library.partitions import LIBRARY
 
     lib = _open(args.data_dir)
     n_demos, _ = lib.counts()
+    root = library_root(lib.data_dir)
+    has_stats = (root / NORM_STATS_FILE).is_file() and (root / WORKSPACE_FILE).is_file()
+    has_library = (Path(args.episodes) / LIBRARY / "meta" / "info.json").is_file()  # not in a training-only run
+    if args.retriever:
+        from backend.library.config import LibraryConfig
+        from models.retriever.checkpoint import load_checkpoint
+        from models.retriever.errors import RetrieverError
+
+        try:
+            enc = load_checkpoint(args.retriever, expect_dim=LibraryConfig(data_dir=lib.data_dir).vector_dim)
+        except (RetrieverError, OSError) as e:
+            print(f"error: retriever {args.retriever} does not load: {e}", file=sys.stderr)
+            return 2
+        lib.set_embedder(enc.embed_demos)
+    fitted = False  # an existing library keeps the statistics its micro-demos were cut with
     try:
-        stats, bounds = fit_training_stats(args.episodes)
         if args.refit and n_demos:
             raise ValueError(f"the library holds {n_demos} micro-demos normalised with the current statistics")
-        try:
-            install_stats(lib.data_dir, stats, bounds, overwrite=args.refit)
-            fitted = True
-        except FileExistsError:
-            fitted = False  # keep the statistics the library's micro-demos were cut with
+        if args.refit or not has_stats or not has_library:
+            # a library-only generation (more episodes for a library that has its statistics) needs no policy_train
+            stats, bounds = fit_training_stats(args.episodes)
+            try:
+                install_stats(lib.data_dir, stats, bounds, overwrite=args.refit)
+                fitted = True
+            except FileExistsError:
+                pass
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    has_library = (Path(args.episodes) / LIBRARY / "meta" / "info.json").is_file()  # not in a training-only run
     if has_library:
         bar = tqdm(desc="library build", unit="ep", disable=args.json)
 
@@ -90,6 +110,7 @@ def cmd_build(args) -> int:
     else:
         res = {"episodes_added": 0, "micro_demos_added": 0, "episodes_in_partition": 0}
     res = {**res, "library_partition": has_library, "stats_fitted": fitted, "library": str(lib.root),
+           "embedded_with": args.retriever if has_library else None,
            "counts": dict(zip(("micro_demos", "episodes"), lib.counts()))}
     if has_library:
         text = (f"added {res['episodes_added']} episodes ({res['micro_demos_added']} micro-demos) to "
