@@ -17,19 +17,9 @@ mkdir -p "$D/episodes" "$OUT"
 [ -d "$D/library" ] || cp -a "$D9/library" "$D/library"  # its episodes point into episodes/pipeline-default
 [ -f "$D/episodes/lib$N/library/meta/info.json" ] || python3 -m app.cli data generate --config full --tasks SingleArmGrasp --workers 2 --name "lib$N" \
   --episodes policy_train=0 retriever_train=0 validation=0 evaluation=0 library="$N" --out "$D/episodes/lib$N"
-python3 - "$D" "$D/episodes/lib$N" <<'PY'
-import sys
-from tqdm import tqdm
-from backend.library import Library, LibraryConfig
-from backend.library.build import build_library
-lib = Library(LibraryConfig(data_dir=sys.argv[1]))
-bar = tqdm(desc="library add", unit="ep")
-def progress(i, n):
-    bar.total = n
-    bar.update(1)
-print(build_library(lib, sys.argv[2], progress=progress), "micro-demos, episodes:", lib.counts())
-PY
 RET=$(ls -d "$D9"/retriever/full/cycle_* | sort -V | tail -1)
+# adds only the episodes not yet in (the statistics stay the library's), embedded on insert by the same RD-Encoder
+python3 -m app.cli library build --episodes "$D/episodes/lib$N" --data-dir "$D" --retriever "$RET"
 python3 -m app.cli retriever index --checkpoint "$RET" --data-dir "$D" --only-missing
 TR="--tracker visual --tracker-checkpoint $D9/planner/detector.safetensors"
 for v in full nn-replay naive-icl; do
