@@ -269,6 +269,7 @@ def test_init_from_starts_at_the_checkpoints_weights(memorised, caches, tmp_path
     prov = json.loads((tmp_path / "checkpoint" / "provenance.json").read_text())
     assert prov["data"]["init_from"]["weights_sha256"] == ckpt.read_config(src)["weights_sha256"]
     assert prov["data"]["init_from"]["checkpoint"] == str(src.resolve())
+    assert prov["data"]["init_from"]["added_words"] == [], "the same instructions: nothing to add"
     again = train(tc, cfg, q, None, c0, stats, tmp_path, progress=False)
     assert again.resumed_from == 2 and again.steps == 4
     icl = tmp_path / "icl"  # the source masked (full); naive ICL does not, and its checkpoint says so
@@ -276,8 +277,19 @@ def test_init_from_starts_at_the_checkpoints_weights(memorised, caches, tmp_path
     assert not TextActionPolicy.from_checkpoint(icl / "checkpoint").cfg.mask_targets
     with pytest.raises(ValueError, match="n_layer"):
         train(tc, replace(cfg, n_layer=1), q, None, c0, stats, tmp_path / "other", progress=False)
-    with pytest.raises(ValueError, match="zebra"):
-        warm_start(src, cfg, ["pick up the zebra"])
+    # a word the checkpoint never read grows its vocabulary: every old token keeps its row (the action grammar's
+    # ids included), the new one reads as itself, not <unk>, and the source's outputs are unchanged
+    grown = warm_start(src, cfg, ["pick up the zebra"])
+    had = TextActionPolicy.from_checkpoint(src)
+    assert grown.added_words == ["zebra"] and grown.vocab.word_list == sorted([*had.vocab.word_list, "zebra"])
+    assert grown.vocab.word_ids("the zebra")[1] != grown.vocab.unk_id
+    w_new = grown.model.transformer.wte.weight
+    w_old = had.model.transformer.wte.weight
+    for tok, i in had.vocab.ids.items():
+        assert torch.equal(w_new[grown.vocab.ids[tok]], w_old[i]), tok
+    assert grown.model.transformer.lm_head.weight is grown.model.transformer.wte.weight, "still tied"
+    assert grown.vocab.number_offset == had.vocab.number_offset and grown.vocab.img_id == had.vocab.img_id
+    assert warm_start(src, cfg, ["pick up the cube"]).added_words == []
     # with vision pretraining the source's tower goes on learning on this run's windows before step 0 (here frozen
     # afterwards, so what changed it is the pretraining alone)
     vp = train(replace(tc, vision_pretrain_steps=4, tower_lr_scale=0.0), cfg, q, None, c0, stats, tmp_path / "vp",

@@ -42,6 +42,7 @@ from models.policy.contexts import make_provider
 from models.policy.data import WindowCache
 from models.policy.masking import mask_targets
 from models.policy.policy import TextActionPolicy, fit_goal_bounds
+from models.policy.prompt import words
 from models.policy.variants import VARIANTS, add_arguments
 from models.policy.vision_pretrain import VisionPretrainConfig, pretrain_tower
 from models.policy.warm_start import warm_start
@@ -278,13 +279,16 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
     data_meta = dict(data_meta or {}) | {"n_train_windows": len(train_cache),
                                          "n_pool_windows": len(pool) if pool is not None else 0,
                                          "n_val_windows": len(val_cache) if val_cache is not None else 0}
+    instructions = train_cache.instructions() + (pool.instructions() if pool is not None else [])
     if tc.init_from:
+        src = ckpt.read_config(tc.init_from)
+        had = set(src.get("vocab_words") or ())
         data_meta["init_from"] = {"checkpoint": str(Path(tc.init_from).resolve()),
-                                  "weights_sha256": ckpt.read_config(tc.init_from).get("weights_sha256")}
+                                  "weights_sha256": src.get("weights_sha256"),
+                                  "added_words": sorted({w for s in instructions for w in words(s)} - had)}
     fp = _fingerprint(tc, cfg, data_meta)
     ck_dir = out_dir / "checkpoint"
     start = 0
-    instructions = train_cache.instructions() + (pool.instructions() if pool is not None else [])
     run = Run(out_dir, tc.steps, 0)
     if (ck_dir / ckpt.TRAIN_STATE).is_file():
         policy = TextActionPolicy.from_checkpoint(ck_dir)
@@ -296,7 +300,7 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
         run.train_loss, run.val = state.get("train_loss", []), state.get("val", [])
         run.vision_pretrain = state.get("vision_pretrain")
     elif tc.init_from:
-        policy, state = warm_start(tc.init_from, cfg, instructions), None
+        policy, state = warm_start(tc.init_from, cfg, instructions, seed=tc.seed), None
         if cfg.action_reference == "demo" and not policy.stats.meta.get("residual_bounds"):
             policy = TextActionPolicy(policy.model, cfg, policy.vocab,
                                       _fit_residuals(policy.stats, provider, train_cache, pool, cfg, tc.seed))
