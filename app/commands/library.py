@@ -73,12 +73,11 @@ def cmd_build(args) -> int:
     has_stats = (root / NORM_STATS_FILE).is_file() and (root / WORKSPACE_FILE).is_file()
     has_library = (Path(args.episodes) / LIBRARY / "meta" / "info.json").is_file()  # not in a training-only run
     if args.retriever:
-        from backend.library.config import LibraryConfig
         from models.retriever.checkpoint import load_checkpoint
         from models.retriever.errors import RetrieverError
 
         try:
-            enc = load_checkpoint(args.retriever, expect_dim=LibraryConfig(data_dir=lib.data_dir).vector_dim)
+            enc = load_checkpoint(args.retriever, expect_dim=lib.config.vector_dim)
         except (RetrieverError, OSError) as e:
             print(f"error: retriever {args.retriever} does not load: {e}", file=sys.stderr)
             return 2

@@ -42,7 +42,7 @@ from models.policy.contexts import make_provider
 from models.policy.data import WindowCache
 from models.policy.masking import mask_targets
 from models.policy.policy import TextActionPolicy, fit_goal_bounds
-from models.policy.prompt import words
+from models.policy.prompt import PromptVocab
 from models.policy.variants import VARIANTS, add_arguments
 from models.policy.vision_pretrain import VisionPretrainConfig, pretrain_tower
 from models.policy.warm_start import warm_start
@@ -282,10 +282,10 @@ def train(tc: TrainConfig, cfg: PolicyConfig, train_cache: WindowCache, pool: Wi
     instructions = train_cache.instructions() + (pool.instructions() if pool is not None else [])
     if tc.init_from:
         src = ckpt.read_config(tc.init_from)
-        had = set(src.get("vocab_words") or ())
+        had = PromptVocab(cfg.text, src.get("vocab_words") or ())  # the words warm_start will find missing
         data_meta["init_from"] = {"checkpoint": str(Path(tc.init_from).resolve()),
                                   "weights_sha256": src.get("weights_sha256"),
-                                  "added_words": sorted({w for s in instructions for w in words(s)} - had)}
+                                  "added_words": had.unknown_words(instructions)}
     fp = _fingerprint(tc, cfg, data_meta)
     ck_dir = out_dir / "checkpoint"
     start = 0
